@@ -1,0 +1,40 @@
+# quadpf: every target builds its own virtual environment from pyproject.toml.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+BUILD   := build
+SEED    ?= 0
+PARTICLES ?= 20000
+
+.PHONY: venv test test-fast demo bench accept clean
+
+venv: $(STAMP)
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+demo: $(STAMP)
+	mkdir -p $(BUILD)
+	$(BIN)/quadpf demo $(BUILD)/demo.csv --prior-out $(BUILD)/prior.json --seed $(SEED)
+	$(BIN)/quadpf run $(BUILD)/demo.csv --prior $(BUILD)/prior.json --out $(BUILD)/result.json \
+	    --particles $(PARTICLES) --seed $(SEED) --plot $(BUILD)/fig7.png
+
+bench: $(STAMP)
+	mkdir -p $(BUILD)
+	$(BIN)/python -m golden.bench --out $(BUILD)/bench.json
+
+accept: $(STAMP)
+	mkdir -p $(BUILD)
+	$(BIN)/python -m golden.accept --particles 20000 --seeds 0 1 2 3 4 --out $(BUILD)/accept.json
+
+clean:
+	rm -rf $(VENV) $(BUILD) .pytest_cache

@@ -1,0 +1,1 @@
+"""Golden reference: the floating-point hybrid particle filter of quadric contacts."""
