@@ -17,13 +17,20 @@ class Noise:
     """Noise model. ``force``/``torque``/``distance``: sigmas of the contact model (the
     paper's s_F, s_M, s_d); ``unloaded_force``/``unloaded_torque``: sigmas of the wrench
     sensor with nothing touching (eq. 21's R); ``max_force``: the upper end of the
-    uniform prior on the contact force phi."""
+    uniform prior on the contact force phi; ``free_distance``: the range over which a
+    probe in free space is taken to be uniformly distributed in distance (eq. 21 then
+    has the same dimension as a contact hypothesis); ``pull_force``: the width of the
+    soft unilateral constraint phi >= 0 (friction is tangential, so the normal force's
+    sign is known to about the sensor's precision; a pull of a few of these widths rules
+    a contact out)."""
     force: float = 3.0
     torque: float = 0.33
     distance: float = 0.0025
     unloaded_force: float = 0.3
     unloaded_torque: float = 0.02
     max_force: float = 50.0
+    free_distance: float = 0.1
+    pull_force: float = 0.1
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,82 @@
+"""Scoring a result against the built-in demonstration's ground truth (issue 2's checks)."""
+import numpy as np
+
+from .contact import signed_distance
+from .kinds import COL, KINDS
+from .prior import NO_CONTACT
+
+EDGE_S = 0.2  # steps this close to a label change are not scored
+
+
+def _full_row(kind, params):
+    """The 9-column row of a kind's named parameters (a radius fills its semi-axes)."""
+    row = np.zeros(9)
+    for p, v in params.items():
+        row[COL["a" if p == "r" else p]] = v
+    if kind.semi[0] == "a" and not kind.is_plane:
+        row[COL["b"]] = row[COL["c"]] = row[COL["a"]]
+    return row
+
+
+def segments(labels):
+    """(label, start, stop) runs of a label sequence."""
+    labels = list(labels)
+    out, start = [], 0
+    for k in range(1, len(labels) + 1):
+        if k == len(labels) or labels[k] != labels[start]:
+            out.append((labels[start], start, k))
+            start = k
+    return out
+
+
+def score(demo, result):
+    """Metrics of one run: dict with the figures and ``ok`` per criterion."""
+    t, labels = np.asarray(demo.t), np.array(demo.labels)
+    change = np.flatnonzero(labels[1:] != labels[:-1]) + 0.5
+    tc = np.interp(change, np.arange(t.size), t) if change.size else np.array([])
+    far = np.ones(t.size, bool) if not tc.size else np.min(np.abs(t[:, None] - tc[None]), axis=1) > EDGE_S
+    map_ = np.array(result["map"])
+    acc = float(np.mean(map_[far] == labels[far]))
+    est = {o["name"]: o for o in result["objects"]}
+    touched = sorted(set(labels) - {NO_CONTACT})
+    out = {"map_accuracy": acc, "missing_objects": [n for n in touched if n not in est], "objects": {}}
+    worst_sigma = 0.0
+    for o in demo.truth["objects"]:
+        name, kind = o["name"], KINDS[o["kind"]]
+        if name not in est:
+            continue
+        e = est[name]
+        tips = demo.tip[labels == name]
+        rms = float(np.sqrt(np.mean(signed_distance(kind, _full_row(kind, e["params"]), tips) ** 2)))
+        err = {p: e["params"][p] - v for p, v in o["params"].items()}
+        z = {p: abs(err[p]) / max(e["std"][p], 1e-12) for p in err}
+        worst_sigma = max([worst_sigma] + list(z.values()))
+        out["objects"][name] = {"contact_rms": rms, "error": err, "sigmas": z}
+    c_err = result["probe_length"]["mean"] - demo.truth["probe_length"]
+    c_z = abs(c_err) / max(result["probe_length"]["std"], 1e-12)
+    out["probe_length_error"], out["probe_length_sigmas"] = c_err, c_z
+    worst_sigma = max(worst_sigma, c_z)
+    # The second table visit: the last segment labelled with the first contact's name.
+    runs = [s for s in segments(labels) if s[0] != NO_CONTACT]
+    first = runs[0][0]
+    again = [s for s in runs[1:] if s[0] == first]
+    if again:
+        _, a, b = again[-1]
+        inner = far[a:b]
+        out["revisit_same_object"] = float(np.mean(map_[a:b][inner] == first))
+    out["worst_sigma"] = worst_sigma
+    ok = {"map_accuracy>=0.97": acc >= 0.97, "all_objects": not out["missing_objects"],
+          "probe_length<=2mm": abs(c_err) <= 2e-3, "honest_std<=3": worst_sigma <= 3.0,
+          "revisit": out.get("revisit_same_object", 0.0) >= 0.9}
+    for name, m in out["objects"].items():
+        kind = KINDS[next(o["kind"] for o in demo.truth["objects"] if o["name"] == name)]
+        ok[f"{name}:contact_rms<=1mm"] = m["contact_rms"] <= 1e-3
+        for p, v in m["error"].items():
+            angle = p.startswith("th")
+            if kind.is_plane and angle:  # plane tilt within 0.01 rad
+                ok[f"{name}:{p}<=0.01rad"] = abs(v) <= 0.01
+            elif not kind.is_plane and not angle:  # centre and radius within 3 mm
+                ok[f"{name}:{p}<=3mm"] = abs(v) <= 3e-3
+    out["ok"] = ok
+    out["pass"] = all(ok.values())
+    return out

@@ -1,0 +1,77 @@
+"""The measurement model: residue algebra, unilateral contact, no contact, faults."""
+import numpy as np
+import pytest
+
+from golden.frames import euler_to_R, R_to_quat
+from golden.kinds import KINDS, shape_terms
+from golden.likelihood import Constants, Measurement, log_lik, log_lik_none
+from golden.prior import Noise
+
+C = Constants.from_noise(Noise())
+PROBE = 0.1
+
+
+def _table_particle(pz=0.0):
+    return (np.array([KINDS["plane"].code]), np.eye(3)[None], np.array([[0, 0, pz]]),
+            np.zeros((1, 3)), np.zeros(1), np.array([PROBE]))
+
+
+def _meas(force_world, tilt=0.3, tip=(0.01, 0.02, 0.0)):
+    R = euler_to_R(np.pi + tilt, 0.2, 0.5)  # the probe points down, tilted
+    p = np.asarray(tip) - PROBE * R[:, 2]
+    F = np.asarray(force_world, float)
+    M = np.cross(PROBE * R[:, 2], F)
+    return Measurement.from_sample(p, R_to_quat(R), np.concatenate([R.T @ F, R.T @ M]))
+
+
+def test_residue_equals_weighted_least_squares():
+    """e^T K e and phi equal the weighted pseudo-inverse solution of eq. 6."""
+    rng = np.random.default_rng(0)
+    F = rng.normal(size=3) * 4 + [0, 0, 8]
+    m = _meas(F)
+    m = Measurement(m.R_m, m.p_m, m.force, m.torque + rng.normal(size=3) * 0.2)
+    ll, _ = log_lik(*_table_particle(), m, C)
+    z = m.R_m[:, 2] * PROBE
+    W = np.concatenate([[0, 0, 1.0], np.cross(z, [0, 0, 1.0])])
+    w = np.concatenate([m.force, m.torque])
+    K = np.diag([C.k_f] * 3 + [C.k_m] * 3)
+    phi = (W @ K @ w) / (W @ K @ W)
+    e = W * phi - w
+    expect = C.log_norm_contact - 0.5 * e @ K @ e + C.log_p_phi + 0.5 * np.log(2 * np.pi / (W @ K @ W))
+    assert ll[0] == pytest.approx(expect, rel=1e-12)
+
+
+def test_contact_wins_with_force_and_loses_without_or_pulling():
+    """A perfect contact geometry beats no contact only when it pushes with some newtons."""
+    push = _meas([0, 0, 10.0])
+    ll, _ = log_lik(*_table_particle(), push, C)
+    assert ll[0] > log_lik_none(push, C) + 100
+    for F in ([0, 0, 0.0], [0, 0, -5.0], [0, 0, 1.0]):
+        m = _meas(F)
+        ll, _ = log_lik(*_table_particle(), m, C)
+        assert ll[0] < log_lik_none(m, C), F
+
+
+def test_distance_enters_as_gaussian():
+    m = _meas([0, 0, 10.0])
+    ll0, _ = log_lik(*_table_particle(0.0), m, C)
+    ll1, _ = log_lik(*_table_particle(0.005), m, C)  # the table 5 mm higher: r = -5 mm
+    assert ll0[0] - ll1[0] == pytest.approx(0.5 * (0.005 / 0.0025) ** 2, rel=1e-9)
+
+
+def test_no_contact_kind_gets_the_shared_value():
+    m = _meas([0, 0, 0.3])
+    kind, R, p, l, d, c = _table_particle()
+    ll, flags = log_lik(np.array([-1]), R, p, l, d, c, m, C)
+    assert ll[0] == log_lik_none(m, C) and flags[0] == 0
+
+
+def test_cone_apex_is_flagged_not_nan():
+    """A contact point at a cone's apex has no normal: flagged, finite, no NaN."""
+    kind = KINDS["cone"]
+    row = np.array([[0, 0, 0, 0, 0, 0, 0.05, 0.05, 0.05]])
+    l, d = shape_terms(np.array([kind.code]), row)
+    m = Measurement(np.eye(3), np.array([0, 0, -PROBE]), np.array([0, 0, 10.0]), np.zeros(3))
+    ll, flags = log_lik(np.array([kind.code]), np.eye(3)[None], np.zeros((1, 3)), l, d,
+                        np.array([PROBE]), m, C)
+    assert flags[0] == 1 and np.isfinite(ll[0])
