@@ -1,0 +1,109 @@
+"""The ``quadpf`` command line (INTERFACES.md): ``run`` and ``demo``."""
+import argparse
+import sys
+import time
+import warnings
+
+from golden.filter import FilterConfig, run as run_float
+from golden.resample import RESAMPLERS
+
+from .io import InputError, read_demo, read_prior, write_demo, write_prior, write_result
+
+BACKENDS = ("float", "fixed", "rtl")
+
+
+class Progress:
+    """Progress on stderr: a rewritten line on a terminal, a line per 10% otherwise."""
+
+    def __init__(self, label, stream=sys.stderr):
+        self.label, self.stream, self.t0, self.shown = label, stream, time.perf_counter(), -1
+        self.tty = stream.isatty()
+
+    def __call__(self, k, total):
+        dt = time.perf_counter() - self.t0
+        rate = k / dt if dt > 0 else 0.0
+        eta = (total - k) / rate if rate > 0 else 0.0
+        pct = 100 * k // total
+        line = f"{self.label}: step {k}/{total} ({pct}%), {rate:.0f} steps/s, eta {eta:.0f} s"
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if k == total else ""))
+        elif pct // 10 != self.shown or k == total:
+            self.shown = pct // 10
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _cmd_run(args):
+    demo = read_demo(args.demo)
+    prior = read_prior(args.prior)
+    if args.backend != "float":
+        raise SystemExit(f"quadpf: error: backend {args.backend!r} is not built yet; "
+                         f"available: float")
+    config = FilterConfig(particles=args.particles, resampler=args.resampler)
+    result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
+                       progress=None if args.quiet else Progress(f"quadpf run ({args.backend})"))
+    result["backend"] = args.backend
+    write_result(args.out, result)
+    if args.plot:
+        from .plot import plot_probabilities
+        plot_probabilities(result, args.plot, labels=demo.labels,
+                           title=f"{args.demo}: {args.backend}, {args.particles} particles, seed {args.seed}")
+    if not args.quiet:
+        s = result["stats"]
+        touched = ", ".join(o["name"] for o in result["objects"]) or "none"
+        print(f"quadpf: {len(demo.t)} steps; objects touched: {touched}; "
+              f"resets {s['resets']}, resamples {s['resamples']}; wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _cmd_demo(args):
+    from golden.demo import make_demo
+    demo = make_demo(args.seed)
+    write_prior(args.prior_out, demo.prior)
+    write_demo(args.out, demo.t, demo.p, demo.q, demo.wrench, demo.labels)
+    return 0
+
+
+def parser():
+    ap = argparse.ArgumentParser(prog="quadpf", description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run the filter over a demonstration file")
+    r.add_argument("demo", help="demonstration CSV (INTERFACES.md)")
+    r.add_argument("--prior", required=True, help="prior JSON")
+    r.add_argument("--out", required=True, help="result JSON to write")
+    r.add_argument("--particles", type=int, default=20000)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--backend", choices=BACKENDS, default="float")
+    r.add_argument("--resampler", choices=sorted(RESAMPLERS), default="systematic")
+    r.add_argument("--plot", help="write the probability plot (Fig. 7) to this PNG")
+    r.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    r.set_defaults(func=_cmd_run)
+    d = sub.add_parser("demo", help="write the built-in demonstration and its prior")
+    d.add_argument("out", help="demonstration CSV to write")
+    d.add_argument("--prior-out", required=True, help="prior JSON to write")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=_cmd_demo)
+    return ap
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = lambda m, c, f, l, file=None, line=None: print(
+                f"quadpf: warning: {m}", file=sys.stderr)
+            return args.func(args)
+    except InputError as e:
+        print(f"quadpf: error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"quadpf: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"quadpf: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
