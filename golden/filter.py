@@ -3,37 +3,55 @@
 A particle is (O, theta, c): the object it hypothesises (0 = no contact), the object's 9
 parameters (kinds.PARAMS; only the kind's own ones move) and the probe length c. One step:
 
-1. Prediction (eq. 24). The objects are static and the discrete state jumps: a fixed
-   fraction ``eps`` of the predictive mass comes from P_init, the lightest ``eps * N``
-   particles being replaced by fresh draws (a defensive mixture, the principled form of
-   the paper's reset), so no object class dies out for good.
+1. Prediction (eq. 24). The objects are static and the discrete state jumps: with
+   probability ``eps`` the probe moves to another object, whose parameters are drawn
+   from P_init. The lightest ``eps * N`` particles are replaced by such draws, an equal
+   number per class, carrying the mass that jumps into their class, eps (1 - p_j) / M.
+   So no class dies out for good, and the current object is not diluted by its prior.
 2. Consistency test (eq. 25) on the predictive likelihood, in the log domain:
    log p(z_k | z_1..k-1) = logsumexp(log w + log L). Below log T2 every particle is
    redrawn from P_init. T2 is the density of an ideal contact measurement (r_t = 0,
    e = 0) times exp(-reset_chi2 / 2): a chi-square excess of ``reset_chi2`` (default 40)
    over a perfect fit of the 7 measured dimensions means no hypothesis explains z_k.
 3. Correction (eq. 26) in log weights; P(O_k = j) = the weight of class j.
-4. Resampling when ESS < N / 2, then Liu-West kernel shrinkage per class (the move step):
-   theta <- a theta + (1 - a) mean + N(0, h^2 cov), a = (3d - 1) / (2d), h^2 = 1 - a^2.
-   It keeps the class's mean and covariance, so the reported spread stays honest, while
-   the jitter restores the distinct values that resampling of static parameters removes.
+4. Resampling when ESS < N / 2, then a move step against impoverishment (static
+   parameters lose distinct values at every resampling):
+   - the current object (the episode's class, see below) gets resample-move
+     (Gilks-Berzuini): ``mcmc_steps`` random-walk Metropolis steps per particle on
+     its exact posterior, P_init(theta, c) times the likelihood of the episode's
+     measurements (thinned to at most ``history`` of them, each standing for the steps
+     it skips). It leaves that posterior invariant, so the spread stays honest;
+     Liu-West kernel shrinkage alone drifted several sigma off and over-concentrated
+     on the demonstration's plane (probe length and tilt trade off along a ridge);
+   - every other class gets Liu-West shrinkage (a = (3d - 1) / (2d), h^2 = 1 - a^2),
+     cheap and enough for particles that only wait to be needed.
 
-Environment memory (beyond the paper): while object j is the most probable one (p > 1/2
-for ``touch_steps`` steps) its class's weighted mean and covariance of (theta_j, c) are
-kept. P_init is built from it: c from the latest c posterior, theta_j from j's memory
-conditioned on c (with a share of the uniform prior, for robustness), so a reset does not
-forget a touched object, a second visit starts from (and refines) the first, and the
-result lists every touched object.
+An episode starts when an object becomes the most probable with p > 1/2, and holds the
+measurements since its particles were born (the last step its probability was
+negligible, or the last reset). P_init is frozen at that moment, as the episode's prior.
+
+Environment memory (beyond the paper): after each resample-move of an episode at least
+``touch_steps`` long whose object has p >= 0.9, the class's mean and covariance of
+(theta_j, c) are kept. P_init is built from them: c from the latest c posterior (the
+probe belongs to the tool: its estimate carries over from object to object, which also
+stops an object from explaining another one's contact with a wrong probe length), then
+theta_j from j's memory conditioned on c (with a share of the uniform prior, for
+robustness). So a reset does not forget a touched object, a second visit starts from
+(and refines) the first, and the result lists every touched object.
 """
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .frames import euler_to_R
 from .kinds import COL, KINDS, shape_terms
-from .likelihood import Constants, Measurement, log_lik
+from .likelihood import Batch, Constants, Measurement, log_lik, log_lik_sum
 from .prior import NO_CONTACT, Prior
 from .resample import RESAMPLERS
+
+NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
+TOUCHED = 0.9  # an episode's class this probable updates its object's memory
 
 
 @dataclass(frozen=True)
@@ -42,11 +60,13 @@ class FilterConfig:
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
     resampler: str = "systematic"
     discount: float = 0.95  # Liu-West d
-    eps: float = 0.02  # predictive share of P_init per step (class switching)
+    eps: float = 0.02  # probability per step that the probe moves to another object
     reset_chi2: float = 40.0  # T2 as a chi-square excess over an ideal contact
     memory_share: float = 0.8  # share of a touched object's P_init from its memory
-    memory_inflation: float = 1.5  # std factor on the memory when it is drawn from
-    touch_steps: int = 10  # steps as the most probable object before it counts as touched
+    memory_inflation: float = 1.2  # std factor on the memory when it is drawn from
+    touch_steps: int = 10  # episode steps before an object counts as touched
+    mcmc_steps: int = 1  # Metropolis steps per resample-move
+    history: int = 40  # at most this many episode measurements in the move's target
     jitter_floor: dict = field(default_factory=lambda: {"pos": 2e-5, "ang": 2e-4})
 
     def __post_init__(self):
@@ -67,11 +87,38 @@ class Memory:
     cov: np.ndarray
 
 
+@dataclass
+class Episode:
+    """The current object's measurements since its particles were born, thinned by
+    doubling the stride, and the P_init they were born from."""
+    cls: int
+    memory: Memory
+    c_memory: tuple
+    meas: list
+    stride: int = 1
+    count: int = 0
+
+    def add(self, meas, limit):
+        if self.count % self.stride == 0:
+            self.meas.append(meas)
+            if len(self.meas) > limit:
+                self.meas = self.meas[::2]
+                self.stride *= 2
+        self.count += 1
+
+
 def _logsumexp(x):
     m = np.max(x)
     if not np.isfinite(m):
         return m
     return m + np.log(np.sum(np.exp(x - m)))
+
+
+def _gauss_logpdf(x, mean, cov):
+    """log N(x_i; mean_i, cov) for rows x (n, d), mean (n, d) or (d,)."""
+    L = np.linalg.cholesky(cov)
+    z = np.linalg.solve(L, (x - mean).T)
+    return -0.5 * np.sum(z * z, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * x.shape[1] * np.log(2 * np.pi)
 
 
 class ParticleFilter:
@@ -95,31 +142,40 @@ class ParticleFilter:
                                 and not k.is_plane else [] for k in kinds]
         self.memory = [None] * (self.n_obj + 1)
         self.c_memory = None  # (mean, var) of the latest probe-length posterior
-        self.streak = np.zeros(self.n_obj + 1, dtype=np.int64)
+        self.episode = None
+        self.recent = deque(maxlen=64)  # the last measurements, for a starting episode
+        self.last_low = np.zeros(self.n_obj + 1, dtype=np.int64)  # per class: step index
+        self.k = 0
         d = config.discount
         self.lw_a = (3 * d - 1) / (2 * d)
         self.lw_h = np.sqrt(1 - self.lw_a**2)
-        self.log_t2 = self.const.log_norm_contact + self.const.log_p_phi \
-            + 0.5 * np.log(2 * np.pi / self.const.k_f) - 0.5 * config.reset_chi2
-        self.stats = {"resets": 0, "resamples": 0, "faults": 0, "flagged": 0}
+        self.log_t2 = self.const.log_norm_contact + self.const.log_p_phi - 0.5 * config.reset_chi2
+        self.stats = {"resets": 0, "resamples": 0, "moves": 0, "accepted": 0, "faults": 0,
+                      "flagged": 0}
         n = config.particles
         self.obj = np.empty(n, dtype=np.int64)
         self.theta = np.zeros((n, 9))
         self.c = np.empty(n)
+        self.kind = np.empty(n, dtype=np.int64)
+        self.R_e = np.empty((n, 3, 3))
+        self.l = np.empty((n, 3))
+        self.delta = np.empty(n)
         self._draw_init(np.arange(n))
         self.logw = np.full(n, -np.log(n))
 
     # -- P_init ---------------------------------------------------------------------
-    def _draw_init(self, rows):
-        """Redraw ``rows`` from P_init: a uniform object class, c, then theta | c."""
-        rng, n = self.rng, rows.size
-        obj = rng.integers(0, self.n_obj + 1, n)
-        c = rng.uniform(self.c_box[0], self.c_box[1], n)
-        if self.c_memory is not None:
-            use = rng.random(n) < self.config.memory_share
+    def _draw_init(self, rows, obj=None):
+        """Redraw ``rows`` from P_init: an object class (uniform unless given), c, then
+        theta | c."""
+        rng, n, share = self.rng, rows.size, self.config.memory_share
+        if obj is None:
+            obj = rng.integers(0, self.n_obj + 1, n)
+        if self.c_memory is None:
+            c = rng.uniform(self.c_box[0], self.c_box[1], n)
+        else:  # the probe is the tool's, not an object's: its posterior carries over
             mu, var = self.c_memory
-            c[use] = mu + self.config.memory_inflation * np.sqrt(var) * rng.standard_normal(use.sum())
-        c = np.clip(c, self.c_box[0], self.c_box[1])
+            c = np.clip(mu + self.config.memory_inflation * np.sqrt(var) * rng.standard_normal(n),
+                        self.c_box[0], self.c_box[1])
         theta = np.zeros((n, 9))
         for j in range(1, self.n_obj + 1):
             sel = np.flatnonzero(obj == j)
@@ -128,21 +184,47 @@ class ParticleFilter:
             theta[sel] = rng.uniform(self.lo[j], self.hi[j], (sel.size, 9))
             mem = self.memory[j]
             if mem is not None:
-                use = sel[rng.random(sel.size) < self.config.memory_share]
-                theta[np.ix_(use, self.cols[j])] = self._conditional(mem, c[use])
+                use = sel[rng.random(sel.size) < share]
+                mean, cov = self._conditional(mem, c[use])
+                L = np.linalg.cholesky(cov)
+                theta[np.ix_(use, self.cols[j])] = mean + rng.standard_normal(mean.shape) @ L.T
             theta[sel] = np.clip(theta[sel], self.lo[j], self.hi[j])
         self.obj[rows], self.theta[rows], self.c[rows] = obj, theta, c
         self._mirror(rows)
         self._geometry(rows)
 
     def _conditional(self, mem, c):
-        """Draw theta_active | c from a memory's Gaussian, inflated."""
+        """Mean (n, d) and covariance (d, d) of theta_active | c under an (inflated)
+        memory."""
         mu, S = mem.mean, mem.cov * self.config.memory_inflation**2
         s_tc, s_cc = S[:-1, -1], S[-1, -1]
         mean = mu[:-1] + np.outer(c - mu[-1], s_tc / s_cc)
         cov = S[:-1, :-1] - np.outer(s_tc, s_tc) / s_cc
-        L = np.linalg.cholesky(cov + 1e-18 * np.eye(cov.shape[0]))
-        return mean + self.rng.standard_normal((c.size, cov.shape[0])) @ L.T
+        return mean, cov + 1e-18 * np.eye(cov.shape[0])
+
+    def _init_logpdf(self, j, x, memory, c_memory):
+        """log P_init of class j's (theta_active, c) rows x (n, d+1), given the memory
+        that held when its particles were born; -inf outside the prior box."""
+        share, infl = self.config.memory_share, self.config.memory_inflation
+        lo = np.append(self.lo[j, self.cols[j]], self.c_box[0])
+        hi = np.append(self.hi[j, self.cols[j]], self.c_box[1])
+        inside = np.all((x >= lo) & (x <= hi), axis=1)
+        c = x[:, -1]
+        u_c = 1.0 / (self.c_box[1] - self.c_box[0])
+        if c_memory is None:
+            p_c = np.full(c.size, u_c)
+        else:
+            sd = infl * np.sqrt(c_memory[1])
+            p_c = np.exp(-0.5 * ((c - c_memory[0]) / sd) ** 2) / (sd * np.sqrt(2 * np.pi))
+        width = np.where(hi[:-1] > lo[:-1], hi[:-1] - lo[:-1], 1.0)
+        u_t = 1.0 / np.prod(width)
+        if memory is None:
+            p_t = np.full(c.size, u_t)
+        else:
+            mean, cov = self._conditional(memory, c)
+            p_t = (1 - share) * u_t + share * np.exp(_gauss_logpdf(x[:, :-1], mean, cov))
+        with np.errstate(divide="ignore"):
+            return np.where(inside, np.log(p_c) + np.log(p_t), -np.inf)
 
     def _mirror(self, rows):
         for j in range(1, self.n_obj + 1):
@@ -150,41 +232,41 @@ class ParticleFilter:
                 sel = rows[self.obj[rows] == j]
                 self.theta[np.ix_(sel, self.mirror[j])] = self.theta[sel, COL["a"], None]
 
-    def _geometry(self, rows=None):
+    def _geometry(self, rows):
         """Per-particle rotation, position and shape terms, from theta (the host's part
         of the datapath: computed when parameters change, not per measurement)."""
-        if rows is None or not hasattr(self, "R_e"):
-            n = self.obj.size
-            self.kind = np.empty(n, dtype=np.int64)
-            self.R_e = np.empty((n, 3, 3))
-            self.l = np.empty((n, 3))
-            self.delta = np.empty(n)
-            rows = np.arange(n)
         th = self.theta[rows]
         self.kind[rows] = self.kind_of[self.obj[rows]]
         self.R_e[rows] = euler_to_R(th[:, 3], th[:, 4], th[:, 5])
         self.l[rows], self.delta[rows] = shape_terms(self.kind[rows], th)
-        self.p_e = self.theta[:, :3]
+        self.p_e = np.ascontiguousarray(self.theta[:, :3])
 
     # -- one step -------------------------------------------------------------------
     def step(self, meas: Measurement):
         cfg, n = self.config, self.obj.size
-        # 1. prediction: the lightest eps*N particles become P_init draws of mass eps.
-        n_new = max(1, int(round(cfg.eps * n)))
+        # 1. prediction: a particle jumps to another object with probability eps; the
+        # fresh draws of class j carry the mass eps * (1 - p_j) / M that jumps into j.
+        w = np.exp(self.logw)
+        p_prev = np.bincount(self.obj, weights=w, minlength=self.n_obj + 1)
+        n_new = (self.n_obj + 1) * max(1, int(round(cfg.eps * n / (self.n_obj + 1))))
         rows = np.argpartition(self.logw, n_new)[:n_new]
-        self._draw_init(rows)
+        obj_new = np.arange(n_new) % (self.n_obj + 1)
+        self._draw_init(rows, obj_new)
+        mass = cfg.eps * np.maximum(1.0 - p_prev, 0.0) / self.n_obj
         self.logw += np.log1p(-cfg.eps) - _logsumexp(np.delete(self.logw, rows))
-        self.logw[rows] = np.log(cfg.eps / n_new)
+        with np.errstate(divide="ignore"):
+            self.logw[rows] = np.log(mass[obj_new] * (self.n_obj + 1) / n_new)
         # 2. consistency (eq. 25)
-        ll, flags = log_lik(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c,
-                            meas, self.const)
+        ll, flags = self._log_lik(meas)
         log_pred = _logsumexp(self.logw + ll)
         if not log_pred >= self.log_t2:
             self.stats["resets"] += 1
             self._draw_init(np.arange(n))
             self.logw[:] = -np.log(n)
-            ll, flags = log_lik(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c,
-                                meas, self.const)
+            self.last_low[:] = self.k
+            self.recent.clear()
+            self.episode = None
+            ll, flags = self._log_lik(meas)
         self.stats["flagged"] += int(np.count_nonzero(flags))
         # 3. correction (eq. 26)
         lw = self.logw + ll
@@ -197,66 +279,124 @@ class ParticleFilter:
         w = np.exp(self.logw)
         prob = np.bincount(self.obj, weights=w, minlength=self.n_obj + 1)
         prob /= prob.sum()
-        self._remember(prob, w)
+        self.recent.append(meas)
+        self._track_episode(prob)
         # 4. resampling and the move step
         if 1.0 / np.sum(w * w) < cfg.resample_threshold * n:
-            self._resample(w)
+            self._resample(w, prob)
+        self.k += 1
         return prob, log_pred
 
+    def _log_lik(self, meas):
+        return log_lik(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c, meas, self.const)
+
+    def _track_episode(self, prob):
+        """Start, extend or end the current object's episode."""
+        self.last_low[prob < NEGLIGIBLE] = self.k
+        top = int(np.argmax(prob))
+        current = top if top > 0 and prob[top] > 0.5 else 0
+        ep = self.episode
+        if ep is not None and ep.cls == current:
+            ep.add(self.recent[-1], self.config.history)
+            return
+        self.episode = None
+        if current:
+            ep = Episode(current, self.memory[current], self.c_memory, [])
+            born = min(self.k - self.last_low[current], len(self.recent))
+            for m in list(self.recent)[-born:]:
+                ep.add(m, self.config.history)
+            self.episode = ep
+
     # -- memory ---------------------------------------------------------------------
+    def _class_x(self, sel, j):
+        return np.column_stack([self.theta[np.ix_(sel, self.cols[j])], self.c[sel]])
+
     def _class_moments(self, j, w):
         sel = np.flatnonzero(self.obj == j)
-        x = np.column_stack([self.theta[np.ix_(sel, self.cols[j])], self.c[sel]])
-        wj = w[sel]
-        wj = wj / wj.sum()
+        x = self._class_x(sel, j)
+        wj = w[sel] / w[sel].sum()
         mean = wj @ x
         dx = x - mean
-        return sel, x, mean, (dx * wj[:, None]).T @ dx
+        return mean, (dx * wj[:, None]).T @ dx
 
-    def _remember(self, prob, w):
-        top = int(np.argmax(prob))
-        self.streak[np.arange(self.n_obj + 1) != top] = 0
-        if top == 0 or prob[top] <= 0.5:
-            self.streak[top] = 0
-            return
-        self.streak[top] += 1
-        if self.streak[top] < self.config.touch_steps:
-            return
-        _, _, mean, cov = self._class_moments(top, w)
-        floor = np.array([self._floor(col) for col in self.cols[top]] + [self._floor(-1)])
-        cov = cov + np.diag(floor**2)
-        self.memory[top] = Memory(mean, cov)
+    def _floor(self, j):
+        f = self.config.jitter_floor
+        return np.array([f["ang"] if 3 <= col <= 5 else f["pos"] for col in self.cols[j]] + [f["pos"]])
+
+    def _remember(self, j, sel):
+        """After a resample-move the class is an equally weighted sample of its episode
+        posterior: keep its moments as the object's memory, and c's as the probe's."""
+        x = self._class_x(sel, j)
+        mean = x.mean(axis=0)
+        cov = np.cov(x, rowvar=False) + np.diag(self._floor(j) ** 2)
+        self.memory[j] = Memory(mean, cov)
         self.c_memory = (mean[-1], cov[-1, -1])
 
-    def _floor(self, col):
-        return self.config.jitter_floor["ang" if 3 <= col <= 5 else "pos"]
-
-    # -- resampling -----------------------------------------------------------------
-    def _resample(self, w):
+    # -- resampling and moves ---------------------------------------------------------
+    def _resample(self, w, prob):
         self.stats["resamples"] += 1
-        moments = {}
-        for j in range(1, self.n_obj + 1):
-            if np.any(self.obj == j) and w[self.obj == j].sum() > 0:
-                moments[j] = self._class_moments(j, w)[2:]
+        moments = {j: self._class_moments(j, w) for j in range(1, self.n_obj + 1)
+                   if w[self.obj == j].sum() > 0}
         idx = RESAMPLERS[self.config.resampler](w, self.rng)
         self.obj, self.theta, self.c = self.obj[idx], self.theta[idx], self.c[idx]
         self.logw = np.full(self.obj.size, -np.log(self.obj.size))
-        a, h = self.lw_a, self.lw_h
+        ep = self.episode
         for j, (mean, cov) in moments.items():
             sel = np.flatnonzero(self.obj == j)
             if not sel.size:
                 continue
-            floor = np.array([self._floor(col) for col in self.cols[j]] + [self._floor(-1)])
-            L = np.linalg.cholesky(cov + np.diag(floor**2))
-            x = np.column_stack([self.theta[np.ix_(sel, self.cols[j])], self.c[sel]])
-            x = a * x + (1 - a) * mean + h * self.rng.standard_normal(x.shape) @ L.T
-            lo = np.append(self.lo[j, self.cols[j]], self.c_box[0])
-            hi = np.append(self.hi[j, self.cols[j]], self.c_box[1])
-            x = np.clip(x, lo, hi)
-            self.theta[np.ix_(sel, self.cols[j])] = x[:, :-1]
-            self.c[sel] = x[:, -1]
-        self._mirror(np.arange(self.obj.size))
-        self._geometry()
+            cov = cov + np.diag(self._floor(j) ** 2)
+            if ep is not None and ep.cls == j and ep.meas:
+                self._move(j, sel, cov, ep)
+                if prob[j] >= TOUCHED and ep.count >= self.config.touch_steps:
+                    self._remember(j, sel)
+            else:
+                self._liu_west(j, sel, mean, cov)
+        everyone = np.arange(self.obj.size)
+        self._mirror(everyone)
+        self._geometry(everyone)
+
+    def _set_class_x(self, sel, j, x):
+        self.theta[np.ix_(sel, self.cols[j])] = x[:, :-1]
+        self.c[sel] = x[:, -1]
+
+    def _liu_west(self, j, sel, mean, cov):
+        a, h = self.lw_a, self.lw_h
+        x = self._class_x(sel, j)
+        x = a * x + (1 - a) * mean + h * self.rng.standard_normal(x.shape) @ np.linalg.cholesky(cov).T
+        lo = np.append(self.lo[j, self.cols[j]], self.c_box[0])
+        hi = np.append(self.hi[j, self.cols[j]], self.c_box[1])
+        self._set_class_x(sel, j, np.clip(x, lo, hi))
+
+    def _target(self, j, sel, x, batch, ep):
+        """log of the episode posterior of class j's rows ``sel`` set to x."""
+        self._set_class_x(sel, j, x)
+        self._mirror(sel)
+        self._geometry(sel)
+        logp = self._init_logpdf(j, x, ep.memory, ep.c_memory)
+        ok = np.isfinite(logp)
+        out = np.full(sel.size, -np.inf)
+        rows = sel[ok]
+        out[ok] = logp[ok] + log_lik_sum(self.kind[rows], self.R_e[rows], self.p_e[rows], self.l[rows],
+                                         self.delta[rows], self.c[rows], batch, self.const)
+        return out
+
+    def _move(self, j, sel, cov, ep):
+        """Random-walk Metropolis on the episode posterior (resample-move)."""
+        batch = Batch.stack(ep.meas, np.full(len(ep.meas), float(ep.stride)), self.const)
+        L = np.linalg.cholesky(cov) * (2.38 / np.sqrt(cov.shape[0]))
+        x = self._class_x(sel, j)
+        cur = self._target(j, sel, x, batch, ep)
+        for _ in range(self.config.mcmc_steps):
+            prop = x + self.rng.standard_normal(x.shape) @ L.T
+            new = self._target(j, sel, prop, batch, ep)
+            with np.errstate(invalid="ignore"):
+                accept = np.log(self.rng.random(sel.size)) < new - cur
+            x = np.where(accept[:, None], prop, x)
+            cur = np.where(accept, new, cur)
+            self.stats["moves"] += sel.size
+            self.stats["accepted"] += int(accept.sum())
+        self._set_class_x(sel, j, x)
 
     # -- the environment model --------------------------------------------------------
     def environment(self):

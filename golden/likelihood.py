@@ -6,8 +6,13 @@ the 6-vector wrench), so a contact hypothesis and no contact compare on equal te
 - contact with object j:  log N(r_t; 0, s_d^2) + log p(w | W, phi)
   with the wrench w = W phi + e, e ~ N(0, K^-1), K = diag(I/s_F^2, I/s_M^2), and phi,
   the contact force along the unit normal, uniform on [0, F_max] with Gaussian tails of
-  width ``pull_force`` (the soft unilateral constraint). Integrating phi out (Laplace, exact up
-  to the tails) gives  log p(phi_hat) - 1/2 e^T K e + 1/2 log(2 pi / W^T K W) + const.
+  width ``pull_force`` (the soft unilateral constraint). Integrating phi out (Laplace,
+  exact up to the tails) gives  log p(phi_hat) - 1/2 e^T K e + 1/2 log(2 pi / W^T K W).
+  The wrench is taken about the contact point, where eq. 20 puts W = [n; 0]: then
+  phi = n.f, e^T K e = |f - phi n|^2 / s_F^2 + |m - a x f|^2 / s_M^2 (a the lever from
+  the tool origin to the tip). About the tool origin instead, the moment of the sliding
+  friction, c |f_t|, lands in the residue and pulls the probe length c short (by about
+  3 mm on the built-in demonstration); about the contact point it does not.
   A pulling wrench (phi < 0) is penalised by the tail; a vanishing one earns no bonus,
   because a contact hypothesis pays the wide residue's normaliser and p(phi) = 1/F_max
   where no contact pays only the sharp sensor's one: below about 2 N no contact wins.
@@ -22,11 +27,12 @@ from numba import njit
 
 from .contact import quadric_closest
 from .frames import quat_to_R
-from .kinds import PLANE
+from .kinds import KINDS, PLANE
 from .prior import Noise
 
 LOG_2PI = math.log(2.0 * math.pi)
 FLAG_DEGENERATE = 1  # undefined normal (cone apex) or a non-finite value
+SPHERE, CYLINDER = KINDS["sphere"].code, KINDS["cylinder"].code
 
 
 @dataclass(frozen=True)
@@ -63,10 +69,11 @@ class Constants:
     def from_noise(cls, noise: Noise):
         sf, sm, sd = noise.force, noise.torque, noise.distance
         s0f, s0m = noise.unloaded_force, noise.unloaded_torque
-        # Normalisers: 6-D wrench Gaussian and 1-D distance Gaussian (contact), 6-D
-        # unloaded Gaussian and uniform distance (no contact).
+        # Normalisers: 6-D wrench Gaussian, phi integrated out (W^T K W = 1/s_F^2) and
+        # 1-D distance Gaussian (contact); 6-D unloaded Gaussian and uniform distance
+        # (no contact).
         log_norm_contact = -0.5 * (6 * LOG_2PI + 6 * math.log(sf) + 6 * math.log(sm)) \
-            - 0.5 * LOG_2PI - math.log(sd)
+            + 0.5 * (LOG_2PI + 2 * math.log(sf)) - 0.5 * LOG_2PI - math.log(sd)
         log_norm_none = -0.5 * (6 * LOG_2PI + 6 * math.log(s0f) + 6 * math.log(s0m)) \
             - math.log(noise.free_distance)
         width = noise.max_force + noise.pull_force * math.sqrt(2.0 * math.pi)  # uniform + tails
@@ -85,67 +92,105 @@ def log_lik_none(meas: Measurement, const: Constants):
 
 
 @njit(cache=True)
-def _contact_log_lik(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, k, ll_none, out, flags):
-    """Per particle: contact point, object frame, closest point, residue, log L.
-    A particle of kind < 0 is a no-contact hypothesis and gets ``ll_none``."""
+def _closest(kind, q0, q1, q2, l0, l1, l2, delta):
+    """Closest point and signed distance: closed forms for the sphere and the circular
+    cylinder (the quadric solver's special cases, checked against it), else the solver."""
+    if kind == SPHERE:
+        rho = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+        rad = 1.0 / math.sqrt(l0)
+        if rho == 0.0:
+            return 0.0, 0.0, rad, -rad
+        k = rad / rho
+        return q0 * k, q1 * k, q2 * k, rho - rad
+    if kind == CYLINDER:
+        rho = math.sqrt(q0 * q0 + q2 * q2)
+        rad = 1.0 / math.sqrt(l0)
+        if rho == 0.0:
+            return 0.0, q1, rad, -rad
+        k = rad / rho
+        return q0 * k, q1, q2 * k, rho - rad
+    return quadric_closest(q0, q1, q2, l0, l1, l2, delta)
+
+
+@njit(cache=True)
+def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
+    """One particle, one measurement: contact point, object frame, closest point,
+    residue, log L (and a flag)."""
     k_f, k_m, k_d, s_phi, f_max, log_norm, log_p_phi = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
     z0, z1, z2 = R_m[0, 2], R_m[1, 2], R_m[2, 2]
-    wkw = k_f * (F[0] * F[0] + F[1] * F[1] + F[2] * F[2]) \
-        + k_m * (M[0] * M[0] + M[1] * M[1] + M[2] * M[2])
+    # 1-2: X = p_m + c R_m[:, 2];  q = R_e^T (X - p_e)
+    d0 = p_m[0] + c * z0 - pe[0]
+    d1 = p_m[1] + c * z1 - pe[1]
+    d2 = p_m[2] + c * z2 - pe[2]
+    q0 = R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2
+    q1 = R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2
+    q2 = R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2
+    if kind == PLANE:  # step 6: r_t = q_3, n_e = e_z
+        r = q2
+        ne0, ne1, ne2 = 0.0, 0.0, 1.0
+    else:  # steps 4-5; n_e = Lambda p_cl
+        p0, p1, p2, r = _closest(kind, q0, q1, q2, l[0], l[1], l[2], delta)
+        ne0, ne1, ne2 = l[0] * p0, l[1] * p1, l[2] * p2
+    n0 = R[0, 0] * ne0 + R[0, 1] * ne1 + R[0, 2] * ne2
+    n1 = R[1, 0] * ne0 + R[1, 1] * ne1 + R[1, 2] * ne2
+    n2 = R[2, 0] * ne0 + R[2, 1] * ne1 + R[2, 2] * ne2
+    nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    # The wrench about the contact point: [f; m - a x f], a = c R_m[:, 2] (eq. 20's {c}).
+    # Its tip moment is the same for every normal: |m - c (z x f)|^2, u = z x f.
+    u0 = z1 * F[2] - z2 * F[1]
+    u1 = z2 * F[0] - z0 * F[2]
+    u2 = z0 * F[1] - z1 * F[0]
+    t0, t1, t2 = M[0] - c * u0, M[1] - c * u1, M[2] - c * u2
+    eke_m = k_m * (t0 * t0 + t1 * t1 + t2 * t2)
+    ff = F[0] * F[0] + F[1] * F[1] + F[2] * F[2]
+    flag = 0
+    if nn > 0.0 and math.isfinite(nn):
+        # W = [n; 0] about the contact point: phi = n.f (eq. 6 with K), and
+        # e^T K e = k_f |f - phi n|^2 + k_m |m - a x f|^2.
+        phi = (n0 * F[0] + n1 * F[1] + n2 * F[2]) / nn
+        eke = k_f * max(0.0, ff - phi * phi) + eke_m
+    else:  # undefined normal (cone apex): nothing of the force is explained
+        flag = FLAG_DEGENERATE
+        phi = 0.0
+        eke = k_f * ff + eke_m
+    if phi < 0.0:
+        lp = log_p_phi - 0.5 * (phi / s_phi) ** 2
+    elif phi > f_max:
+        lp = log_p_phi - 0.5 * ((phi - f_max) / s_phi) ** 2
+    else:
+        lp = log_p_phi
+    ll = log_norm - 0.5 * (k_d * r * r + eke) + lp
+    if not math.isfinite(ll):
+        return -math.inf, FLAG_DEGENERATE
+    return ll, flag
+
+
+@njit(cache=True)
+def _log_lik(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, k, ll_none, out, flags):
+    """Every particle against one measurement; kind < 0 (no contact) gets ``ll_none``."""
     for i in range(kind.shape[0]):
         if kind[i] < 0:
             out[i] = ll_none
             flags[i] = 0
-            continue
-        ci = c[i]
-        # 1-2: X = p_m + c R_m[:, 2];  q = R_e^T (X - p_e)
-        d0 = p_m[0] + ci * z0 - p_e[i, 0]
-        d1 = p_m[1] + ci * z1 - p_e[i, 1]
-        d2 = p_m[2] + ci * z2 - p_e[i, 2]
-        R = R_e[i]
-        q0 = R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2
-        q1 = R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2
-        q2 = R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2
-        if kind[i] == PLANE:  # step 6: r_t = q_3, n_e = e_z
-            r = q2
-            ne0, ne1, ne2 = 0.0, 0.0, 1.0
-        else:  # steps 4-5; n_e = Lambda p_cl
-            p0, p1, p2, r = quadric_closest(q0, q1, q2, l[i, 0], l[i, 1], l[i, 2], delta[i])
-            ne0, ne1, ne2 = l[i, 0] * p0, l[i, 1] * p1, l[i, 2] * p2
-        n0 = R[0, 0] * ne0 + R[0, 1] * ne1 + R[0, 2] * ne2
-        n1 = R[1, 0] * ne0 + R[1, 1] * ne1 + R[1, 2] * ne2
-        n2 = R[2, 0] * ne0 + R[2, 1] * ne1 + R[2, 2] * ne2
-        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-        flag = 0
-        if nn > 0.0 and math.isfinite(nn):
-            n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
-            # W = [n; a x n], a = c R_m[:, 2] the lever from the tool origin to the tip.
-            a0, a1, a2 = ci * z0, ci * z1, ci * z2
-            m0 = a1 * n2 - a2 * n1
-            m1 = a2 * n0 - a0 * n2
-            m2 = a0 * n1 - a1 * n0
-            wk_w = k_f * (n0 * F[0] + n1 * F[1] + n2 * F[2]) \
-                + k_m * (m0 * M[0] + m1 * M[1] + m2 * M[2])
-            wk_ww = k_f + k_m * (m0 * m0 + m1 * m1 + m2 * m2)
-            phi = wk_w / wk_ww  # eq. 6, weighted pseudo-inverse
-            eke = max(0.0, wkw - wk_w * phi)  # e^T K e = w^T K w - (W^T K w)^2 / W^T K W
-        else:  # undefined normal (cone apex): nothing of the wrench is explained
-            flag = FLAG_DEGENERATE
-            phi = 0.0
-            wk_ww = k_f
-            eke = wkw
-        if phi < 0.0:
-            lp = log_p_phi - 0.5 * (phi / s_phi) ** 2
-        elif phi > f_max:
-            lp = log_p_phi - 0.5 * ((phi - f_max) / s_phi) ** 2
         else:
-            lp = log_p_phi
-        ll = log_norm - 0.5 * (k_d * r * r + eke) + lp + 0.5 * math.log(2.0 * math.pi / wk_ww)
-        if not math.isfinite(ll):
-            flag = FLAG_DEGENERATE
-            ll = -math.inf
-        out[i] = ll
-        flags[i] = flag
+            out[i], flags[i] = _particle_log_lik(kind[i], R_e[i], p_e[i], l[i], delta[i], c[i],
+                                                 R_m, p_m, F, M, k)
+
+
+@njit(cache=True)
+def _log_lik_sum(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, weight, k, ll_none, out):
+    """Every particle against a batch of H measurements: sum_h weight_h log L_h."""
+    H = R_m.shape[0]
+    for i in range(kind.shape[0]):
+        s = 0.0
+        for h in range(H):
+            if kind[i] < 0:
+                s += weight[h] * ll_none[h]
+            else:
+                ll, _ = _particle_log_lik(kind[i], R_e[i], p_e[i], l[i], delta[i], c[i],
+                                          R_m[h], p_m[h], F[h], M[h], k)
+                s += weight[h] * ll
+        out[i] = s
 
 
 def log_lik(kind, R_e, p_e, l, delta, c, meas: Measurement, const: Constants):
@@ -156,6 +201,33 @@ def log_lik(kind, R_e, p_e, l, delta, c, meas: Measurement, const: Constants):
     n = kind.shape[0]
     out = np.empty(n)
     flags = np.empty(n, dtype=np.uint8)
-    _contact_log_lik(kind, R_e, p_e, l, delta, c, meas.R_m, meas.p_m, meas.force,
+    _log_lik(kind, R_e, p_e, l, delta, c, meas.R_m, meas.p_m, meas.force,
                      meas.torque, const.as_array(), log_lik_none(meas, const), out, flags)
     return out, flags
+
+
+@dataclass(frozen=True)
+class Batch:
+    """H measurements stacked for ``log_lik_sum``, each with a weight (a thinned history
+    stands for the steps it skips)."""
+    R_m: np.ndarray
+    p_m: np.ndarray
+    force: np.ndarray
+    torque: np.ndarray
+    weight: np.ndarray
+    ll_none: np.ndarray
+
+    @classmethod
+    def stack(cls, meas, weight, const):
+        return cls(np.array([m.R_m for m in meas]), np.array([m.p_m for m in meas]),
+                   np.array([m.force for m in meas]), np.array([m.torque for m in meas]),
+                   np.asarray(weight, dtype=float), np.array([log_lik_none(m, const) for m in meas]))
+
+
+def log_lik_sum(kind, R_e, p_e, l, delta, c, batch: Batch, const: Constants):
+    """sum_h weight_h log L(z_h | particle) for every particle (N,): the batch likelihood
+    of the resample-move step."""
+    out = np.empty(kind.shape[0])
+    _log_lik_sum(kind, R_e, p_e, l, delta, c, batch.R_m, batch.p_m, batch.force, batch.torque,
+                 batch.weight, const.as_array(), batch.ll_none, out)
+    return out

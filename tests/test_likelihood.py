@@ -25,20 +25,40 @@ def _meas(force_world, tilt=0.3, tip=(0.01, 0.02, 0.0)):
 
 
 def test_residue_equals_weighted_least_squares():
-    """e^T K e and phi equal the weighted pseudo-inverse solution of eq. 6."""
+    """phi and e^T K e are eq. 6's weighted pseudo-inverse with W = [n; 0] about the
+    contact point (eq. 20), and the result does not depend on how n is scaled."""
     rng = np.random.default_rng(0)
     F = rng.normal(size=3) * 4 + [0, 0, 8]
     m = _meas(F)
     m = Measurement(m.R_m, m.p_m, m.force, m.torque + rng.normal(size=3) * 0.2)
     ll, _ = log_lik(*_table_particle(), m, C)
-    z = m.R_m[:, 2] * PROBE
-    W = np.concatenate([[0, 0, 1.0], np.cross(z, [0, 0, 1.0])])
-    w = np.concatenate([m.force, m.torque])
+    a = m.R_m[:, 2] * PROBE
+    w_tip = np.concatenate([m.force, m.torque - np.cross(a, m.force)])
     K = np.diag([C.k_f] * 3 + [C.k_m] * 3)
-    phi = (W @ K @ w) / (W @ K @ W)
-    e = W * phi - w
-    expect = C.log_norm_contact - 0.5 * e @ K @ e + C.log_p_phi + 0.5 * np.log(2 * np.pi / (W @ K @ W))
-    assert ll[0] == pytest.approx(expect, rel=1e-12)
+    for scale in (1.0, 7.5):
+        W = np.array([0, 0, scale, 0, 0, 0])
+        phi = (W @ K @ w_tip) / (W @ K @ W)
+        e = W * phi - w_tip
+        assert phi * scale == pytest.approx(m.force[2])
+        assert ll[0] == pytest.approx(C.log_norm_contact - 0.5 * e @ K @ e + C.log_p_phi, rel=1e-12)
+
+
+def test_tip_friction_does_not_bias_the_probe_length():
+    """A tangential (friction) force at the tip leaves no moment residue for the true
+    probe length, so the wrench alone prefers the true c."""
+    R = euler_to_R(np.pi + 0.4, 0.1, 0.0)
+    F = np.array([2.5, 0.0, 10.0])
+    M = np.cross(PROBE * R[:, 2], F)
+    meas = Measurement.from_sample(np.array([0.0, 0.0, 0.0]) - PROBE * R[:, 2], R_to_quat(R),
+                                   np.concatenate([R.T @ F, R.T @ M]))
+    cs = np.linspace(PROBE - 0.02, PROBE + 0.02, 41)
+    n = cs.size
+    kind, _, _, l, d, _ = _table_particle()
+    # The table through the tip for every c, so that only the wrench term differs.
+    pe = np.column_stack([np.zeros(n), np.zeros(n), (meas.p_m + cs[:, None] * R[:, 2])[:, 2]])
+    ll, _ = log_lik(np.repeat(kind, n), np.repeat(np.eye(3)[None], n, 0), pe, np.zeros((n, 3)),
+                    np.zeros(n), cs, meas, C)
+    assert cs[np.argmax(ll)] == pytest.approx(PROBE)
 
 
 def test_contact_wins_with_force_and_loses_without_or_pulling():
