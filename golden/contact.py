@@ -25,13 +25,13 @@ POLE_TOL = 1e-5
 MAX_ITER = 200
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _g(lam, q0, q1, q2, l0, l1, l2, delta):
     """g(lam) and g'(lam) (the constraint of MODEL_NOTES step 4)."""
     g = delta
     dg = 0.0
     for q, l in ((q0, l0), (q1, l1), (q2, l2)):
-        if l != 0.0:
+        if l != 0.0 and q != 0.0:  # a zero coordinate adds nothing, even at its pole
             s = 1.0 / (1.0 + 2.0 * lam * l)
             t = l * q * q * s * s
             g += t
@@ -39,7 +39,7 @@ def _g(lam, q0, q1, q2, l0, l1, l2, delta):
     return g, dg
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def quadric_closest(q0, q1, q2, l0, l1, l2, delta):
     """Closest point (p0, p1, p2) on sum l_i x_i^2 + delta = 0 to q, and the signed
     distance r (positive where f(q) > 0)."""
@@ -56,6 +56,14 @@ def quadric_closest(q0, q1, q2, l0, l1, l2, delta):
     in2 = has_pole and abs(l2 - lp) <= EIG_TOL * abs(lp)
     qs = math.sqrt((q0 * q0 if in0 else 0.0) + (q1 * q1 if in1 else 0.0)
                    + (q2 * q2 if in2 else 0.0))
+    # The bracket uses the pole's own axis only (a nearly equal eigenvalue merged into S
+    # would loosen the bound past the root).
+    if lp == l0:
+        qk = abs(q0)
+    elif lp == l1:
+        qk = abs(q1)
+    else:
+        qk = abs(q2)
     # Finite bracket [a, b] (MODEL_NOTES "Finite brackets").
     if outside:
         a = 0.0
@@ -64,7 +72,7 @@ def quadric_closest(q0, q1, q2, l0, l1, l2, delta):
             for q, l in ((q0, l0), (q1, l1), (q2, l2)):
                 if l > 0.0:
                     p0 += l * q * q
-            b = max(0.0, (1.0 - qs * math.sqrt(-lp / (p0 + delta))) / (-2.0 * lp))
+            b = max(0.0, (1.0 - qk * math.sqrt(-lp / (p0 + delta))) / (-2.0 * lp))
         else:
             s = 0.0
             for q, l in ((q0, l0), (q1, l1), (q2, l2)):
@@ -77,7 +85,7 @@ def quadric_closest(q0, q1, q2, l0, l1, l2, delta):
         for q, l in ((q0, l0), (q1, l1), (q2, l2)):
             if l < 0.0:
                 n0 -= l * q * q
-        a = min(0.0, (qs * math.sqrt(lp / (n0 - delta)) - 1.0) / (2.0 * lp))
+        a = min(0.0, (qk * math.sqrt(lp / (n0 - delta)) - 1.0) / (2.0 * lp))
     # Safeguarded Newton on the decreasing g: keep g(a) >= 0 >= g(b).
     lam = 0.0
     for _ in range(MAX_ITER):

@@ -43,7 +43,10 @@ PRIOR = Prior(
         ObjectPrior("ball", "sphere", {"px": (0.07, 0.23), "py": (0.11, 0.27), "pz": (0.0, 0.16),
                                        "r": (0.01, 0.11)}),
     ),
-    noise=Noise(),
+    # The distance sigma sized to the synthetic camera, with a margin as the paper's
+    # 2.5 mm had over its real camera, table and pin: the tip error here is about
+    # 0.1 mm (90 um, 0.5 mrad at 0.1 m), so 0.5 mm. The wrench sigmas are the paper's.
+    noise=Noise(distance=0.0005),
 )
 
 # The experiment: (label, duration in s).

@@ -35,8 +35,8 @@ Environment memory (beyond the paper): after each resample-move of an episode at
 (theta_j, c) are kept. P_init is built from them: c from the latest c posterior (the
 probe belongs to the tool: its estimate carries over from object to object, which also
 stops an object from explaining another one's contact with a wrong probe length), then
-theta_j from j's memory conditioned on c (with a share of the uniform prior, for
-robustness). So a reset does not forget a touched object, a second visit starts from
+theta_j from j's memory conditioned on c (a touched object is where it was seen; an
+untouched one anywhere in its prior box). So a reset does not forget a touched object, a second visit starts from
 (and refines) the first, and the result lists every touched object.
 """
 from collections import deque
@@ -62,10 +62,9 @@ class FilterConfig:
     discount: float = 0.95  # Liu-West d
     eps: float = 0.02  # probability per step that the probe moves to another object
     reset_chi2: float = 40.0  # T2 as a chi-square excess over an ideal contact
-    memory_share: float = 0.8  # share of a touched object's P_init from its memory
     memory_inflation: float = 1.2  # std factor on the memory when it is drawn from
     touch_steps: int = 10  # episode steps before an object counts as touched
-    mcmc_steps: int = 1  # Metropolis steps per resample-move
+    mcmc_steps: int = 2  # Metropolis steps per resample-move
     history: int = 40  # at most this many episode measurements in the move's target
     jitter_floor: dict = field(default_factory=lambda: {"pos": 2e-5, "ang": 2e-4})
 
@@ -149,7 +148,7 @@ class ParticleFilter:
         d = config.discount
         self.lw_a = (3 * d - 1) / (2 * d)
         self.lw_h = np.sqrt(1 - self.lw_a**2)
-        self.log_t2 = self.const.log_norm_contact + self.const.log_p_phi - 0.5 * config.reset_chi2
+        self.log_t2 = self.const.log_ideal_contact - 0.5 * config.reset_chi2
         self.stats = {"resets": 0, "resamples": 0, "moves": 0, "accepted": 0, "faults": 0,
                       "flagged": 0}
         n = config.particles
@@ -167,7 +166,7 @@ class ParticleFilter:
     def _draw_init(self, rows, obj=None):
         """Redraw ``rows`` from P_init: an object class (uniform unless given), c, then
         theta | c."""
-        rng, n, share = self.rng, rows.size, self.config.memory_share
+        rng, n = self.rng, rows.size
         if obj is None:
             obj = rng.integers(0, self.n_obj + 1, n)
         if self.c_memory is None:
@@ -181,13 +180,13 @@ class ParticleFilter:
             sel = np.flatnonzero(obj == j)
             if not sel.size:
                 continue
-            theta[sel] = rng.uniform(self.lo[j], self.hi[j], (sel.size, 9))
             mem = self.memory[j]
-            if mem is not None:
-                use = sel[rng.random(sel.size) < share]
-                mean, cov = self._conditional(mem, c[use])
+            if mem is None:
+                theta[sel] = rng.uniform(self.lo[j], self.hi[j], (sel.size, 9))
+            else:  # a touched object is where it was seen
+                mean, cov = self._conditional(mem, c[sel])
                 L = np.linalg.cholesky(cov)
-                theta[np.ix_(use, self.cols[j])] = mean + rng.standard_normal(mean.shape) @ L.T
+                theta[np.ix_(sel, self.cols[j])] = mean + rng.standard_normal(mean.shape) @ L.T
             theta[sel] = np.clip(theta[sel], self.lo[j], self.hi[j])
         self.obj[rows], self.theta[rows], self.c[rows] = obj, theta, c
         self._mirror(rows)
@@ -205,26 +204,22 @@ class ParticleFilter:
     def _init_logpdf(self, j, x, memory, c_memory):
         """log P_init of class j's (theta_active, c) rows x (n, d+1), given the memory
         that held when its particles were born; -inf outside the prior box."""
-        share, infl = self.config.memory_share, self.config.memory_inflation
         lo = np.append(self.lo[j, self.cols[j]], self.c_box[0])
         hi = np.append(self.hi[j, self.cols[j]], self.c_box[1])
         inside = np.all((x >= lo) & (x <= hi), axis=1)
         c = x[:, -1]
-        u_c = 1.0 / (self.c_box[1] - self.c_box[0])
         if c_memory is None:
-            p_c = np.full(c.size, u_c)
+            log_p = np.full(c.size, -np.log(self.c_box[1] - self.c_box[0]))
         else:
-            sd = infl * np.sqrt(c_memory[1])
-            p_c = np.exp(-0.5 * ((c - c_memory[0]) / sd) ** 2) / (sd * np.sqrt(2 * np.pi))
-        width = np.where(hi[:-1] > lo[:-1], hi[:-1] - lo[:-1], 1.0)
-        u_t = 1.0 / np.prod(width)
+            log_p = _gauss_logpdf(c[:, None], np.array([c_memory[0]]),
+                                  np.array([[c_memory[1]]]) * self.config.memory_inflation**2)
         if memory is None:
-            p_t = np.full(c.size, u_t)
+            width = hi[:-1] - lo[:-1]
+            log_p = log_p - np.sum(np.log(np.where(width > 0, width, 1.0)))
         else:
             mean, cov = self._conditional(memory, c)
-            p_t = (1 - share) * u_t + share * np.exp(_gauss_logpdf(x[:, :-1], mean, cov))
-        with np.errstate(divide="ignore"):
-            return np.where(inside, np.log(p_c) + np.log(p_t), -np.inf)
+            log_p = log_p + _gauss_logpdf(x[:, :-1], mean, cov)
+        return np.where(inside, log_p, -np.inf)
 
     def _mirror(self, rows):
         for j in range(1, self.n_obj + 1):

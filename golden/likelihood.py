@@ -3,19 +3,24 @@
 Every term is a normalised log density over the same measurement (the distance r_t and
 the 6-vector wrench), so a contact hypothesis and no contact compare on equal terms:
 
-- contact with object j:  log N(r_t; 0, s_d^2) + log p(w | W, phi)
-  with the wrench w = W phi + e, e ~ N(0, K^-1), K = diag(I/s_F^2, I/s_M^2), and phi,
-  the contact force along the unit normal, uniform on [0, F_max] with Gaussian tails of
-  width ``pull_force`` (the soft unilateral constraint). Integrating phi out (Laplace,
-  exact up to the tails) gives  log p(phi_hat) - 1/2 e^T K e + 1/2 log(2 pi / W^T K W).
-  The wrench is taken about the contact point, where eq. 20 puts W = [n; 0]: then
-  phi = n.f, e^T K e = |f - phi n|^2 / s_F^2 + |m - a x f|^2 / s_M^2 (a the lever from
-  the tool origin to the tip). About the tool origin instead, the moment of the sliding
-  friction, c |f_t|, lands in the residue and pulls the probe length c short (by about
-  3 mm on the built-in demonstration); about the contact point it does not.
-  A pulling wrench (phi < 0) is penalised by the tail; a vanishing one earns no bonus,
-  because a contact hypothesis pays the wide residue's normaliser and p(phi) = 1/F_max
-  where no contact pays only the sharp sensor's one: below about 2 N no contact wins.
+- contact with object j:  log N(r_t; 0, s_d^2) + log p(w | n, phi).
+  The wrench is taken about the contact point, where eq. 20 puts W = [n; 0]: phi = n.f
+  is eq. 6's weighted pseudo-inverse, and w splits into the normal force phi, the
+  tangential force f_t = f - phi n and the moment about the tip m - a x f (a = c R_m e_z,
+  the lever from the tool origin to the tip). Each gets a normalised density:
+  - phi: uniform on [0, F_max], Gaussian tails of width ``pull_force`` (the soft
+    unilateral constraint): a pull is no contact, a vanishing force earns no bonus;
+  - f_t: a soft Coulomb cone, uniform inside |f_t| <= mu phi, Gaussian of width s_F
+    outside (mu = 0 gives the paper's frictionless residue, N(0, s_F^2) in 2-D);
+  - m - a x f: N(0, s_M^2) in 3-D.
+  So e^T K e of the paper becomes (|f_t| - mu phi)_+^2 / s_F^2 + |m - a x f|^2 / s_M^2.
+  Both departures from a frictionless residue about the tool origin remove biases that
+  sliding friction causes on the built-in demonstration: about the tool origin, the
+  friction's moment c |f_t| pulls the probe length c short (about 3 mm); and a residue
+  that wants f along n tilts the estimated normals into the friction (sphere radius 3-4
+  mm short, probe length 5 mm long).
+  Below about 2 N no contact wins: a contact pays the wide residue's normaliser and
+  p(phi) = 1/F_max, where no contact pays only the sharp sensor's one.
 - no contact (eq. 21): w ~ N(0, K_0^-1) with the unloaded sensor's sigmas, and r_t
   uniform over ``free_distance``.
 """
@@ -31,6 +36,7 @@ from .kinds import KINDS, PLANE
 from .prior import Noise
 
 LOG_2PI = math.log(2.0 * math.pi)
+SQRT_2PI = math.sqrt(2.0 * math.pi)
 FLAG_DEGENERATE = 1  # undefined normal (cone apex) or a non-finite value
 SPHERE, CYLINDER = KINDS["sphere"].code, KINDS["cylinder"].code
 
@@ -64,25 +70,33 @@ class Constants:
     log_norm_contact: float
     log_norm_none: float
     log_p_phi: float
+    mu: float
+    s_f: float
+
+    @property
+    def log_ideal_contact(self):
+        """log density of an ideal contact measurement (r_t = 0, phi in range, f = phi n,
+        m = a x f): the scale of the reset threshold T2."""
+        return self.log_norm_contact + self.log_p_phi - math.log(2 * math.pi * self.s_f**2)
 
     @classmethod
     def from_noise(cls, noise: Noise):
         sf, sm, sd = noise.force, noise.torque, noise.distance
         s0f, s0m = noise.unloaded_force, noise.unloaded_torque
-        # Normalisers: 6-D wrench Gaussian, phi integrated out (W^T K W = 1/s_F^2) and
-        # 1-D distance Gaussian (contact); 6-D unloaded Gaussian and uniform distance
+        # Normalisers: 3-D tip moment and 1-D distance Gaussians (contact; phi's and
+        # the cone's are per particle); 6-D unloaded Gaussian and uniform distance
         # (no contact).
-        log_norm_contact = -0.5 * (6 * LOG_2PI + 6 * math.log(sf) + 6 * math.log(sm)) \
-            + 0.5 * (LOG_2PI + 2 * math.log(sf)) - 0.5 * LOG_2PI - math.log(sd)
+        log_norm_contact = -1.5 * (LOG_2PI + 2 * math.log(sm)) - 0.5 * LOG_2PI - math.log(sd)
         log_norm_none = -0.5 * (6 * LOG_2PI + 6 * math.log(s0f) + 6 * math.log(s0m)) \
             - math.log(noise.free_distance)
         width = noise.max_force + noise.pull_force * math.sqrt(2.0 * math.pi)  # uniform + tails
         return cls(1 / sf**2, 1 / sm**2, 1 / sd**2, 1 / s0f**2, 1 / s0m**2, noise.pull_force,
-                   noise.max_force, log_norm_contact, log_norm_none, -math.log(width))
+                   noise.max_force, log_norm_contact, log_norm_none, -math.log(width),
+                   noise.friction, sf)
 
     def as_array(self):
         return np.array([self.k_f, self.k_m, self.k_d, self.s_phi, self.f_max,
-                         self.log_norm_contact, self.log_p_phi])
+                         self.log_norm_contact, self.log_p_phi, self.mu, self.s_f])
 
 
 def log_lik_none(meas: Measurement, const: Constants):
@@ -117,6 +131,7 @@ def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
     """One particle, one measurement: contact point, object frame, closest point,
     residue, log L (and a flag)."""
     k_f, k_m, k_d, s_phi, f_max, log_norm, log_p_phi = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
+    mu, s_f = k[7], k[8]
     z0, z1, z2 = R_m[0, 2], R_m[1, 2], R_m[2, 2]
     # 1-2: X = p_m + c R_m[:, 2];  q = R_e^T (X - p_e)
     d0 = p_m[0] + c * z0 - pe[0]
@@ -145,21 +160,23 @@ def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
     ff = F[0] * F[0] + F[1] * F[1] + F[2] * F[2]
     flag = 0
     if nn > 0.0 and math.isfinite(nn):
-        # W = [n; 0] about the contact point: phi = n.f (eq. 6 with K), and
-        # e^T K e = k_f |f - phi n|^2 + k_m |m - a x f|^2.
-        phi = (n0 * F[0] + n1 * F[1] + n2 * F[2]) / nn
-        eke = k_f * max(0.0, ff - phi * phi) + eke_m
+        phi = (n0 * F[0] + n1 * F[1] + n2 * F[2]) / nn  # eq. 6 about the contact point
+        ft = math.sqrt(max(0.0, ff - phi * phi))
     else:  # undefined normal (cone apex): nothing of the force is explained
         flag = FLAG_DEGENERATE
         phi = 0.0
-        eke = k_f * ff + eke_m
+        ft = math.sqrt(ff)
     if phi < 0.0:
         lp = log_p_phi - 0.5 * (phi / s_phi) ** 2
     elif phi > f_max:
         lp = log_p_phi - 0.5 * ((phi - f_max) / s_phi) ** 2
     else:
         lp = log_p_phi
-    ll = log_norm - 0.5 * (k_d * r * r + eke) + lp
+    # The soft friction cone and its normaliser over the tangential plane.
+    cone = mu * max(phi, 0.0)
+    out = max(0.0, ft - cone)
+    lp -= 0.5 * k_f * out * out + math.log(math.pi * (cone * cone + SQRT_2PI * cone * s_f + 2.0 * s_f * s_f))
+    ll = log_norm - 0.5 * (k_d * r * r + eke_m) + lp
     if not math.isfinite(ll):
         return -math.inf, FLAG_DEGENERATE
     return ll, flag

@@ -22,7 +22,8 @@ class Noise:
     has the same dimension as a contact hypothesis); ``pull_force``: the width of the
     soft unilateral constraint phi >= 0 (friction is tangential, so the normal force's
     sign is known to about the sensor's precision; a pull of a few of these widths rules
-    a contact out)."""
+    a contact out); ``friction``: the Coulomb coefficient of the soft friction cone
+    (0 gives the paper's frictionless residue)."""
     force: float = 3.0
     torque: float = 0.33
     distance: float = 0.0025
@@ -31,6 +32,7 @@ class Noise:
     max_force: float = 50.0
     free_distance: float = 0.1
     pull_force: float = 0.1
+    friction: float = 0.3
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ BACKENDS = ("float", "fixed", "rtl")
 class Progress:
     """Progress on stderr: a rewritten line on a terminal, a line per 10% otherwise."""
 
-    def __init__(self, label, stream=sys.stderr):
+    def __init__(self, label, stream=None):
+        stream = sys.stderr if stream is None else stream
         self.label, self.stream, self.t0, self.shown = label, stream, time.perf_counter(), -1
         self.tty = stream.isatty()
 
@@ -37,8 +38,8 @@ def _cmd_run(args):
     demo = read_demo(args.demo)
     prior = read_prior(args.prior)
     if args.backend != "float":
-        raise SystemExit(f"quadpf: error: backend {args.backend!r} is not built yet; "
-                         f"available: float")
+        raise ValueError(f"backend {args.backend!r} is not built yet (the fixed-point model "
+                         f"and the datapath come with issue 3); available: float")
     config = FilterConfig(particles=args.particles, resampler=args.resampler)
     result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
                        progress=None if args.quiet else Progress(f"quadpf run ({args.backend})"))

@@ -412,6 +412,7 @@ def _line_col(text, pos):
 
 _NOISE_KEYS = tuple(Noise.__dataclass_fields__)
 _TOP_KEYS = ("probe_length", "noise", "objects")
+_NOISE_MAY_BE_ZERO = ("friction",)  # 0: the paper's frictionless residue
 _TYPE = {dict: "an object", list: "an array", str: "a string", bool: "a boolean",
          type(None): "null", int: "a number", float: "a number"}
 
@@ -482,7 +483,10 @@ def _parse_prior(text, path):
             if not _is_number(v.value):
                 fail(v.pos, f"noise {key!r}: expected a number, got {what(v)}")
             x = float(v.value)
-            if not (math.isfinite(x) and x > 0):
+            if key in _NOISE_MAY_BE_ZERO:
+                if not (math.isfinite(x) and x >= 0):
+                    fail(v.pos, f"noise {key!r}: must be a finite number >= 0, got {v.value!r}")
+            elif not (math.isfinite(x) and x > 0):
                 fail(v.pos, f"noise {key!r}: must be a positive finite number, got {v.value!r}")
             vals[key] = x
         noise = Noise(**vals)

@@ -218,7 +218,8 @@ def test_truth_and_prior(demo):
     assert objs["drum"]["params"] == pytest.approx({"px": 0.20, "pz": 0.075, "thx": 0.02, "thz": -0.05, "r": 0.05})
     assert objs["ball"]["params"] == pytest.approx({"px": 0.17, "py": 0.16, "pz": 0.055, "r": 0.045})
     prior = demo.prior
-    assert prior.noise == Noise()
+    # The distance sigma sized to the synthetic camera (golden/demo.py).
+    assert prior.noise == Noise(distance=0.0005)
     widths = {"table": {"pz": 0.16, "thx": 0.2, "thy": 0.2},
               "drum": {"px": 0.2, "pz": 0.2, "thx": 0.2, "thz": 0.2, "r": 0.1},
               "ball": {"px": 0.16, "py": 0.16, "pz": 0.16, "r": 0.1}}

@@ -8,6 +8,7 @@ from golden.likelihood import Constants, Measurement, log_lik, log_lik_none
 from golden.prior import Noise
 
 C = Constants.from_noise(Noise())
+C0 = Constants.from_noise(Noise(friction=0.0))  # the paper's frictionless residue
 PROBE = 0.1
 
 
@@ -31,7 +32,7 @@ def test_residue_equals_weighted_least_squares():
     F = rng.normal(size=3) * 4 + [0, 0, 8]
     m = _meas(F)
     m = Measurement(m.R_m, m.p_m, m.force, m.torque + rng.normal(size=3) * 0.2)
-    ll, _ = log_lik(*_table_particle(), m, C)
+    ll, _ = log_lik(*_table_particle(), m, C0)
     a = m.R_m[:, 2] * PROBE
     w_tip = np.concatenate([m.force, m.torque - np.cross(a, m.force)])
     K = np.diag([C.k_f] * 3 + [C.k_m] * 3)
@@ -40,7 +41,19 @@ def test_residue_equals_weighted_least_squares():
         phi = (W @ K @ w_tip) / (W @ K @ W)
         e = W * phi - w_tip
         assert phi * scale == pytest.approx(m.force[2])
-        assert ll[0] == pytest.approx(C.log_norm_contact - 0.5 * e @ K @ e + C.log_p_phi, rel=1e-12)
+        expect = C0.log_norm_contact - 0.5 * e @ K @ e + C0.log_p_phi - np.log(2 * np.pi * 3.0**2)
+        assert ll[0] == pytest.approx(expect, rel=1e-12)
+
+
+def test_friction_cone_is_free_inside_and_gaussian_outside():
+    """Inside |f_t| <= mu phi the tangential force costs nothing; beyond it, s_F."""
+    lls = []
+    for ft in (0.0, 1.0, 2.9, 4.0, 6.0):  # phi = 10 N, mu = 0.3: cone radius 3 N
+        ll, _ = log_lik(*_table_particle(), _meas([ft, 0, 10.0]), C)
+        lls.append(ll[0])
+    assert lls[0] == pytest.approx(lls[1], abs=1e-9) and lls[0] == pytest.approx(lls[2], abs=1e-9)
+    assert lls[0] - lls[3] == pytest.approx(0.5 * (1.0 / 3.0) ** 2, rel=1e-6)
+    assert lls[0] - lls[4] == pytest.approx(0.5 * (3.0 / 3.0) ** 2, rel=1e-6)
 
 
 def test_tip_friction_does_not_bias_the_probe_length():

@@ -1,0 +1,79 @@
+"""The quadpf command line: demo, run, plot, bad input and exit codes."""
+import json
+
+import pytest
+
+from quadpf.cli import main
+from quadpf.io import read_demo, write_demo
+
+
+@pytest.fixture(scope="module")
+def demo_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("demo")
+    csv, prior = d / "demo.csv", d / "prior.json"
+    assert main(["demo", str(csv), "--prior-out", str(prior), "--seed", "0"]) == 0
+    # A short stretch (the first table contact) keeps the test fast.
+    full = read_demo(csv)
+    short = d / "short.csv"
+    write_demo(short, full.t[:400], full.p[:400], full.q[:400], full.wrench[:400], full.labels[:400])
+    return short, prior
+
+
+def test_run_writes_the_result_and_the_plot(demo_files, tmp_path, capsys):
+    csv, prior = demo_files
+    out, fig = tmp_path / "r.json", tmp_path / "f.png"
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--particles", "1500",
+                 "--seed", "1", "--plot", str(fig)]) == 0
+    res = json.loads(out.read_text())
+    assert res["names"] == ["no_contact", "table", "drum", "ball"]
+    assert len(res["t"]) == len(res["prob"]) == len(res["map"]) == 400
+    assert all(abs(sum(row) - 1) < 1e-9 for row in res["prob"])
+    assert [o["name"] for o in res["objects"]] == ["table"]
+    assert set(res["objects"][0]["params"]) == {"pz", "thx", "thy"}
+    assert res["backend"] == "float" and res["particles"] == 1500 and res["seed"] == 1
+    assert fig.stat().st_size > 10_000
+    assert "step 400/400" in capsys.readouterr().err
+
+
+def test_same_seed_gives_a_byte_identical_file(demo_files, tmp_path):
+    csv, prior = demo_files
+    outs = [tmp_path / f"{i}.json" for i in range(2)]
+    for out in outs:
+        assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--particles", "800",
+                     "--seed", "3", "--quiet"]) == 0
+    assert outs[0].read_bytes() == outs[1].read_bytes()
+
+
+def test_bad_input_is_named_and_nothing_is_written(demo_files, tmp_path, capsys):
+    csv, prior = demo_files
+    lines = csv.read_text().splitlines()
+    fields = lines[5].split(",")
+    fields[4] = "abc"  # qw of data line 5 (file line 6)
+    lines[5] = ",".join(fields)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "r.json"
+    assert main(["run", str(bad), "--prior", str(prior), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}:6:5:" in err and "qw" in err
+    assert not out.exists()
+
+
+def test_bad_prior_is_named(demo_files, tmp_path, capsys):
+    csv, _ = demo_files
+    prior = tmp_path / "p.json"
+    prior.write_text('{"probe_length": [0.05, 0.15],\n "objects": [{"name": "t", "kind": "plane",\n'
+                     '  "px": [0, 1]}]}\n')
+    out = tmp_path / "r.json"
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{prior}:3:" in err and "px" in err
+    assert not out.exists()
+
+
+def test_backend_not_built_is_a_clear_error(demo_files, tmp_path, capsys):
+    csv, prior = demo_files
+    out = tmp_path / "r.json"
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "rtl",
+                 "--quiet"]) == 2
+    assert "rtl" in capsys.readouterr().err and not out.exists()

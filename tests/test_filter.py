@@ -1,0 +1,86 @@
+"""The hybrid filter: recognition, memory, class switching, faults and determinism."""
+import json
+
+import numpy as np
+import pytest
+
+from golden.demo import make_demo
+from golden.filter import FilterConfig, ParticleFilter, run
+from golden.likelihood import Measurement
+from golden.score import score, segments
+
+DEMO = make_demo(0)
+LABELS = np.array(DEMO.labels)
+
+
+def _steps(pf, ks):
+    return [pf.step(Measurement.from_sample(DEMO.p[k], DEMO.q[k], DEMO.wrench[k]))[0] for k in ks]
+
+
+def _segment(name, nth=0):
+    runs = [s for s in segments(DEMO.labels) if s[0] == name]
+    return runs[nth][1], runs[nth][2]
+
+
+def test_first_table_contact_is_recognised_and_estimated():
+    a, b = _segment("table")
+    pf = ParticleFilter(DEMO.prior, FilterConfig(particles=4000), seed=1)
+    prob = np.array(_steps(pf, range(b + 30)))
+    inner = slice(a + 20, b - 20)
+    assert np.mean(np.argmax(prob[inner], axis=1) == 1) > 0.95
+    assert np.all(np.argmax(prob[b + 25:], axis=1) == 0)
+    objects, probe = pf.environment()
+    table = {o["name"]: o for o in objects}["table"]
+    truth = DEMO.truth["objects"][0]["params"]
+    assert abs(table["params"]["pz"] - truth["pz"]) < 3e-3
+    assert abs(table["params"]["thx"] - truth["thx"]) < 0.015
+    assert abs(probe["mean"] - DEMO.truth["probe_length"]) < 4e-3
+    for p in truth:  # honest spread
+        assert abs(table["params"][p] - truth[p]) < 4 * table["std"][p]
+
+
+def test_an_object_without_particles_comes_back():
+    """Kill every ball particle during the table contact: the ball is still found."""
+    pf = ParticleFilter(DEMO.prior, FilterConfig(particles=3000), seed=2)
+    a, b = _segment("table")
+    _steps(pf, range(a + 100))
+    pf.obj[pf.obj == 3] = 1
+    pf._geometry(np.arange(pf.obj.size))
+    assert not np.any(pf.obj == 3)
+    a, b = _segment("ball")
+    prob = np.array(_steps(pf, range(a, a + 200)))
+    assert np.all(np.argmax(prob[120:], axis=1) == 3)
+
+
+def test_numerical_faults_are_counted_and_the_run_goes_on():
+    """A measurement no hypothesis can explain resets the set; no NaN reaches P(O)."""
+    pf = ParticleFilter(DEMO.prior, FilterConfig(particles=1000), seed=4)
+    _steps(pf, range(60))
+    m = Measurement.from_sample(DEMO.p[60] + [5.0, 5.0, 5.0], DEMO.q[60], [0, 0, 1e6, 0, 0, 0])
+    prob, log_pred = pf.step(m)
+    assert pf.stats["resets"] >= 1 and np.isfinite(prob).all() and prob.sum() == pytest.approx(1)
+    prob = np.array(_steps(pf, range(61, 120)))
+    assert np.isfinite(prob).all()
+
+
+def test_same_seed_same_result_and_another_seed_differs():
+    ks = slice(0, 200)
+    args = (DEMO.prior, DEMO.t[ks], DEMO.p[ks], DEMO.q[ks], DEMO.wrench[ks], FilterConfig(particles=1000))
+    r1, r2, r3 = run(*args, seed=5), run(*args, seed=5), run(*args, seed=6)
+    assert json.dumps(r1) == json.dumps(r2)
+    assert json.dumps(r1) != json.dumps(r3)
+
+
+@pytest.mark.slow
+def test_short_demonstration_end_to_end():
+    """Issue 2's acceptance on the whole demonstration with fewer particles (make accept
+    runs the full one: 20,000 particles, seeds 0-4)."""
+    res = run(DEMO.prior, DEMO.t, DEMO.p, DEMO.q, DEMO.wrench, FilterConfig(particles=6000), seed=0)
+    m = score(DEMO, res)
+    assert m["map_accuracy"] >= 0.97
+    assert not m["missing_objects"]
+    assert m["revisit_same_object"] >= 0.9
+    assert abs(m["probe_length_error"]) <= 3e-3
+    for name, o in m["objects"].items():
+        assert o["contact_rms"] <= 1.5e-3, name
+    assert m["worst_sigma"] <= 4.0
