@@ -52,6 +52,7 @@ from .resample import RESAMPLERS
 
 NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
 TOUCHED = 0.9  # an episode's class this probable updates its object's memory
+KEPT, THINNED = 1, 2  # what Episode.add did with a measurement
 
 
 @dataclass(frozen=True)
@@ -98,12 +99,17 @@ class Episode:
     count: int = 0
 
     def add(self, meas, limit):
+        """Append ``meas`` if the stride keeps it; returns KEPT, THINNED or None."""
+        kept = None
         if self.count % self.stride == 0:
             self.meas.append(meas)
+            kept = KEPT
             if len(self.meas) > limit:
                 self.meas = self.meas[::2]
                 self.stride *= 2
+                kept = THINNED
         self.count += 1
+        return kept
 
 
 def _logsumexp(x):
@@ -159,6 +165,10 @@ class ParticleFilter:
         self.R_e = np.empty((n, 3, 3))
         self.l = np.empty((n, 3))
         self.delta = np.empty(n)
+        # Each particle's episode log-likelihood (the move's target without P_init),
+        # kept up to date from the per-step values, and where it is valid.
+        self.ep_ll = np.zeros(n)
+        self.ep_ok = np.zeros(n, dtype=bool)
         self._draw_init(np.arange(n))
         self.logw = np.full(n, -np.log(n))
 
@@ -189,6 +199,7 @@ class ParticleFilter:
                 theta[np.ix_(sel, self.cols[j])] = mean + rng.standard_normal(mean.shape) @ L.T
             theta[sel] = np.clip(theta[sel], self.lo[j], self.hi[j])
         self.obj[rows], self.theta[rows], self.c[rows] = obj, theta, c
+        self.ep_ok[rows] = False
         self._mirror(rows)
         self._geometry(rows)
 
@@ -275,7 +286,7 @@ class ParticleFilter:
         prob = np.bincount(self.obj, weights=w, minlength=self.n_obj + 1)
         prob /= prob.sum()
         self.recent.append(meas)
-        self._track_episode(prob)
+        self._track_episode(prob, ll)
         # 4. resampling and the move step
         if 1.0 / np.sum(w * w) < cfg.resample_threshold * n:
             self._resample(w, prob)
@@ -285,16 +296,21 @@ class ParticleFilter:
     def _log_lik(self, meas):
         return log_lik(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c, meas, self.const)
 
-    def _track_episode(self, prob):
-        """Start, extend or end the current object's episode."""
+    def _track_episode(self, prob, ll):
+        """Start, extend or end the current object's episode; keep ep_ll current."""
         self.last_low[prob < NEGLIGIBLE] = self.k
         top = int(np.argmax(prob))
         current = top if top > 0 and prob[top] > 0.5 else 0
         ep = self.episode
         if ep is not None and ep.cls == current:
-            ep.add(self.recent[-1], self.config.history)
+            kept = ep.add(self.recent[-1], self.config.history)
+            if kept == KEPT:
+                self.ep_ll += ep.stride * ll
+            elif kept == THINNED:
+                self.ep_ok[:] = False
             return
         self.episode = None
+        self.ep_ok[:] = False
         if current:
             ep = Episode(current, self.memory[current], self.c_memory, [])
             born = min(self.k - self.last_low[current], len(self.recent))
@@ -334,6 +350,7 @@ class ParticleFilter:
                    if w[self.obj == j].sum() > 0}
         idx = RESAMPLERS[self.config.resampler](w, self.rng)
         self.obj, self.theta, self.c = self.obj[idx], self.theta[idx], self.c[idx]
+        self.ep_ll, self.ep_ok = self.ep_ll[idx], self.ep_ok[idx]
         self.logw = np.full(self.obj.size, -np.log(self.obj.size))
         ep = self.episode
         for j, (mean, cov) in moments.items():
@@ -363,35 +380,40 @@ class ParticleFilter:
         hi = np.append(self.hi[j, self.cols[j]], self.c_box[1])
         self._set_class_x(sel, j, np.clip(x, lo, hi))
 
-    def _target(self, j, sel, x, batch, ep):
-        """log of the episode posterior of class j's rows ``sel`` set to x."""
-        self._set_class_x(sel, j, x)
-        self._mirror(sel)
-        self._geometry(sel)
-        logp = self._init_logpdf(j, x, ep.memory, ep.c_memory)
-        ok = np.isfinite(logp)
-        out = np.full(sel.size, -np.inf)
-        rows = sel[ok]
-        out[ok] = logp[ok] + log_lik_sum(self.kind[rows], self.R_e[rows], self.p_e[rows], self.l[rows],
-                                         self.delta[rows], self.c[rows], batch, self.const)
-        return out
+    def _episode_ll(self, j, rows, x, batch):
+        """Set class j's ``rows`` to x and return their episode log-likelihood."""
+        self._set_class_x(rows, j, x)
+        self._mirror(rows)
+        self._geometry(rows)
+        return log_lik_sum(self.kind[rows], self.R_e[rows], self.p_e[rows], self.l[rows],
+                           self.delta[rows], self.c[rows], batch, self.const)
 
     def _move(self, j, sel, cov, ep):
         """Random-walk Metropolis on the episode posterior (resample-move)."""
         batch = Batch.stack(ep.meas, np.full(len(ep.meas), float(ep.stride)), self.const)
         L = np.linalg.cholesky(cov) * (2.38 / np.sqrt(cov.shape[0]))
         x = self._class_x(sel, j)
-        cur = self._target(j, sel, x, batch, ep)
+        cur_ll = self.ep_ll[sel]
+        stale = ~self.ep_ok[sel]
+        if stale.any():
+            cur_ll[stale] = self._episode_ll(j, sel[stale], x[stale], batch)
+        cur = self._init_logpdf(j, x, ep.memory, ep.c_memory) + cur_ll
         for _ in range(self.config.mcmc_steps):
             prop = x + self.rng.standard_normal(x.shape) @ L.T
-            new = self._target(j, sel, prop, batch, ep)
+            new = self._init_logpdf(j, prop, ep.memory, ep.c_memory)
+            new_ll = np.full(sel.size, -np.inf)
+            inside = np.isfinite(new)
+            new_ll[inside] = self._episode_ll(j, sel[inside], prop[inside], batch)
+            new += new_ll
             with np.errstate(invalid="ignore"):
                 accept = np.log(self.rng.random(sel.size)) < new - cur
             x = np.where(accept[:, None], prop, x)
             cur = np.where(accept, new, cur)
+            cur_ll = np.where(accept, new_ll, cur_ll)
             self.stats["moves"] += sel.size
             self.stats["accepted"] += int(accept.sum())
         self._set_class_x(sel, j, x)
+        self.ep_ll[sel], self.ep_ok[sel] = cur_ll, True
 
     # -- the environment model --------------------------------------------------------
     def environment(self):

@@ -84,3 +84,23 @@ def test_short_demonstration_end_to_end():
     for name, o in m["objects"].items():
         assert o["contact_rms"] <= 1.5e-3, name
     assert m["worst_sigma"] <= 4.0
+
+
+def test_cached_episode_likelihood_equals_a_fresh_evaluation():
+    """The move's target is kept up to date step by step; it must equal the batch sum."""
+    from golden.likelihood import Batch, log_lik_sum
+    pf = ParticleFilter(DEMO.prior, FilterConfig(particles=1500), seed=7)
+    a, b = _segment("table")
+    checked = 0
+    for k in range(a + 150):
+        _steps(pf, [k])
+        ep = pf.episode
+        if ep is None or not pf.ep_ok.any():
+            continue
+        rows = np.flatnonzero(pf.ep_ok & (pf.obj == ep.cls))
+        batch = Batch.stack(ep.meas, np.full(len(ep.meas), float(ep.stride)), pf.const)
+        fresh = log_lik_sum(pf.kind[rows], pf.R_e[rows], pf.p_e[rows], pf.l[rows], pf.delta[rows],
+                            pf.c[rows], batch, pf.const)
+        assert np.allclose(pf.ep_ll[rows], fresh, rtol=1e-9, atol=1e-6)
+        checked += 1
+    assert checked > 50
