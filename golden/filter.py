@@ -165,6 +165,7 @@ class ParticleFilter:
         self.R_e = np.empty((n, 3, 3))
         self.l = np.empty((n, 3))
         self.delta = np.empty(n)
+        self.p_e = np.empty((n, 3))
         # Each particle's episode log-likelihood (the move's target without P_init),
         # kept up to date from the per-step values, and where it is valid.
         self.ep_ll = np.zeros(n)
@@ -245,7 +246,7 @@ class ParticleFilter:
         self.kind[rows] = self.kind_of[self.obj[rows]]
         self.R_e[rows] = euler_to_R(th[:, 3], th[:, 4], th[:, 5])
         self.l[rows], self.delta[rows] = shape_terms(self.kind[rows], th)
-        self.p_e = np.ascontiguousarray(self.theta[:, :3])
+        self.p_e[rows] = th[:, :3]
 
     # -- one step -------------------------------------------------------------------
     def step(self, meas: Measurement):
