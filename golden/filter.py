@@ -32,7 +32,9 @@ negligible, or the last reset). P_init is frozen at that moment, as the episode'
 
 Environment memory (beyond the paper): after each resample-move of an episode at least
 ``touch_steps`` long whose object has p >= 0.9, the class's mean and covariance of
-(theta_j, c) are kept. P_init is built from them: c from the latest c posterior (the
+(theta_j, c) are the episode's snapshot; when the probe leaves the object the snapshot
+becomes the object's memory (a reset, the evidence contradicting the episode, discards
+it). P_init is built from the memories: c from the latest c posterior (the
 probe belongs to the tool: its estimate carries over from object to object, which also
 stops an object from explaining another one's contact with a wrong probe length), then
 theta_j from j's memory conditioned on c (a touched object is where it was seen; an
@@ -66,7 +68,7 @@ class FilterConfig:
     memory_inflation: float = 1.2  # std factor on the memory when it is drawn from
     touch_steps: int = 10  # episode steps before an object counts as touched
     mcmc_steps: int = 2  # Metropolis steps per resample-move
-    history: int = 40  # at most this many episode measurements in the move's target
+    history: int = 32  # at most this many episode measurements in the move's target
     jitter_floor: dict = field(default_factory=lambda: {"pos": 2e-5, "ang": 2e-4})
 
     def __post_init__(self):
@@ -97,6 +99,7 @@ class Episode:
     meas: list
     stride: int = 1
     count: int = 0
+    snapshot: Memory = None  # the latest moments, committed when the episode ends
 
     def add(self, meas, limit):
         """Append ``meas`` if the stride keeps it; returns KEPT, THINNED or None."""
@@ -272,7 +275,7 @@ class ParticleFilter:
             self.logw[:] = -np.log(n)
             self.last_low[:] = self.k
             self.recent.clear()
-            self.episode = None
+            self.episode = None  # an episode the evidence contradicts is not committed
             ll, flags = self._log_lik(meas)
         self.stats["flagged"] += int(np.count_nonzero(flags))
         # 3. correction (eq. 26)
@@ -310,7 +313,7 @@ class ParticleFilter:
             elif kept == THINNED:
                 self.ep_ok[:] = False
             return
-        self.episode = None
+        self._commit()
         self.ep_ok[:] = False
         if current:
             ep = Episode(current, self.memory[current], self.c_memory, [])
@@ -335,14 +338,20 @@ class ParticleFilter:
         f = self.config.jitter_floor
         return np.array([f["ang"] if 3 <= col <= 5 else f["pos"] for col in self.cols[j]] + [f["pos"]])
 
-    def _remember(self, j, sel):
+    def _remember(self, j, sel, ep):
         """After a resample-move the class is an equally weighted sample of its episode
-        posterior: keep its moments as the object's memory, and c's as the probe's."""
+        posterior: its moments are the episode's snapshot of the object (and c)."""
         x = self._class_x(sel, j)
-        mean = x.mean(axis=0)
-        cov = np.cov(x, rowvar=False) + np.diag(self._floor(j) ** 2)
-        self.memory[j] = Memory(mean, cov)
-        self.c_memory = (mean[-1], cov[-1, -1])
+        ep.snapshot = Memory(x.mean(axis=0), np.cov(x, rowvar=False) + np.diag(self._floor(j) ** 2))
+
+    def _commit(self):
+        """The probe left the episode's object: its snapshot becomes the object's memory
+        and the probe length's. Until then P_init uses what earlier episodes committed,
+        so a reset inside an episode can escape a wrong early estimate."""
+        ep, self.episode = self.episode, None
+        if ep is not None and ep.snapshot is not None:
+            self.memory[ep.cls] = ep.snapshot
+            self.c_memory = (ep.snapshot.mean[-1], ep.snapshot.cov[-1, -1])
 
     # -- resampling and moves ---------------------------------------------------------
     def _resample(self, w, prob):
@@ -362,7 +371,7 @@ class ParticleFilter:
             if ep is not None and ep.cls == j and ep.meas:
                 self._move(j, sel, cov, ep)
                 if prob[j] >= TOUCHED and ep.count >= self.config.touch_steps:
-                    self._remember(j, sel)
+                    self._remember(j, sel, ep)
             else:
                 self._liu_west(j, sel, mean, cov)
         everyone = np.arange(self.obj.size)
@@ -420,9 +429,14 @@ class ParticleFilter:
     def environment(self):
         """Every touched object with its estimate and standard deviations, and the probe
         length: the ``objects`` and ``probe_length`` of the result file."""
+        memory, c_memory = list(self.memory), self.c_memory
+        ep = self.episode
+        if ep is not None and ep.snapshot is not None:  # the object touched at the end
+            memory[ep.cls] = ep.snapshot
+            c_memory = (ep.snapshot.mean[-1], ep.snapshot.cov[-1, -1])
         objects = []
         for j, o in enumerate(self.prior.objects, start=1):
-            mem = self.memory[j]
+            mem = memory[j]
             if mem is None:
                 continue
             std = np.sqrt(np.diag(mem.cov))
@@ -430,8 +444,8 @@ class ParticleFilter:
             objects.append({"name": o.name, "kind": o.kind,
                             "params": {p: float(v) for p, v in zip(names, mem.mean[:-1])},
                             "std": {p: float(v) for p, v in zip(names, std[:-1])}})
-        if self.c_memory is not None:
-            c_mean, c_std = self.c_memory[0], np.sqrt(self.c_memory[1])
+        if c_memory is not None:
+            c_mean, c_std = c_memory[0], np.sqrt(c_memory[1])
         else:
             c_mean, c_std = float(np.mean(self.c)), float(np.std(self.c))
         return objects, {"mean": float(c_mean), "std": float(c_std)}
