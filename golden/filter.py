@@ -34,12 +34,12 @@ Environment memory (beyond the paper): after each resample-move of an episode at
 ``touch_steps`` long whose object has p >= 0.9, the class's mean and covariance of
 (theta_j, c) are the episode's snapshot; when the probe leaves the object the snapshot
 becomes the object's memory (a reset, the evidence contradicting the episode, discards
-it). P_init is built from the memories: c from the latest c posterior (the
-probe belongs to the tool: its estimate carries over from object to object, which also
-stops an object from explaining another one's contact with a wrong probe length), then
-theta_j from j's memory conditioned on c (a touched object is where it was seen; an
-untouched one anywhere in its prior box). So a reset does not forget a touched object, a second visit starts from
-(and refines) the first, and the result lists every touched object.
+it). P_init is built from the memories: c from the latest c posterior (the probe belongs
+to the tool: its estimate carries over from object to object, which also stops an object
+from explaining another one's contact with a wrong probe length), then theta_j from j's
+memory conditioned on c (a touched object is where it was seen; an untouched one
+anywhere in its prior box). So a reset does not forget a touched object, a second visit
+starts from (and refines) the first, and the result lists every touched object.
 """
 from collections import deque
 from dataclasses import dataclass, field
@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .frames import euler_to_R
-from .kinds import COL, KINDS, shape_terms
+from .kinds import KINDS, shape_terms
 from .likelihood import Batch, Constants, Measurement, log_lik, log_lik_sum
 from .prior import NO_CONTACT, Prior
 from .resample import RESAMPLERS
@@ -65,7 +65,6 @@ class FilterConfig:
     discount: float = 0.95  # Liu-West d
     eps: float = 0.02  # probability per step that the probe moves to another object
     reset_chi2: float = 40.0  # T2 as a chi-square excess over an ideal contact
-    memory_inflation: float = 1.2  # std factor on the memory when it is drawn from
     touch_steps: int = 10  # episode steps before an object counts as touched
     mcmc_steps: int = 2  # Metropolis steps per resample-move
     history: int = 32  # at most this many episode measurements in the move's target
@@ -145,9 +144,6 @@ class ParticleFilter:
         self.lo = np.array([np.zeros(9)] + [b[0] for b in boxes])
         self.hi = np.array([np.zeros(9)] + [b[1] for b in boxes])
         self.c_box = np.array(prior.probe_length, dtype=float)
-        # Shape columns that mirror column a (sphere: a=b=c; cylinder: c=a).
-        self.mirror = [None] + [[COL[s] for s in k.semi if COL[s] != COL["a"]] if k.semi[0] == "a"
-                                and not k.is_plane else [] for k in kinds]
         self.memory = [None] * (self.n_obj + 1)
         self.c_memory = None  # (mean, var) of the latest probe-length posterior
         self.episode = None
@@ -187,7 +183,7 @@ class ParticleFilter:
             c = rng.uniform(self.c_box[0], self.c_box[1], n)
         else:  # the probe is the tool's, not an object's: its posterior carries over
             mu, var = self.c_memory
-            c = np.clip(mu + self.config.memory_inflation * np.sqrt(var) * rng.standard_normal(n),
+            c = np.clip(mu + np.sqrt(var) * rng.standard_normal(n),
                         self.c_box[0], self.c_box[1])
         theta = np.zeros((n, 9))
         for j in range(1, self.n_obj + 1):
@@ -204,13 +200,11 @@ class ParticleFilter:
             theta[sel] = np.clip(theta[sel], self.lo[j], self.hi[j])
         self.obj[rows], self.theta[rows], self.c[rows] = obj, theta, c
         self.ep_ok[rows] = False
-        self._mirror(rows)
         self._geometry(rows)
 
     def _conditional(self, mem, c):
-        """Mean (n, d) and covariance (d, d) of theta_active | c under an (inflated)
-        memory."""
-        mu, S = mem.mean, mem.cov * self.config.memory_inflation**2
+        """Mean (n, d) and covariance (d, d) of theta_active | c under a memory."""
+        mu, S = mem.mean, mem.cov
         s_tc, s_cc = S[:-1, -1], S[-1, -1]
         mean = mu[:-1] + np.outer(c - mu[-1], s_tc / s_cc)
         cov = S[:-1, :-1] - np.outer(s_tc, s_tc) / s_cc
@@ -226,8 +220,7 @@ class ParticleFilter:
         if c_memory is None:
             log_p = np.full(c.size, -np.log(self.c_box[1] - self.c_box[0]))
         else:
-            log_p = _gauss_logpdf(c[:, None], np.array([c_memory[0]]),
-                                  np.array([[c_memory[1]]]) * self.config.memory_inflation**2)
+            log_p = _gauss_logpdf(c[:, None], np.array([c_memory[0]]), np.array([[c_memory[1]]]))
         if memory is None:
             width = hi[:-1] - lo[:-1]
             log_p = log_p - np.sum(np.log(np.where(width > 0, width, 1.0)))
@@ -235,12 +228,6 @@ class ParticleFilter:
             mean, cov = self._conditional(memory, c)
             log_p = log_p + _gauss_logpdf(x[:, :-1], mean, cov)
         return np.where(inside, log_p, -np.inf)
-
-    def _mirror(self, rows):
-        for j in range(1, self.n_obj + 1):
-            if self.mirror[j]:
-                sel = rows[self.obj[rows] == j]
-                self.theta[np.ix_(sel, self.mirror[j])] = self.theta[sel, COL["a"], None]
 
     def _geometry(self, rows):
         """Per-particle rotation, position and shape terms, from theta (the host's part
@@ -375,7 +362,6 @@ class ParticleFilter:
             else:
                 self._liu_west(j, sel, mean, cov)
         everyone = np.arange(self.obj.size)
-        self._mirror(everyone)
         self._geometry(everyone)
 
     def _set_class_x(self, sel, j, x):
@@ -393,7 +379,6 @@ class ParticleFilter:
     def _episode_ll(self, j, rows, x, batch):
         """Set class j's ``rows`` to x and return their episode log-likelihood."""
         self._set_class_x(rows, j, x)
-        self._mirror(rows)
         self._geometry(rows)
         return log_lik_sum(self.kind[rows], self.R_e[rows], self.p_e[rows], self.l[rows],
                            self.delta[rows], self.c[rows], batch, self.const)

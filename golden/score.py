@@ -8,13 +8,11 @@ from .prior import NO_CONTACT
 EDGE_S = 0.2  # steps this close to a label change are not scored
 
 
-def _full_row(kind, params):
-    """The 9-column row of a kind's named parameters (a radius fills its semi-axes)."""
+def _row(params):
+    """The 9-column row (kinds.PARAMS) of a kind's named parameters."""
     row = np.zeros(9)
     for p, v in params.items():
         row[COL["a" if p == "r" else p]] = v
-    if kind.semi[0] == "a" and not kind.is_plane:
-        row[COL["b"]] = row[COL["c"]] = row[COL["a"]]
     return row
 
 
@@ -47,7 +45,7 @@ def score(demo, result):
             continue
         e = est[name]
         tips = demo.tip[labels == name]
-        rms = float(np.sqrt(np.mean(signed_distance(kind, _full_row(kind, e["params"]), tips) ** 2)))
+        rms = float(np.sqrt(np.mean(signed_distance(kind, _row(e["params"]), tips) ** 2)))
         err = {p: e["params"][p] - v for p, v in o["params"].items()}
         z = {p: abs(err[p]) / max(e["std"][p], 1e-12) for p in err}
         worst_sigma = max([worst_sigma] + list(z.values()))

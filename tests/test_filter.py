@@ -74,16 +74,27 @@ def test_same_seed_same_result_and_another_seed_differs():
 @pytest.mark.slow
 def test_short_demonstration_end_to_end():
     """Issue 2's acceptance on the whole demonstration with fewer particles (make accept
-    runs the full one: 20,000 particles, seeds 0-4)."""
-    res = run(DEMO.prior, DEMO.t, DEMO.p, DEMO.q, DEMO.wrench, FilterConfig(particles=6000), seed=0)
+    runs the full one: 20,000 particles, seeds 0-4), and the second table visit refines
+    the first one's estimate."""
+    pf = ParticleFilter(DEMO.prior, FilterConfig(particles=6000), seed=0)
+    first_visit_end = _segment("drum")[0]
+    prob = np.array(_steps(pf, range(first_visit_end)))
+    first = pf.memory[1]
+    prob = np.vstack([prob, _steps(pf, range(first_visit_end, DEMO.t.size))])
+    objects, probe = pf.environment()
+    names = pf.names
+    res = {"map": [names[i] for i in np.argmax(prob, axis=1)], "objects": objects,
+           "probe_length": probe}
     m = score(DEMO, res)
     assert m["map_accuracy"] >= 0.97
     assert not m["missing_objects"]
     assert m["revisit_same_object"] >= 0.9
-    assert abs(m["probe_length_error"]) <= 3e-3
+    assert abs(m["probe_length_error"]) <= 2e-3
     for name, o in m["objects"].items():
-        assert o["contact_rms"] <= 1.5e-3, name
-    assert m["worst_sigma"] <= 4.0
+        assert o["contact_rms"] <= 1e-3, name
+    assert m["worst_sigma"] <= 3.0
+    second = pf.memory[1]
+    assert np.all(np.diag(second.cov)[:3] < np.diag(first.cov)[:3])  # pz, thx, thy
 
 
 def test_cached_episode_likelihood_equals_a_fresh_evaluation():
