@@ -13,6 +13,17 @@ import time
 import numpy as np
 
 
+def _cpu_name():
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _best_rate(fn, count, repeat=5):
     best = np.inf
     for _ in range(repeat):
@@ -94,7 +105,7 @@ def main(argv=None):
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     lik = bench_likelihood()
     step = bench_step(args.particles)
-    report = {"machine": {"cpu": platform.processor() or platform.machine(),
+    report = {"machine": {"cpu": _cpu_name(),
                           "python": platform.python_version(), "cores_used": 1},
               "float_likelihood_evals_per_s": lik, "float_filter_step": step}
     for k, v in lik.items():
