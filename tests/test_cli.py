@@ -77,3 +77,16 @@ def test_backend_not_built_is_a_clear_error(demo_files, tmp_path, capsys):
     assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "rtl",
                  "--quiet"]) == 2
     assert "rtl" in capsys.readouterr().err and not out.exists()
+
+
+def test_unknown_columns_are_ignored_with_a_warning(demo_files, tmp_path, capsys):
+    csv, prior = demo_files
+    lines = csv.read_text().splitlines()
+    extra = tmp_path / "extra.csv"
+    extra.write_text("\n".join([lines[0] + ",temperature"] + [l + ",21.5" for l in lines[1:120]]) + "\n")
+    out = tmp_path / "r.json"
+    assert main(["run", str(extra), "--prior", str(prior), "--out", str(out), "--particles", "500",
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "temperature" in err
+    assert len(json.loads(out.read_text())["t"]) == 119
