@@ -57,6 +57,10 @@ TOUCHED = 0.9  # an episode's class this probable updates its object's memory
 KEPT, THINNED = 1, 2  # what Episode.add did with a measurement
 
 
+class ConfigError(ValueError):
+    """A filter setting that cannot work (named in the message)."""
+
+
 @dataclass(frozen=True)
 class FilterConfig:
     particles: int = 20000
@@ -72,13 +76,13 @@ class FilterConfig:
 
     def __post_init__(self):
         if self.particles < 10:
-            raise ValueError(f"particles must be at least 10, got {self.particles}")
+            raise ConfigError(f"particles must be at least 10, got {self.particles}")
         if self.resampler not in RESAMPLERS:
-            raise ValueError(f"unknown resampler {self.resampler!r}; one of {sorted(RESAMPLERS)}")
+            raise ConfigError(f"unknown resampler {self.resampler!r}; one of {sorted(RESAMPLERS)}")
         if not 0.5 < self.discount < 1.0:
-            raise ValueError(f"discount must lie in (0.5, 1), got {self.discount}")
+            raise ConfigError(f"discount must lie in (0.5, 1), got {self.discount}")
         if not 0.0 < self.eps < 0.5:
-            raise ValueError(f"eps must lie in (0, 0.5), got {self.eps}")
+            raise ConfigError(f"eps must lie in (0, 0.5), got {self.eps}")
 
 
 @dataclass
@@ -91,10 +95,9 @@ class Memory:
 @dataclass
 class Episode:
     """The current object's measurements since its particles were born, thinned by
-    doubling the stride, and the P_init they were born from."""
+    doubling the stride. Its prior is P_init as the memories held at its start: they
+    change only when an episode ends."""
     cls: int
-    memory: Memory
-    c_memory: tuple
     meas: list
     stride: int = 1
     count: int = 0
@@ -139,16 +142,21 @@ class ParticleFilter:
         self.n_obj = len(prior.objects)
         kinds = [KINDS[o.kind] for o in prior.objects]
         self.kind_of = np.array([-1] + [k.code for k in kinds], dtype=np.int64)
-        self.cols = [None] + [np.array(k.columns) for k in kinds]
         boxes = [o.box() for o in prior.objects]
         self.lo = np.array([np.zeros(9)] + [b[0] for b in boxes])
         self.hi = np.array([np.zeros(9)] + [b[1] for b in boxes])
+        # The columns that move: the kind's parameters whose prior box has a width (one
+        # held at a value, [v, v] or left out, stays there).
+        self.cols = [None] + [np.array([c for c in k.columns if self.hi[j, c] > self.lo[j, c]], dtype=np.int64)
+                              for j, k in enumerate(kinds, start=1)]
         self.c_box = np.array(prior.probe_length, dtype=float)
         self.memory = [None] * (self.n_obj + 1)
         self.c_memory = None  # (mean, var) of the latest probe-length posterior
         self.episode = None
         self.recent = deque(maxlen=64)  # the last measurements, for a starting episode
-        self.last_low = np.zeros(self.n_obj + 1, dtype=np.int64)  # per class: step index
+        # Per class: the last step before its particles were born (its probability
+        # negligible, a reset, or a commit to memory).
+        self.last_low = np.full(self.n_obj + 1, -1, dtype=np.int64)
         self.k = 0
         d = config.discount
         self.lw_a = (3 * d - 1) / (2 * d)
@@ -157,6 +165,10 @@ class ParticleFilter:
         self.stats = {"resets": 0, "resamples": 0, "moves": 0, "accepted": 0, "faults": 0,
                       "flagged": 0}
         n = config.particles
+        self.n_new = (self.n_obj + 1) * max(1, int(round(config.eps * n / (self.n_obj + 1))))
+        if 2 * self.n_new > n:
+            raise ConfigError(f"{n} particles are too few for {self.n_obj} objects: each step "
+                              f"redraws {self.n_new}; use at least {2 * self.n_new}")
         self.obj = np.empty(n, dtype=np.int64)
         self.theta = np.zeros((n, 9))
         self.c = np.empty(n)
@@ -190,10 +202,9 @@ class ParticleFilter:
             sel = np.flatnonzero(obj == j)
             if not sel.size:
                 continue
+            theta[sel] = rng.uniform(self.lo[j], self.hi[j], (sel.size, 9))
             mem = self.memory[j]
-            if mem is None:
-                theta[sel] = rng.uniform(self.lo[j], self.hi[j], (sel.size, 9))
-            else:  # a touched object is where it was seen
+            if mem is not None:  # a touched object is where it was seen
                 mean, cov = self._conditional(mem, c[sel])
                 L = np.linalg.cholesky(cov)
                 theta[np.ix_(sel, self.cols[j])] = mean + rng.standard_normal(mean.shape) @ L.T
@@ -210,9 +221,10 @@ class ParticleFilter:
         cov = S[:-1, :-1] - np.outer(s_tc, s_tc) / s_cc
         return mean, cov + 1e-18 * np.eye(cov.shape[0])
 
-    def _init_logpdf(self, j, x, memory, c_memory):
-        """log P_init of class j's (theta_active, c) rows x (n, d+1), given the memory
-        that held when its particles were born; -inf outside the prior box."""
+    def _init_logpdf(self, j, x):
+        """log P_init of class j's (theta_active, c) rows x (n, d+1); -inf outside the
+        prior box."""
+        memory, c_memory = self.memory[j], self.c_memory
         lo = np.append(self.lo[j, self.cols[j]], self.c_box[0])
         hi = np.append(self.hi[j, self.cols[j]], self.c_box[1])
         inside = np.all((x >= lo) & (x <= hi), axis=1)
@@ -245,7 +257,7 @@ class ParticleFilter:
         # fresh draws of class j carry the mass eps * (1 - p_j) / M that jumps into j.
         w = np.exp(self.logw)
         p_prev = np.bincount(self.obj, weights=w, minlength=self.n_obj + 1)
-        n_new = (self.n_obj + 1) * max(1, int(round(cfg.eps * n / (self.n_obj + 1))))
+        n_new = self.n_new
         rows = np.argpartition(self.logw, n_new)[:n_new]
         obj_new = np.arange(n_new) % (self.n_obj + 1)
         self._draw_init(rows, obj_new)
@@ -260,7 +272,7 @@ class ParticleFilter:
             self.stats["resets"] += 1
             self._draw_init(np.arange(n))
             self.logw[:] = -np.log(n)
-            self.last_low[:] = self.k
+            self.last_low[:] = self.k - 1
             self.recent.clear()
             self.episode = None  # an episode the evidence contradicts is not committed
             ll, flags = self._log_lik(meas)
@@ -268,9 +280,8 @@ class ParticleFilter:
         # 3. correction (eq. 26)
         lw = self.logw + ll
         total = _logsumexp(lw)
-        if not np.isfinite(total):  # every weight underflowed: count it, keep the prior
+        if not np.isfinite(total):  # every weight underflowed: count it, keep the prediction
             self.stats["faults"] += 1
-            self.logw[:] = -np.log(n)
         else:
             self.logw = lw - total
         w = np.exp(self.logw)
@@ -299,12 +310,17 @@ class ParticleFilter:
                 self.ep_ll += ep.stride * ll
             elif kept == THINNED:
                 self.ep_ok[:] = False
+            if prob[current] >= TOUCHED and ep.count % self.config.touch_steps == 0:
+                # Between moves the weighted class is the posterior too: keep a visit
+                # without resampling from going unremembered.
+                mean, cov = self._class_moments(current, np.exp(self.logw))
+                ep.snapshot = Memory(mean, cov + np.diag(self._floor(current) ** 2))
             return
         self._commit()
         self.ep_ok[:] = False
-        if current:
-            ep = Episode(current, self.memory[current], self.c_memory, [])
-            born = min(self.k - self.last_low[current], len(self.recent))
+        if current:  # from the step its particles were born, at most len(recent) back
+            ep = Episode(current, [])
+            born = max(1, min(self.k - self.last_low[current], len(self.recent)))
             for m in list(self.recent)[-born:]:
                 ep.add(m, self.config.history)
             self.episode = ep
@@ -339,6 +355,7 @@ class ParticleFilter:
         if ep is not None and ep.snapshot is not None:
             self.memory[ep.cls] = ep.snapshot
             self.c_memory = (ep.snapshot.mean[-1], ep.snapshot.cov[-1, -1])
+            self.last_low[ep.cls] = self.k  # the memory holds the measurements so far
 
     # -- resampling and moves ---------------------------------------------------------
     def _resample(self, w, prob):
@@ -355,7 +372,7 @@ class ParticleFilter:
             if not sel.size:
                 continue
             cov = cov + np.diag(self._floor(j) ** 2)
-            if ep is not None and ep.cls == j and ep.meas:
+            if ep is not None and ep.cls == j:
                 self._move(j, sel, cov, ep)
                 if prob[j] >= TOUCHED and ep.count >= self.config.touch_steps:
                     self._remember(j, sel, ep)
@@ -392,10 +409,10 @@ class ParticleFilter:
         stale = ~self.ep_ok[sel]
         if stale.any():
             cur_ll[stale] = self._episode_ll(j, sel[stale], x[stale], batch)
-        cur = self._init_logpdf(j, x, ep.memory, ep.c_memory) + cur_ll
+        cur = self._init_logpdf(j, x) + cur_ll
         for _ in range(self.config.mcmc_steps):
             prop = x + self.rng.standard_normal(x.shape) @ L.T
-            new = self._init_logpdf(j, prop, ep.memory, ep.c_memory)
+            new = self._init_logpdf(j, prop)
             new_ll = np.full(sel.size, -np.inf)
             inside = np.isfinite(new)
             new_ll[inside] = self._episode_ll(j, sel[inside], prop[inside], batch)
@@ -424,15 +441,18 @@ class ParticleFilter:
             mem = memory[j]
             if mem is None:
                 continue
-            std = np.sqrt(np.diag(mem.cov))
-            names = KINDS[o.kind].params
+            est = dict(zip(self.cols[j], zip(mem.mean[:-1], np.sqrt(np.diag(mem.cov))[:-1])))
+            kind = KINDS[o.kind]
+            vals = [est.get(col, (self.lo[j, col], 0.0)) for col in kind.columns]  # held ones
             objects.append({"name": o.name, "kind": o.kind,
-                            "params": {p: float(v) for p, v in zip(names, mem.mean[:-1])},
-                            "std": {p: float(v) for p, v in zip(names, std[:-1])}})
+                            "params": {p: float(v) for p, (v, _) in zip(kind.params, vals)},
+                            "std": {p: float(s) for p, (_, s) in zip(kind.params, vals)}})
         if c_memory is not None:
             c_mean, c_std = c_memory[0], np.sqrt(c_memory[1])
-        else:
-            c_mean, c_std = float(np.mean(self.c)), float(np.std(self.c))
+        else:  # no object touched: the probe length's prior, as the particles hold it
+            w = np.exp(self.logw)
+            c_mean = float(w @ self.c)
+            c_std = float(np.sqrt(w @ (self.c - c_mean) ** 2))
         return objects, {"mean": float(c_mean), "std": float(c_std)}
 
 
@@ -455,10 +475,11 @@ def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None):
         "map": [names[i] for i in np.argmax(prob, axis=1)],
         "objects": objects,
         "probe_length": probe,
+        "backend": "float",
         "particles": config.particles,
         "seed": seed,
         "stats": dict(pf.stats),
     }
 
 
-__all__ = ["FilterConfig", "ParticleFilter", "run", "NO_CONTACT"]
+__all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "run", "NO_CONTACT"]

@@ -11,7 +11,6 @@ import numpy as np
 
 PARAMS = ("px", "py", "pz", "thx", "thy", "thz", "a", "b", "c")
 COL = {name: i for i, name in enumerate(PARAMS)}
-POSE = PARAMS[:6]
 MIN_SEMI_AXIS = 1e-3  # m; shape draws are clipped to this so no quadric degenerates
 
 
@@ -34,7 +33,7 @@ class Kind:
         return self.name == "plane"
 
 
-_XYZ = ("px", "py", "pz", "thx", "thy", "thz")
+_XYZ = PARAMS[:6]  # the pose
 KINDS = {k.name: k for k in (
     Kind("plane", 0, ("pz", "thx", "thy")),
     Kind("sphere", 1, ("px", "py", "pz", "r"), (1, 1, 1), -1.0, ("a", "a", "a")),
@@ -46,7 +45,6 @@ KINDS = {k.name: k for k in (
     Kind("elliptic_cylinder", 7, ("px", "pz", "thx", "thy", "thz", "a", "c"), (1, 0, 1), -1.0),
     Kind("hyperbolic_cylinder", 8, ("px", "pz", "thx", "thy", "thz", "a", "c"), (1, 0, -1), -1.0),
 )}
-BY_CODE = {k.code: k for k in KINDS.values()}
 PLANE = KINDS["plane"].code
 
 

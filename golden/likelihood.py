@@ -11,7 +11,7 @@ the 6-vector wrench), so a contact hypothesis and no contact compare on equal te
   - phi: uniform on [0, F_max], Gaussian tails of width ``pull_force`` (the soft
     unilateral constraint): a pull is no contact, a vanishing force earns no bonus;
   - f_t: a soft Coulomb cone, uniform inside |f_t| <= mu phi, Gaussian of width s_F
-    outside (mu = 0 gives the paper's frictionless residue, N(0, s_F^2) in 2-D);
+    outside (mu = 0 gives a frictionless residue, N(0, s_F^2) in 2-D, about the tip);
   - m - a x f: N(0, s_M^2) in 3-D.
   So e^T K e of the paper becomes (|f_t| - mu phi)_+^2 / s_F^2 + |m - a x f|^2 / s_M^2.
   Both departures from a frictionless residue about the tool origin remove biases that

@@ -23,7 +23,7 @@ class Noise:
     soft unilateral constraint phi >= 0 (friction is tangential, so the normal force's
     sign is known to about the sensor's precision; a pull of a few of these widths rules
     a contact out); ``friction``: the Coulomb coefficient of the soft friction cone
-    (0 gives the paper's frictionless residue)."""
+    (0: frictionless)."""
     force: float = 3.0
     torque: float = 0.33
     distance: float = 0.0025
@@ -49,8 +49,9 @@ class ObjectPrior:
         for p, (a, b) in self.ranges.items():
             col = COL["a" if p == "r" else p]
             lo[col], hi[col] = a, b
-        shape = [COL[s] for s in set(KINDS[self.kind].semi)] if not KINDS[self.kind].is_plane else []
-        for col in shape:
+        for col in KINDS[self.kind].columns:
+            if PARAMS[col] not in ("a", "b", "c"):
+                continue
             lo[col], hi[col] = max(lo[col], MIN_SEMI_AXIS), max(hi[col], MIN_SEMI_AXIS)
         return lo, hi
 

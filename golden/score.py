@@ -5,7 +5,7 @@ from .contact import signed_distance
 from .kinds import COL, KINDS
 from .prior import NO_CONTACT
 
-EDGE_S = 0.2  # steps this close to a label change are not scored
+EDGE_S = 0.2  # s: steps this close to a label change are not scored
 
 
 def _row(params):
@@ -39,8 +39,9 @@ def score(demo, result):
     touched = sorted(set(labels) - {NO_CONTACT})
     out = {"map_accuracy": acc, "missing_objects": [n for n in touched if n not in est], "objects": {}}
     worst_sigma = 0.0
+    kinds = {o["name"]: KINDS[o["kind"]] for o in demo.truth["objects"]}
     for o in demo.truth["objects"]:
-        name, kind = o["name"], KINDS[o["kind"]]
+        name, kind = o["name"], kinds[o["name"]]
         if name not in est:
             continue
         e = est[name]
@@ -56,18 +57,19 @@ def score(demo, result):
     worst_sigma = max(worst_sigma, c_z)
     # The second table visit: the last segment labelled with the first contact's name.
     runs = [s for s in segments(labels) if s[0] != NO_CONTACT]
-    first = runs[0][0]
-    again = [s for s in runs[1:] if s[0] == first]
+    again = [s for s in runs[1:] if s[0] == runs[0][0]] if runs else []
     if again:
+        first = runs[0][0]
         _, a, b = again[-1]
         inner = far[a:b]
         out["revisit_same_object"] = float(np.mean(map_[a:b][inner] == first))
     out["worst_sigma"] = worst_sigma
     ok = {"map_accuracy>=0.97": acc >= 0.97, "all_objects": not out["missing_objects"],
-          "probe_length<=2mm": abs(c_err) <= 2e-3, "honest_std<=3": worst_sigma <= 3.0,
-          "revisit": out.get("revisit_same_object", 0.0) >= 0.9}
+          "probe_length<=2mm": abs(c_err) <= 2e-3, "honest_std<=3": worst_sigma <= 3.0}
+    if "revisit_same_object" in out:
+        ok["revisit"] = out["revisit_same_object"] >= 0.9
     for name, m in out["objects"].items():
-        kind = KINDS[next(o["kind"] for o in demo.truth["objects"] if o["name"] == name)]
+        kind = kinds[name]
         ok[f"{name}:contact_rms<=1mm"] = m["contact_rms"] <= 1e-3
         for p, v in m["error"].items():
             angle = p.startswith("th")

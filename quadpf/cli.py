@@ -4,12 +4,16 @@ import sys
 import time
 import warnings
 
-from golden.filter import FilterConfig, run as run_float
+from golden.filter import ConfigError, FilterConfig, run as run_float
 from golden.resample import RESAMPLERS
 
 from .io import InputError, read_demo, read_prior, write_demo, write_prior, write_result
 
 BACKENDS = ("float", "fixed", "rtl")
+
+
+class UsageError(ValueError):
+    """A request the command line cannot serve (named in the message)."""
 
 
 class Progress:
@@ -38,12 +42,11 @@ def _cmd_run(args):
     demo = read_demo(args.demo)
     prior = read_prior(args.prior)
     if args.backend != "float":
-        raise ValueError(f"backend {args.backend!r} is not built yet (the fixed-point model "
+        raise UsageError(f"backend {args.backend!r} is not built yet (the fixed-point model "
                          f"and the datapath come with issue 3); available: float")
     config = FilterConfig(particles=args.particles, resampler=args.resampler)
     result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
                        progress=None if args.quiet else Progress(f"quadpf run ({args.backend})"))
-    result["backend"] = args.backend
     write_result(args.out, result)
     if args.plot:
         from .plot import plot_probabilities
@@ -95,13 +98,7 @@ def main(argv=None):
             warnings.showwarning = lambda m, c, f, l, file=None, line=None: print(
                 f"quadpf: warning: {m}", file=sys.stderr)
             return args.func(args)
-    except InputError as e:
-        print(f"quadpf: error: {e}", file=sys.stderr)
-        return 2
-    except ValueError as e:
-        print(f"quadpf: error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
+    except (InputError, ConfigError, UsageError, OSError) as e:  # the user's to fix
         print(f"quadpf: error: {e}", file=sys.stderr)
         return 2
 

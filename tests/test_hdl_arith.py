@@ -1,0 +1,461 @@
+# amaranth: UnusedElaboratable=no
+# (components whose constructor rejects its parameters are never elaborated)
+"""hdl/arith.py against its exact NumPy mirror golden/fixed_arith.py, bit for bit.
+
+Each component is simulated with a seeded random batch of operands (edge cases
+included) pushed through its input stream with random gaps on ``i.valid`` and random
+stalls on ``o.ready``; outputs are collected in order and compared with the mirror.
+A separate stall-free, back-to-back run checks ``latency`` and II = 1.  The mirror
+itself is checked against Python's arbitrary-precision integers.
+"""
+import math
+import random
+
+import numpy as np
+import pytest
+from amaranth.back import rtlil
+from amaranth.hdl import signed, unsigned
+from amaranth.lib import data, stream
+from amaranth.lib.wiring import In, Out
+from amaranth.sim import Simulator
+
+from golden import fixed_arith as fa
+from hdl.arith import PipelinedDivider, PipelinedSqrt, SatMul
+
+
+# --- stream helpers ------------------------------------------------------------------
+
+async def stream_put(ctx, s, payload):
+    """Offer ``payload`` on stream ``s`` until it is transferred."""
+    ctx.set(s.valid, 1)
+    ctx.set(s.payload, payload)
+    await ctx.tick().until(s.ready)
+    ctx.set(s.valid, 0)
+
+
+async def stream_get(ctx, s):
+    """Accept one transfer from stream ``s`` and return its payload."""
+    ctx.set(s.ready, 1)
+    payload, = await ctx.tick().sample(s.payload).until(s.valid)
+    ctx.set(s.ready, 0)
+    return payload
+
+
+def run_bounded(sim, max_cycles):
+    """``sim.run()``, but fail instead of hanging if the testbenches are not done."""
+    for _ in range(4 * max_cycles):  # a 1 us clock takes 2 time steps per cycle
+        if not sim.advance():
+            return
+    pytest.fail(f"simulation not finished after {max_cycles} cycles: hung or lost data")
+
+
+def _fields(payload, names):
+    return {n: int(payload[n]) for n in names}
+
+
+def run_random(dut, inputs, out_names, *, seed, gap=0.3, stall=0.3):
+    """Push ``inputs`` (dicts) with random input gaps and output stalls; outputs in order."""
+    rng = random.Random(seed)
+    gaps = [rng.randrange(3) if rng.random() < gap else 0 for _ in inputs]
+    stalls = [rng.randrange(4) if rng.random() < stall else 0 for _ in inputs]
+    outputs = []
+
+    async def producer(ctx):
+        for payload, g in zip(inputs, gaps):
+            if g:
+                await ctx.tick().repeat(g)
+            await stream_put(ctx, dut.i, payload)
+
+    async def consumer(ctx):
+        for s in stalls:
+            if s:
+                await ctx.tick().repeat(s)
+            outputs.append(_fields(await stream_get(ctx, dut.o), out_names))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(producer)
+    sim.add_testbench(consumer)
+    run_bounded(sim, sum(gaps) + sum(stalls) + 2 * len(inputs) + dut.latency + 50)
+    return outputs
+
+
+def run_back_to_back(dut, inputs, out_names):
+    """Stall-free run, one input per cycle: (input transfer cycles, output cycles, outputs)."""
+    in_cycles, out_cycles, outputs = [], [], []
+
+    async def tb(ctx):
+        ctx.set(dut.o.ready, 1)
+        cycle = 0
+        while len(outputs) < len(inputs):
+            j = len(in_cycles)
+            ctx.set(dut.i.valid, j < len(inputs))
+            if j < len(inputs):
+                ctx.set(dut.i.payload, inputs[j])
+            *_, iv, ir, ov, op = await ctx.tick().sample(
+                dut.i.valid, dut.i.ready, dut.o.valid, dut.o.payload)
+            if iv and ir:
+                in_cycles.append(cycle)
+            if ov:
+                out_cycles.append(cycle)
+                outputs.append(_fields(op, out_names))
+            cycle += 1
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    run_bounded(sim, len(inputs) + dut.latency + 50)
+    return in_cycles, out_cycles, outputs
+
+
+def check_latency_and_ii(dut, inputs, out_names, expected):
+    in_c, out_c, outputs = run_back_to_back(dut, inputs, out_names)
+    assert in_c == list(range(len(inputs)))  # never stalled: ready every cycle
+    assert [o - i for i, o in zip(in_c, out_c)] == [dut.latency] * len(inputs)
+    assert out_c == list(range(dut.latency, dut.latency + len(inputs)))  # II = 1
+    assert outputs == expected
+
+
+def check_single_latency(dut, payload):
+    """Cycles from one accepted input to its output being valid, into an idle pipeline."""
+    measured = []
+
+    async def tb(ctx):
+        ctx.set(dut.o.ready, 1)
+        await ctx.tick().repeat(2)
+        await stream_put(ctx, dut.i, payload)
+        n = 1
+        while not ctx.get(dut.o.valid):
+            await ctx.tick()
+            n += 1
+        measured.append(n)
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    run_bounded(sim, dut.latency + 50)
+    assert measured == [dut.latency]
+
+
+def converted(dut):
+    """``dut`` after converting it to RTLIL (which also marks it used for Amaranth)."""
+    assert "module" in rtlil.convert(dut)
+    return dut
+
+
+def signed_edges(width):
+    lo, hi = fa.signed_range(width)
+    return [0, 1, -1, 2, -2, hi, lo, hi - 1, lo + 1]
+
+
+def rand_signed(rng, width, n):
+    lo, hi = fa.signed_range(width)
+    return rng.integers(lo, hi + 1, n, dtype=np.int64)
+
+
+def boundary_targets(out_width):
+    """Results on and next to the saturation limits of a signed ``out_width`` output."""
+    lo, hi = fa.signed_range(out_width)
+    return [hi - 1, hi, hi + 1, lo - 1, lo, lo + 1]
+
+
+def _expected(value, ovf):
+    return [{"value": int(v), "ovf": int(f)} for v, f in zip(value, ovf)]
+
+
+# --- SatMul --------------------------------------------------------------------------
+
+MUL_CASES = [(18, 18, 15, 18), (8, 6, 0, 12), (12, 12, 4, 30)]
+
+
+def mul_operands(aw, bw, shift, ow, seed, n_random=300):
+    rng = np.random.default_rng(seed)
+    ea, eb = signed_edges(aw), signed_edges(bw)
+    a = [x for x in ea for _ in eb] + list(rand_signed(rng, aw, n_random))
+    b = [y for _ in ea for y in eb] + list(rand_signed(rng, bw, n_random))
+    # small operands too, where the rounding bit matters
+    a += list(rng.integers(-8, 9, 30)); b += list(rand_signed(rng, bw, 30))
+    # products that round onto and next to the saturation limits
+    (alo, ahi), (blo, bhi) = fa.signed_range(aw), fa.signed_range(bw)
+    for t in boundary_targets(ow):
+        for x in [ahi, alo, *(int(v) for v in rand_signed(rng, aw, 4))]:
+            if x == 0:
+                continue
+            for y in (((t << shift) // x) + dy for dy in (-1, 0, 1)):
+                if blo <= y <= bhi:
+                    a.append(x); b.append(y)
+    return np.array(a, dtype=np.int64), np.array(b, dtype=np.int64)
+
+
+@pytest.mark.parametrize("aw,bw,shift,ow", MUL_CASES)
+def test_satmul_random_stream(aw, bw, shift, ow):
+    dut = SatMul(aw, bw, shift, ow)
+    a, b = mul_operands(aw, bw, shift, ow, seed=aw * 100 + shift)
+    value, ovf = fa.mul(a, b, shift, ow)
+    if ow < aw + bw - shift:
+        assert ovf.any() and not ovf.all()  # the batch exercises saturation
+    inputs = [{"a": int(x), "b": int(y)} for x, y in zip(a, b)]
+    outputs = run_random(dut, inputs, ("value", "ovf"), seed=shift + ow)
+    assert outputs == _expected(value, ovf)
+
+
+def test_satmul_exhaustive_small():
+    dut = SatMul(5, 4, 2, 5)
+    a, b = (g.ravel() for g in np.meshgrid(np.arange(-16, 16), np.arange(-8, 8)))
+    value, ovf = fa.mul(a, b, 2, 5)
+    inputs = [{"a": int(x), "b": int(y)} for x, y in zip(a, b)]
+    assert run_random(dut, inputs, ("value", "ovf"), seed=5) == _expected(value, ovf)
+
+
+def test_satmul_latency():
+    dut = SatMul(18, 18, 15, 18)
+    assert dut.latency == 3
+    a, b = mul_operands(18, 18, 15, 18, seed=1, n_random=10)
+    inputs = [{"a": int(x), "b": int(y)} for x, y in zip(a[:40], b[:40])]
+    check_latency_and_ii(dut, inputs, ("value", "ovf"), _expected(*fa.mul(a[:40], b[:40], 15, 18)))
+    check_single_latency(SatMul(18, 18, 15, 18), {"a": 3, "b": -5})
+
+
+def test_satmul_signature():
+    dut = converted(SatMul(18, 17, 15, 20))
+    assert set(dut.signature.members) == {"i", "o"}
+    assert dut.signature.members["i"] == In(stream.Signature(
+        data.StructLayout({"a": signed(18), "b": signed(17)})))
+    assert dut.signature.members["o"] == Out(stream.Signature(
+        data.StructLayout({"value": signed(20), "ovf": unsigned(1)})))
+    assert dut.i.payload.a.shape() == signed(18)
+    assert dut.o.payload.value.shape() == signed(20)
+    assert len(dut.o.payload.ovf) == 1
+
+
+def test_satmul_parameter_errors():
+    with pytest.raises(TypeError, match="a_width"):
+        SatMul(18.0, 18, 0, 18)
+    with pytest.raises(ValueError, match="shift"):
+        SatMul(8, 8, 16, 18)
+    with pytest.raises(ValueError, match="out_width"):
+        SatMul(8, 8, 0, 1)
+
+
+# --- PipelinedDivider ----------------------------------------------------------------
+
+DIV_CASES = [(16, 12, 8, 16), (10, 8, 4, 16)]
+
+
+def div_operands(nw, dw, frac, ow, seed, n_random=300):
+    rng = np.random.default_rng(seed)
+    en, ed = signed_edges(nw), signed_edges(dw)
+    num = [x for x in en for _ in ed] + list(rand_signed(rng, nw, n_random))
+    den = [y for _ in en for y in ed] + list(rand_signed(rng, dw, n_random // 2)) \
+        + list(rng.integers(-40, 41, n_random - n_random // 2))  # small: saturation, 0
+    # quotients on and next to the saturation limits
+    (nlo, nhi), (dlo, dhi) = fa.signed_range(nw), fa.signed_range(dw)
+    for t in boundary_targets(ow):
+        for y in [1, -1, dhi, dlo, *(int(v) for v in rand_signed(rng, dw, 4))]:
+            if y == 0:
+                continue
+            for x in (((t * y) >> frac) + dx for dx in (-1, 0, 1)):
+                if nlo <= x <= nhi:
+                    num.append(x); den.append(y)
+    return np.array(num, dtype=np.int64), np.array(den, dtype=np.int64)
+
+
+@pytest.mark.parametrize("nw,dw,frac,ow", DIV_CASES)
+def test_divider_random_stream(nw, dw, frac, ow):
+    dut = PipelinedDivider(nw, dw, frac, ow)
+    num, den = div_operands(nw, dw, frac, ow, seed=nw + frac)
+    value, ovf = fa.div(num, den, frac, ow)
+    assert (den == 0).any() and ovf.any() and not ovf.all()
+    inputs = [{"num": int(x), "den": int(y)} for x, y in zip(num, den)]
+    outputs = run_random(dut, inputs, ("value", "ovf"), seed=nw)
+    assert outputs == _expected(value, ovf)
+
+
+@pytest.mark.parametrize("nw,dw,frac,ow", [(6, 4, 3, 5), (5, 4, 2, 8)])
+def test_divider_exhaustive_small(nw, dw, frac, ow):
+    dut = PipelinedDivider(nw, dw, frac, ow)
+    (nlo, nhi), (dlo, dhi) = fa.signed_range(nw), fa.signed_range(dw)
+    num, den = (g.ravel() for g in np.meshgrid(np.arange(nlo, nhi + 1), np.arange(dlo, dhi + 1)))
+    value, ovf = fa.div(num, den, frac, ow)
+    inputs = [{"num": int(x), "den": int(y)} for x, y in zip(num, den)]
+    assert run_random(dut, inputs, ("value", "ovf"), seed=nw) == _expected(value, ovf)
+
+
+def test_divider_latency():
+    dut = PipelinedDivider(16, 12, 8, 16)
+    assert dut.quotient_bits == 16 and dut.latency == 18
+    assert converted(PipelinedDivider(10, 8, 4, 16)).latency == 14 + 2
+    num, den = div_operands(16, 12, 8, 16, seed=2, n_random=10)
+    num, den = num[-30:], den[-30:]
+    inputs = [{"num": int(x), "den": int(y)} for x, y in zip(num, den)]
+    check_latency_and_ii(dut, inputs, ("value", "ovf"), _expected(*fa.div(num, den, 8, 16)))
+    check_single_latency(PipelinedDivider(16, 12, 8, 16), {"num": 100, "den": -7})
+
+
+def test_divider_signature():
+    dut = converted(PipelinedDivider(16, 12, 8, 20))
+    assert dut.signature.members["i"] == In(stream.Signature(
+        data.StructLayout({"num": signed(16), "den": signed(12)})))
+    assert dut.signature.members["o"] == Out(stream.Signature(
+        data.StructLayout({"value": signed(20), "ovf": unsigned(1)})))
+    assert dut.i.payload.den.shape() == signed(12)
+
+
+def test_divider_parameter_errors():
+    with pytest.raises(TypeError, match="frac_bits"):
+        PipelinedDivider(16, 12, None, 16)
+    with pytest.raises(ValueError, match="frac_bits"):
+        PipelinedDivider(40, 12, 30, 16)
+    with pytest.raises(ValueError, match="den_width"):
+        PipelinedDivider(16, 1, 0, 16)
+
+
+# --- PipelinedSqrt -------------------------------------------------------------------
+
+def sqrt_operands(width, seed, n_random=300):
+    rng = np.random.default_rng(seed)
+    top = (1 << width) - 1
+    r = rng.integers(0, math.isqrt(top) + 1, 40)
+    x = [0, 1, 2, 3, 4, 5, 8, 9, top, top - 1, top // 2] + list(r * r) \
+        + list(np.maximum(r * r - 1, 0)) + list(rng.integers(0, top + 1, n_random))
+    return np.array(x, dtype=np.int64)
+
+
+@pytest.mark.parametrize("width", [17, 16])
+def test_sqrt_random_stream(width):
+    dut = PipelinedSqrt(width)
+    x = sqrt_operands(width, seed=width)
+    expected = [{"root": int(r)} for r in fa.isqrt(x, width)]
+    outputs = run_random(dut, [{"x": int(v)} for v in x], ("root",), seed=width)
+    assert outputs == expected
+
+
+def test_sqrt_latency():
+    dut = PipelinedSqrt(17)
+    assert dut.latency == 9
+    x = sqrt_operands(17, seed=3, n_random=10)[:40]
+    check_latency_and_ii(dut, [{"x": int(v)} for v in x], ("root",),
+                         [{"root": int(r)} for r in fa.isqrt(x, 17)])
+    check_single_latency(PipelinedSqrt(17), {"x": 1000})
+    check_single_latency(PipelinedSqrt(1), {"x": 1})
+
+
+def test_sqrt_exhaustive_small():
+    x = np.arange(1 << 8)
+    out = run_random(PipelinedSqrt(8), [{"x": int(v)} for v in x], ("root",), seed=8)
+    assert [o["root"] for o in out] == [math.isqrt(int(v)) for v in x]
+
+
+def test_sqrt_signature():
+    dut = converted(PipelinedSqrt(17))
+    assert dut.signature.members["i"] == In(stream.Signature(
+        data.StructLayout({"x": unsigned(17)})))
+    assert dut.signature.members["o"] == Out(stream.Signature(
+        data.StructLayout({"root": unsigned(9)})))
+    with pytest.raises(ValueError, match="width"):
+        PipelinedSqrt(0)
+    with pytest.raises(TypeError, match="width"):
+        PipelinedSqrt(True)
+
+
+# --- the NumPy mirror against Python integers ----------------------------------------
+
+def _py_round_shift(x, s):
+    return x if s == 0 else (x + (1 << (s - 1))) >> s  # Python >> is floor
+
+
+def _py_sat(x, w):
+    lo, hi = -(1 << (w - 1)), (1 << (w - 1)) - 1
+    return min(max(x, lo), hi), not lo <= x <= hi
+
+
+def _big_ints(rng, n, bits):
+    x = rng.integers(-(1 << bits), 1 << bits, n, dtype=np.int64)
+    return np.concatenate([x, [0, 1, -1, 2, -2, (1 << bits) - 1, -(1 << bits)]]).astype(np.int64)
+
+
+def test_golden_saturate():
+    rng = np.random.default_rng(10)
+    x = _big_ints(rng, 500, 62)
+    x = np.concatenate([x, [np.iinfo(np.int64).max, np.iinfo(np.int64).min]])
+    for w in (1, 2, 8, 18, 33, 63, 64):
+        v, f = fa.saturate(x, w)
+        assert v.dtype == np.int64 and f.dtype == bool
+        assert [(int(a), bool(b)) for a, b in zip(v, f)] == [_py_sat(int(a), w) for a in x]
+
+
+def test_golden_round_shift():
+    rng = np.random.default_rng(11)
+    x = np.concatenate([_big_ints(rng, 500, 62), [np.iinfo(np.int64).max, np.iinfo(np.int64).min]])
+    for s in (0, 1, 2, 7, 15, 31, 62):
+        assert [int(v) for v in fa.round_shift(x, s)] == [_py_round_shift(int(a), s) for a in x]
+    # half up, not half away from zero
+    assert list(fa.round_shift(np.array([-3, -2, -1, 1, 2, 3]), 1)) == [-1, -1, 0, 1, 1, 2]
+
+
+def test_golden_mul():
+    rng = np.random.default_rng(12)
+    a, b = _big_ints(rng, 400, 30), _big_ints(rng, 400, 30)[::-1].copy()
+    for s, w in ((0, 64), (15, 18), (30, 32), (3, 8)):
+        v, f = fa.mul(a, b, s, w)
+        exp = [_py_sat(_py_round_shift(int(x) * int(y), s), w) for x, y in zip(a, b)]
+        assert [(int(p), bool(q)) for p, q in zip(v, f)] == exp
+
+
+def _py_div(n, d, frac, w):
+    lo, hi = -(1 << (w - 1)), (1 << (w - 1)) - 1
+    if d == 0:
+        return (hi if n >= 0 else lo), True
+    N = n << frac
+    q = abs(N) // abs(d)
+    return _py_sat(q if (N < 0) == (d < 0) else -q, w)
+
+
+def test_golden_div():
+    rng = np.random.default_rng(13)
+    num = _big_ints(rng, 400, 20)
+    den = np.concatenate([_big_ints(rng, 200, 20), rng.integers(-5, 6, num.size - 207)])
+    den = rng.permutation(den)
+    assert (den == 0).any()
+    for frac, w in ((0, 64), (16, 24), (30, 40), (8, 8)):
+        v, f = fa.div(num, den, frac, w)
+        exp = [_py_div(int(n), int(d), frac, w) for n, d in zip(num, den)]
+        assert [(int(p), bool(q)) for p, q in zip(v, f)] == exp
+    assert fa.div(-7, 2, 0, 8)[0] == -3  # truncation toward zero
+    assert fa.div(0, 0, 4, 8)[0] == 127 and fa.div(-1, 0, 4, 8)[0] == -128
+
+
+def test_golden_isqrt():
+    rng = np.random.default_rng(14)
+    for w in (1, 2, 17, 32, 52, 53, 62):
+        top = (1 << w) - 1
+        r = rng.integers(0, math.isqrt(top) + 1, 300, dtype=np.int64)
+        x = np.concatenate([rng.integers(0, top, 300, dtype=np.int64, endpoint=True),
+                            r * r, np.maximum(r * r - 1, 0), np.minimum(r * r + 1, top),
+                            [0, top, top - 1 if top else 0]]).astype(np.int64)
+        assert [int(v) for v in fa.isqrt(x, w)] == [math.isqrt(int(a)) for a in x]
+
+
+@pytest.mark.parametrize("call,exc,match", [
+    (lambda: fa.saturate(np.array([1.0]), 8), TypeError, "integers"),
+    (lambda: fa.saturate(np.array([True]), 8), TypeError, "integers"),
+    (lambda: fa.saturate([1], 0), ValueError, "width"),
+    (lambda: fa.saturate([1], 8.0), TypeError, "width"),
+    (lambda: fa.saturate(np.array([2**64 - 1], dtype=np.uint64), 8), ValueError, "int64"),
+    (lambda: fa.round_shift([1], -1), ValueError, "shift"),
+    (lambda: fa.round_shift([1], 63), ValueError, "shift"),
+    (lambda: fa.round_shift(["1"], 1), TypeError, "integers"),
+    (lambda: fa.mul([1 << 40], [1 << 30], 0, 64), ValueError, "overflow"),
+    (lambda: fa.mul([1.5], [1], 0, 8), TypeError, "integers"),
+    (lambda: fa.mul([1], [1], 0, 65), ValueError, "width"),
+    (lambda: fa.div([1 << 40], [1], 30, 64), ValueError, "overflow"),
+    (lambda: fa.div([1], [1 << 62], 0, 64), ValueError, "den"),
+    (lambda: fa.div([1], [1], True, 8), TypeError, "frac_bits"),
+    (lambda: fa.isqrt([-1], 8), ValueError, r"\[0, 2\*\*8\)"),
+    (lambda: fa.isqrt([256], 8), ValueError, r"\[0, 2\*\*8\)"),
+    (lambda: fa.isqrt([1], 63), ValueError, "width"),
+    (lambda: fa.isqrt(np.array([1.0]), 8), TypeError, "integers"),
+])
+def test_golden_input_errors(call, exc, match):
+    with pytest.raises(exc, match=match):
+        call()
