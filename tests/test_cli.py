@@ -90,3 +90,15 @@ def test_unknown_columns_are_ignored_with_a_warning(demo_files, tmp_path, capsys
     err = capsys.readouterr().err
     assert "warning" in err and "temperature" in err
     assert len(json.loads(out.read_text())["t"]) == 119
+
+
+def test_an_internal_fault_is_not_reported_as_bad_input(demo_files, tmp_path, monkeypatch):
+    """Only the user's errors exit 2; a bug raises (with its traceback)."""
+    import quadpf.cli as cli
+
+    def broken(*args, **kwargs):
+        raise ValueError("a bug, not the user's input")
+    monkeypatch.setattr(cli, "run_float", broken)
+    csv, prior = demo_files
+    with pytest.raises(ValueError, match="a bug"):
+        main(["run", str(csv), "--prior", str(prior), "--out", str(tmp_path / "r.json"), "--quiet"])

@@ -115,3 +115,26 @@ def test_cached_episode_likelihood_equals_a_fresh_evaluation():
         assert np.allclose(pf.ep_ll[rows], fresh, rtol=1e-9, atol=1e-6)
         checked += 1
     assert checked > 50
+
+
+def test_a_parameter_held_by_the_prior_stays_and_the_rest_still_moves():
+    """A prior that leaves thy out holds it at 0; the move step still accepts."""
+    from golden.prior import ObjectPrior, Prior
+    table = DEMO.prior.objects[0]
+    ranges = {p: v for p, v in table.ranges.items() if p != "thy"}
+    prior = Prior(DEMO.prior.probe_length, (ObjectPrior("table", "plane", ranges),), DEMO.prior.noise)
+    pf = ParticleFilter(prior, FilterConfig(particles=2000), seed=8)
+    a, b = _segment("table")
+    _steps(pf, range(a + 120))
+    assert pf.stats["accepted"] > 0.1 * pf.stats["moves"] > 0
+    assert np.all(pf.theta[pf.obj == 1, 4] == 0.0)
+    objects, _ = pf.environment()
+    assert objects[0]["params"]["thy"] == 0.0 and objects[0]["std"]["thy"] == 0.0
+
+
+def test_too_few_particles_for_the_objects_is_a_named_error():
+    from golden.filter import ConfigError
+    from golden.prior import ObjectPrior, Prior
+    balls = tuple(ObjectPrior(f"ball{i}", "sphere", DEMO.prior.objects[2].ranges) for i in range(6))
+    with pytest.raises(ConfigError, match="too few"):
+        ParticleFilter(Prior(DEMO.prior.probe_length, balls), FilterConfig(particles=10), seed=0)
