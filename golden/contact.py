@@ -27,16 +27,19 @@ MAX_ITER = 200
 
 @njit(cache=True, error_model="numpy")
 def _g(lam, q0, q1, q2, l0, l1, l2, delta):
-    """g(lam) and g'(lam) (the constraint of MODEL_NOTES step 4)."""
+    """g(lam), g'(lam) (the constraint of MODEL_NOTES step 4) and the sum of |terms|,
+    the scale of g's rounding error."""
     g = delta
     dg = 0.0
+    scale = abs(delta)
     for q, l in ((q0, l0), (q1, l1), (q2, l2)):
         if l != 0.0 and q != 0.0:  # a zero coordinate adds nothing, even at its pole
             s = 1.0 / (1.0 + 2.0 * lam * l)
             t = l * q * q * s * s
             g += t
+            scale += abs(t)
             dg -= 4.0 * l * t * s
-    return g, dg
+    return g, dg, scale
 
 
 @njit(cache=True, error_model="numpy")
@@ -89,12 +92,12 @@ def quadric_closest(q0, q1, q2, l0, l1, l2, delta):
     # Safeguarded Newton on the decreasing g: keep g(a) >= 0 >= g(b).
     lam = 0.0
     for _ in range(MAX_ITER):
-        g, dg = _g(lam, q0, q1, q2, l0, l1, l2, delta)
+        g, dg, scale = _g(lam, q0, q1, q2, l0, l1, l2, delta)
         if g > 0.0:
             a = lam
         elif g < 0.0:
             b = lam
-        else:
+        if abs(g) <= 4e-16 * scale:  # zero to within g's own rounding: lam is the root
             break
         step = lam - g / dg if dg < 0.0 else a - 1.0
         if not (a < step < b):

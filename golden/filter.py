@@ -28,7 +28,8 @@ parameters (kinds.PARAMS; only the kind's own ones move) and the probe length c.
 
 An episode starts when an object becomes the most probable with p > 1/2, and holds the
 measurements since its particles were born (the last step its probability was
-negligible, or the last reset). P_init is frozen at that moment, as the episode's prior.
+negligible, the last reset or the last commit to its memory; at most the last 64 steps
+before the start). Its prior is P_init as the memories held at its start.
 
 Environment memory (beyond the paper): after each resample-move of an episode at least
 ``touch_steps`` long whose object has p >= 0.9, the class's mean and covariance of
