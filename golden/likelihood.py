@@ -19,8 +19,9 @@ the 6-vector wrench), so a contact hypothesis and no contact compare on equal te
   friction's moment c |f_t| pulls the probe length c short (about 3 mm); and a residue
   that wants f along n tilts the estimated normals into the friction (sphere radius 3-4
   mm short, probe length 5 mm long).
-  Below about 2 N no contact wins: a contact pays the wide residue's normaliser and
-  p(phi) = 1/F_max, where no contact pays only the sharp sensor's one.
+  Below about 1.7 N (default sigmas, a perfect contact geometry) no contact wins: a
+  contact pays the wide residue's normaliser and p(phi) = 1/F_max, where no contact
+  pays only the sharp sensor's one.
 - no contact (eq. 21): w ~ N(0, K_0^-1) with the unloaded sensor's sigmas, and r_t
   uniform over ``free_distance``.
 """

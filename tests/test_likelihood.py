@@ -108,3 +108,13 @@ def test_cone_apex_is_flagged_not_nan():
     ll, flags = log_lik(np.array([kind.code]), np.eye(3)[None], np.zeros((1, 3)), l, d,
                         np.array([PROBE]), m, C)
     assert flags[0] == 1 and np.isfinite(ll[0])
+
+
+def test_no_contact_wins_below_the_documented_force():
+    """The crossover from no contact to contact, for a perfect contact geometry, lies
+    between 1.5 and 1.9 N with the default sigmas (likelihood.py's docstring)."""
+    def margin(F):
+        m = Measurement(np.eye(3), np.array([0, 0, -PROBE]), np.array([0, 0, F]), np.zeros(3))
+        ll, _ = log_lik(*_table_particle(), m, C)
+        return ll[0] - log_lik_none(m, C)
+    assert margin(1.5) < 0 < margin(1.9)
