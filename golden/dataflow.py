@@ -1,0 +1,415 @@
+"""A fixed-point dataflow graph: the one description of the datapath that both the
+NumPy model (``evaluate``, here) and the Amaranth pipeline (``hdl/lane.py``) are made
+from, so the two cannot drift apart.
+
+Every node is an integer with a format ``Fmt(width, frac)`` (value = int * 2**-frac).
+The operations and their exact semantics (the HDL implements the same ones):
+
+=================  ==================================================================
+``add/sub``        exact sum at the finer of the two fractions, then ``cast``
+``mul``            exact product (frac fa + fb), then ``cast``
+``cast``           to another format: shift left exactly, or right with round half up
+                   (floor(x / 2**s + 1/2)); then saturate to the width (flagged)
+``shr``            arithmetic right shift by a constant (floor), same format
+``div``            trunc(a * 2**(fo - fa + fb) / b), saturated; b == 0 saturates to
+                   the sign of a (flagged)
+``sqrt``           floor(sqrt(a)) at the output's fraction (a < 0 counts as 0)
+``mux``            ``sel ? a : b`` (same format)
+``lt/eq/and/or``   1-bit results
+``lut``            a table indexed by the input rounded to a power-of-two step
+=================  ==================================================================
+
+Saturation is the only way a value leaves its range: every ``cast`` records a bit,
+and ``Graph.overflow`` ORs the bits of the operations whose guard is true (a guard is
+the condition under which an operation's result is used, e.g. "this particle is a
+general quadric"). Nothing wraps.
+
+The HDL gives every operation a latency (``LATENCY``), schedules the graph as soon as
+possible and delays operands so they meet; the NumPy model evaluates node by node,
+vectorised over particles, and evaluates a guarded node only on the rows where its
+guard holds (its value is never used elsewhere).
+"""
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+INT64_BITS = 62  # intermediate results up to this many bits are computed in int64
+
+
+@dataclass(frozen=True)
+class Fmt:
+    """Signed (or unsigned) fixed point: ``width`` bits, ``frac`` of them fractional."""
+    width: int
+    frac: int
+    signed: bool = True
+
+    def __post_init__(self):
+        if not 1 <= self.width <= 96:
+            raise ValueError(f"format width must be in [1, 96], not {self.width}")
+
+    @property
+    def lo(self):
+        return -(1 << (self.width - 1)) if self.signed else 0
+
+    @property
+    def hi(self):
+        return (1 << (self.width - 1)) - 1 if self.signed else (1 << self.width) - 1
+
+    def quantise(self, x, name="value"):
+        """Round floats to this format (half away from zero); ValueError if out of range."""
+        v = np.rint(np.asarray(x, dtype=float) * 2.0 ** self.frac)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{name} is not finite")
+        if v.size and (v.min() < self.lo or v.max() > self.hi):
+            bad = float(np.asarray(x).flat[np.argmax((v < self.lo) | (v > self.hi))])
+            raise ValueError(f"{name} = {bad} does not fit {self} "
+                             f"(range [{self.lo * 2.0**-self.frac}, {self.hi * 2.0**-self.frac}])")
+        return v.astype(np.int64)
+
+    def real(self, v):
+        """Integers of this format as floats."""
+        return np.asarray(v, dtype=float) * 2.0 ** -self.frac
+
+    def __str__(self):
+        return f"{'s' if self.signed else 'u'}{self.width}.{self.frac}"
+
+
+BOOL = Fmt(1, 0, signed=False)
+
+
+@dataclass(eq=False)
+class Node:
+    op: str
+    args: tuple
+    fmt: Fmt
+    attrs: dict = field(default_factory=dict)
+    guard: "Node | None" = None
+    name: str = ""
+    index: int = -1
+    saturates: bool = False  # records an overflow bit (a cast that can clip)
+
+    def __repr__(self):
+        return f"<{self.op} {self.name or self.index} {self.fmt}>"
+
+
+# Clock cycles each operation takes in the HDL (its output is a register).
+def latency(node):
+    if node.op in ("input", "const"):
+        return 0
+    if node.op == "mul":
+        return 2  # registered product, then round/saturate
+    if node.op == "sqrt":
+        return sqrt_root_bits(node) + 1
+    if node.op == "div":
+        return div_quotient_bits(node) + 2
+    return 1
+
+
+def _shift_bits(a_fmt, out_fmt):
+    return 2 * out_fmt.frac - a_fmt.frac
+
+
+def sqrt_root_bits(node):
+    """Bits of floor(sqrt(a << s)) for the sqrt's non-negative input."""
+    a = node.args[0].fmt
+    s = _shift_bits(a, node.fmt)
+    width = a.width - (1 if a.signed else 0) + max(s, 0)
+    return (width + 1) // 2
+
+
+def div_quotient_bits(node):
+    a, b = node.args[0].fmt, node.args[1].fmt
+    s = node.fmt.frac - a.frac + b.frac
+    return min(a.width + s, node.fmt.width)
+
+
+class Graph:
+    """Builder of the datapath: inputs, operations, outputs."""
+
+    def __init__(self):
+        self.nodes = []
+        self.inputs = {}  # name -> node; attrs["scope"] is "particle" or "meas"
+        self.outputs = {}
+        self._guards = []
+
+    # -- construction ------------------------------------------------------------
+    def _add(self, op, args, fmt, name="", saturates=False, **attrs):
+        guard = self._guards[-1] if self._guards else None
+        node = Node(op, tuple(args), fmt, attrs, guard, name, len(self.nodes), saturates)
+        self.nodes.append(node)
+        return node
+
+    @contextmanager
+    def guard(self, cond):
+        """Operations built inside are used only where ``cond`` (a 1-bit node) holds."""
+        if self._guards:
+            cond = self.and_(self._guards[-1], cond)
+        self._guards.append(cond)
+        try:
+            yield
+        finally:
+            self._guards.pop()
+
+    def input(self, name, fmt, scope="particle"):
+        if name in self.inputs:
+            raise ValueError(f"input {name!r} declared twice")
+        node = self._add("input", (), fmt, name, scope=scope)
+        self.inputs[name] = node
+        return node
+
+    def const(self, value, fmt, name=""):
+        """A constant given as a real number (quantised to ``fmt``)."""
+        return self._add("const", (), fmt, name, value=int(fmt.quantise(value, name or "const")))
+
+    def cast(self, a, fmt, name=""):
+        return self._add("cast", (a,), fmt, name, saturates=_can_clip(a.fmt, fmt))
+
+    def add(self, a, b, fmt, name=""):
+        return self._add("add", (a, b), fmt, name, saturates=True)
+
+    def sub(self, a, b, fmt, name=""):
+        return self._add("sub", (a, b), fmt, name, saturates=True)
+
+    def mul(self, a, b, fmt, name=""):
+        return self._add("mul", (a, b), fmt, name, saturates=True)
+
+    def shr(self, a, k, name=""):
+        return self._add("shr", (a,), a.fmt, name, k=int(k))
+
+    def div(self, a, b, fmt, name=""):
+        if fmt.frac - a.fmt.frac + b.fmt.frac < 0:
+            raise ValueError(f"div {name}: output fraction too small for {a.fmt}/{b.fmt}")
+        return self._add("div", (a, b), fmt, name, saturates=True)
+
+    def sqrt(self, a, fmt, name=""):
+        if _shift_bits(a.fmt, fmt) < 0:
+            raise ValueError(f"sqrt {name}: need 2*frac_out >= frac_in ({a.fmt} -> {fmt})")
+        return self._add("sqrt", (a,), fmt, name, saturates=True)
+
+    def mux(self, sel, a, b, name=""):
+        if a.fmt != b.fmt:
+            raise ValueError(f"mux {name}: operand formats differ ({a.fmt}, {b.fmt})")
+        return self._add("mux", (sel, a, b), a.fmt, name)
+
+    def lt(self, a, b, name=""):
+        return self._add("lt", (a, b), BOOL, name)
+
+    def eq(self, a, k, name=""):
+        return self._add("eqk", (a,), BOOL, name, k=int(k))
+
+    def and_(self, a, b, name=""):
+        return self._add("and", (a, b), BOOL, name)
+
+    def or_(self, a, b, name=""):
+        return self._add("or", (a, b), BOOL, name)
+
+    def not_(self, a, name=""):
+        return self._add("not", (a,), BOOL, name)
+
+    def lut(self, a, table, fmt, lo, step_log2, name=""):
+        """``table[clamp(round((a - lo) / 2**step_log2), 0, len - 1)]``; ``table`` holds
+        reals (quantised to ``fmt``), ``lo`` a real multiple of a's LSB, the step a power
+        of two not finer than a's LSB."""
+        shift = a.fmt.frac + step_log2
+        if shift < 1:
+            raise ValueError(f"lut {name}: step 2**{step_log2} is finer than {a.fmt}")
+        table = fmt.quantise(np.asarray(table, dtype=float), f"lut {name} table")
+        return self._add("lut", (a,), fmt, name, table=tuple(int(v) for v in table),
+                         lo=int(a.fmt.quantise(lo)), shift=shift)
+
+    # -- helpers built from the primitives ---------------------------------------
+    def zero(self, fmt):
+        return self.const(0.0, fmt)
+
+    def max0(self, a, name=""):
+        return self.mux(self.lt(a, self.zero(a.fmt)), self.zero(a.fmt), a, name)
+
+    def square(self, a, fmt, name=""):
+        return self.mul(a, a, fmt, name)
+
+    def dot(self, xs, ys, fmt, prod_fmt=None, name=""):
+        """sum_i x_i y_i: products in ``prod_fmt`` (default ``fmt``), summed in ``fmt``."""
+        prods = [self.mul(x, y, prod_fmt or fmt, f"{name}_p{i}") for i, (x, y) in enumerate(zip(xs, ys))]
+        return self.sum(prods, fmt, name)
+
+    def sum(self, xs, fmt, name=""):
+        """Balanced adder tree."""
+        xs = list(xs)
+        while len(xs) > 1:
+            nxt = [self.add(xs[i], xs[i + 1], fmt, f"{name}_s") for i in range(0, len(xs) - 1, 2)]
+            if len(xs) % 2:
+                nxt.append(xs[-1])
+            xs = nxt
+        return xs[0] if xs[0].fmt == fmt else self.cast(xs[0], fmt, name)
+
+    def output(self, name, node):
+        self.outputs[name] = node
+
+    # -- analysis ----------------------------------------------------------------
+    def schedule(self):
+        """Cycle at which each node's register holds its value (inputs: 0; the
+        measurement's inputs and constants: None, they are always there)."""
+        t = {}
+        for n in self.nodes:
+            if n.op == "const" or (n.op == "input" and n.attrs["scope"] == "meas"):
+                t[n.index] = None
+            elif n.op == "input":
+                t[n.index] = 0
+            else:
+                start = max([t[a.index] for a in n.args if t[a.index] is not None], default=0)
+                t[n.index] = start + latency(n)
+        return t
+
+    def overflow_bits(self):
+        """The (node, guard) pairs whose clipping counts as an overflow."""
+        return [(n, n.guard) for n in self.nodes if n.saturates]
+
+
+def _can_clip(a, fmt):
+    """Whether casting format a to fmt can leave fmt's range."""
+    ia, io = a.width - a.frac - (1 if a.signed else 0), fmt.width - fmt.frac - (1 if fmt.signed else 0)
+    return a.signed and not fmt.signed or ia > io
+
+
+# -- NumPy semantics ------------------------------------------------------------
+def _int(x, bits):
+    """x as int64 when ``bits`` fit, else as Python integers (object array)."""
+    return x.astype(object) if bits > INT64_BITS else x
+
+
+def cast_int(x, a, fmt):
+    """(value, clipped) of integers x of format a cast to fmt (see the module table)."""
+    s = fmt.frac - a.frac
+    if s >= 0:
+        x = _int(x, a.width + s) << s if s else x
+    else:
+        s = -s
+        x = (x >> s) + ((x >> (s - 1)) & 1)
+    clipped = (x < fmt.lo) | (x > fmt.hi)
+    x = np.minimum(np.maximum(x, fmt.lo), fmt.hi)
+    return np.asarray(x).astype(np.int64), np.asarray(clipped, dtype=bool)
+
+
+def _align(x, a, frac):
+    s = frac - a.frac
+    return _int(x, a.width + s) << s if s else x
+
+
+def isqrt_exact(x):
+    """floor(sqrt(x)) of non-negative integers (int64 or Python ints)."""
+    x = np.asarray(x)
+    if x.dtype != object:
+        r = np.floor(np.sqrt(x.astype(np.float64))).astype(np.int64)
+        for _ in range(4):
+            r = np.where(r * r > x, r - 1, r)
+            r = np.where((r + 1) * (r + 1) <= x, r + 1, r)
+        return r
+    import math
+    return np.array([math.isqrt(int(v)) for v in x.ravel()], dtype=object).reshape(x.shape)
+
+
+def _eval_node(n, vals):
+    a = [vals[x.index] for x in n.args]
+    f = [x.fmt for x in n.args]
+    op = n.op
+    if op in ("add", "sub"):
+        frac = max(f[0].frac, f[1].frac)
+        bits = max(f[0].width + frac - f[0].frac, f[1].width + frac - f[1].frac) + 1
+        x, y = _int(_align(a[0], f[0], frac), bits), _int(_align(a[1], f[1], frac), bits)
+        return cast_int(x + y if op == "add" else x - y, Fmt(bits, frac), n.fmt)
+    if op == "mul":
+        bits = f[0].width + f[1].width
+        return cast_int(_int(a[0], bits) * _int(a[1], bits), Fmt(bits, f[0].frac + f[1].frac), n.fmt)
+    if op == "cast":
+        return cast_int(a[0], f[0], n.fmt)
+    if op == "shr":
+        return a[0] >> n.attrs["k"], None
+    if op == "div":
+        s = n.fmt.frac - f[0].frac + f[1].frac
+        bits = f[0].width + s
+        num, den = np.broadcast_arrays(_int(a[0], bits), _int(a[1], bits))
+        num = num << s
+        dz = den == 0
+        mag = np.abs(num) // np.where(dz, 1, np.abs(den))
+        q = np.where((num < 0) != (den < 0), -mag, mag)
+        v, clipped = cast_int(q, Fmt(bits + 1, n.fmt.frac), n.fmt)
+        v = np.where(dz, np.where(a[0] >= 0, n.fmt.hi, n.fmt.lo), v).astype(np.int64)
+        return v, clipped | dz
+    if op == "sqrt":
+        s = _shift_bits(f[0], n.fmt)
+        x = np.maximum(a[0], 0)
+        x = _int(x, f[0].width + s) << s
+        r = isqrt_exact(x)
+        return cast_int(r, Fmt(sqrt_root_bits(n) + 1, n.fmt.frac), n.fmt)
+    if op == "mux":
+        return np.where(a[0].astype(bool), a[1], a[2]).astype(np.int64), None
+    if op == "lt":
+        frac = max(f[0].frac, f[1].frac)
+        bits = max(f[0].width + frac - f[0].frac, f[1].width + frac - f[1].frac)
+        x, y = _int(_align(a[0], f[0], frac), bits), _int(_align(a[1], f[1], frac), bits)
+        return np.asarray(x < y).astype(np.int64), None
+    if op == "eqk":
+        return (a[0] == n.attrs["k"]).astype(np.int64), None
+    if op == "and":
+        return a[0] & a[1], None
+    if op == "or":
+        return a[0] | a[1], None
+    if op == "not":
+        return 1 - a[0], None
+    if op == "lut":
+        table = np.array(n.attrs["table"], dtype=np.int64)
+        s = n.attrs["shift"]
+        idx = (a[0] - n.attrs["lo"] + (1 << (s - 1))) >> s
+        return table[np.clip(idx, 0, len(table) - 1)], None
+    raise AssertionError(f"unknown op {op}")
+
+
+def evaluate(graph, particle, meas, masked=True, clips=None):
+    """Run the graph on N particles: ``particle`` and ``meas`` map input names to int
+    arrays (N,) and scalars. Returns (outputs dict of int64 arrays, overflow bool (N,)).
+
+    ``masked``: evaluate a guarded node only where its guard holds (fast); False
+    evaluates every node on every row, as the HDL does (a test checks both agree).
+    ``clips``: a dict that receives, per saturating node that clipped, its clip count
+    (the tool for choosing formats)."""
+    n_rows = None
+    for name, node in graph.inputs.items():
+        src = particle if node.attrs["scope"] == "particle" else meas
+        if name not in src:
+            raise KeyError(f"missing {node.attrs['scope']} input {name!r}")
+        if node.attrs["scope"] == "particle":
+            n_rows = np.asarray(src[name]).shape[0]
+    if n_rows is None:
+        raise ValueError("no particle inputs")
+    vals, ovf = {}, np.zeros(n_rows, dtype=bool)
+    for n in graph.nodes:
+        if n.op == "input":
+            src = particle if n.attrs["scope"] == "particle" else meas
+            v = np.broadcast_to(np.asarray(src[n.name], dtype=np.int64), (n_rows,))
+            if np.any((v < n.fmt.lo) | (v > n.fmt.hi)):
+                raise ValueError(f"input {n.name!r} has values outside {n.fmt}")
+            vals[n.index] = v
+            continue
+        if n.op == "const":
+            vals[n.index] = np.full(n_rows, n.attrs["value"], dtype=np.int64)
+            continue
+        if n.guard is None or not masked:
+            v, clipped = _eval_node(n, vals)
+            if clipped is not None and n.saturates:
+                clipped = clipped if n.guard is None else clipped & vals[n.guard.index].astype(bool)
+                ovf |= clipped
+        else:
+            rows = np.flatnonzero(vals[n.guard.index])
+            sub = {x.index: vals[x.index][rows] for x in n.args}
+            v_rows, clipped = _eval_node(n, sub)
+            v = np.zeros(n_rows, dtype=np.int64)
+            v[rows] = v_rows
+            if clipped is not None and n.saturates:
+                ovf[rows] |= clipped
+                clipped = ovf[:0] if not clipped.any() else clipped
+        if clips is not None and clipped is not None and n.saturates and np.any(clipped):
+            key = f"{n.op}:{n.name or n.index}"
+            clips[key] = clips.get(key, 0) + int(np.sum(clipped))
+        vals[n.index] = np.asarray(v, dtype=np.int64)
+    return {k: vals[node.index] for k, node in graph.outputs.items()}, ovf

@@ -1,0 +1,442 @@
+"""The likelihood datapath, described once (``build_lane``), and the host's side of it.
+
+Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
+
+- once per particle, on the host (when its parameters change): R_e, p_e, the probe
+  length c, the kind, a sphere's or cylinder's radius, and for a general quadric its
+  shape normalised by the smallest semi-axis S (1/S, S, l' = l S^2, whether delta = 0)
+  and, for each side of the surface, the bisection's bracket end (the nearest pole) and
+  that pole's axis (``prepare_particles``);
+- once per measurement, on the host: p_m, the probe axis z = R_m[:, 2], the world
+  wrench f, m, u = z x f, |f|^2, the no-contact log-likelihood and the noise constants
+  (``prepare_measurement``);
+- per particle and measurement, in the datapath (``build_lane``):
+  1. X = p_m + c z, d = X - p_e, q = R_e^T d;
+  2. plane: r = q_3, n_e = e_z;
+     sphere / cylinder: rho = |q| (|(q_1, q_3)|), r = rho - a, n_e = q (its axis
+     component dropped);
+     general quadric: q' = q / S, a_i = l'_i q'_i^2, the side sigma = sign f(q'),
+     division-free bisection on the sign of P(u) = (1-u)^2 sum_i a_i prod_{j!=i} T_j^2
+     + delta prod_j T_j^2 with T_j = 1 + u (2 sigma l'_j - 1) (MODEL_NOTES' degree-6
+     polynomial times (1-u)^6 > 0, lam = sigma u / (1-u) / (2 l_max)), a fixed number
+     of steps; p'_i = q'_i (1-u) / T_i, or from the surface where T_k ~ 0 (the hard
+     case); r = sigma S |q' - p'|, n_e = l' p';
+  3. n = R_e n_e, phi = n.f / |n| (eq. 6 about the contact point), |f_t| =
+     sqrt(|f|^2 - phi^2), the moment about the tip t = m - c u;
+  4. log L = log_norm - (r/s_d)^2/2 - |t/s_M|^2/2 - ((|f_t| - mu phi)_+/s_F)^2/2
+     - (pull tails of phi)^2/2 - log pi((mu phi)^2 + sqrt(2 pi) mu phi s_F + 2 s_F^2)
+     (the last from a table over phi), floored at LL_FLOOR.
+  The no-contact kind returns the measurement's no-contact value.
+"""
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from . import formats as FX
+from .dataflow import Graph, evaluate
+from .formats import FORMATS as F
+from .kinds import KINDS, PLANE
+from .likelihood import Constants, log_lik_none
+from .prior import Noise
+
+KIND_NONE = 15  # the datapath's code for "no contact"
+SPHERE, CYLINDER = KINDS["sphere"].code, KINDS["cylinder"].code
+GENERAL_CODES = tuple(k.code for k in KINDS.values() if k.code > CYLINDER)
+PARTICLE_INPUTS = (["kind"] + [f"R{i}{j}" for i in range(3) for j in range(3)]
+                   + ["pe0", "pe1", "pe2", "c", "rad"])
+GENERAL_INPUTS = (["invS", "S", "l0", "l1", "l2", "cone", "unsup"]
+                  + [f"{n}_{s}" for s in ("out", "in") for n in ("uhi", "pk", "rl")])
+
+
+def _phi_table(noise):
+    """log pi((mu phi)^2 + sqrt(2 pi) mu phi s_F + 2 s_F^2) at phi = i * step."""
+    phi = np.arange(FX.PHI_LUT_SIZE) * 2.0**FX.PHI_LUT_STEP_LOG2
+    cone = noise.friction * phi
+    s = noise.force
+    return np.log(math.pi * (cone * cone + math.sqrt(2 * math.pi) * cone * s + 2 * s * s))
+
+
+def build_lane(noise: Noise = Noise(), steps: int = FX.BISECTION_STEPS, general: bool = True):
+    """The datapath of one lane as a graph (inputs: PARTICLE_INPUTS, GENERAL_INPUTS if
+    ``general``, and the measurement's; outputs ``ll``, ``r``, ``flags``)."""
+    if not isinstance(steps, int) or not 4 <= steps <= 40:
+        raise ValueError(f"bisection steps must be an integer in [4, 40], not {steps!r}")
+    return _build_lane(noise, steps, bool(general))
+
+
+@lru_cache(maxsize=16)
+def _build_lane(noise, steps, general):
+    g = Graph()
+    pos, rot, force, ll = F["pos"], F["rot"], F["force"], F["ll"]
+    inp = g.input
+    kind = inp("kind", F["kind"])
+    R = [[inp(f"R{i}{j}", rot) for j in range(3)] for i in range(3)]
+    pe = [inp(f"pe{i}", pos) for i in range(3)]
+    c, rad = inp("c", pos), inp("rad", pos)
+    if general:
+        gi = {n: inp(n, fmt) for n, fmt in [
+            ("invS", F["inv_scale"]), ("S", pos), ("l0", F["shape"]), ("l1", F["shape"]),
+            ("l2", F["shape"]), ("cone", F["bool"]), ("unsup", F["bool"])]}
+        for side in ("out", "in"):
+            gi[f"uhi_{side}"] = inp(f"uhi_{side}", F["u"])
+            gi[f"pk_{side}"] = inp(f"pk_{side}", F["axis"])
+            gi[f"rl_{side}"] = inp(f"rl_{side}", F["recip_shape"])
+    m = {n: inp(n, fmt, "meas") for n, fmt in [
+        ("pm0", pos), ("pm1", pos), ("pm2", pos), ("z0", rot), ("z1", rot), ("z2", rot),
+        ("f0", force), ("f1", force), ("f2", force), ("m0", F["moment"]), ("m1", F["moment"]),
+        ("m2", F["moment"]), ("u0", force), ("u1", force), ("u2", force), ("ff", F["force2"]),
+        ("ll_none", ll), ("log_norm", ll), ("inv_sd", F["inv_sigma"]),
+        ("inv_sm", F["inv_sigma"]), ("inv_sf", F["inv_sigma"]), ("inv_sphi", F["inv_sigma"]),
+        ("fmax", force), ("mu", F["coef"])]}
+
+    is_plane, is_sph, is_cyl = g.eq(kind, PLANE), g.eq(kind, SPHERE), g.eq(kind, CYLINDER)
+    is_round = g.or_(is_sph, is_cyl)
+    is_none = g.eq(kind, KIND_NONE)
+    is_contact = g.not_(is_none)
+    is_gen = g.not_(g.or_(g.or_(is_plane, is_round), is_none))
+
+    with g.guard(is_contact):
+        # 1. contact point, object frame
+        X = [g.add(m[f"pm{i}"], g.mul(c, m[f"z{i}"], pos), pos, f"X{i}") for i in range(3)]
+        d = [g.sub(X[i], pe[i], pos, f"d{i}") for i in range(3)]
+        q = [g.dot([R[0][j], R[1][j], R[2][j]], d, pos, name=f"q{j}") for j in range(3)]
+
+        # 2a. sphere / cylinder: rho^2 (the cylinder's axis is e_y)
+        r2 = F["r2"]
+        with g.guard(is_round):
+            q2sq = [g.square(q[i], r2, f"qsq{i}") for i in range(3)]
+            rho2 = g.add(g.add(q2sq[0], q2sq[2], r2), g.mux(is_sph, q2sq[1], g.zero(r2)), r2, "rho2")
+
+        # 2b. general quadrics
+        nrm = F["normal"]
+        if general:
+            gen = _general(g, gi, q, steps, is_gen)
+            root_in = g.mux(is_round, rho2, gen["r2"])
+        else:
+            root_in = rho2
+        with g.guard(g.not_(is_plane)):
+            root = g.sqrt(root_in, pos, "root")
+        with g.guard(is_round):
+            r_round = g.sub(root, rad, pos, "r_round")
+        if general:
+            with g.guard(is_gen):
+                r_gen = g.mux(gen["outside"], root, g.sub(g.zero(pos), root, pos))
+            r = g.mux(is_plane, q[2], g.mux(is_round, r_round, r_gen), "r")
+        else:
+            r = g.mux(is_plane, q[2], r_round, "r")
+
+        # normal in {e}: plane e_z; round q (axis dropped; e_z at the centre, as the
+        # float model's closed form); general l' p'
+        at_centre = g.eq(rho2, 0)
+        one, zero_n = g.const(1.0, nrm), g.zero(nrm)
+        q_n = [g.cast(q[i], nrm) for i in range(3)]
+        ne_round = [g.mux(at_centre, zero_n, q_n[0]),
+                    g.mux(g.or_(at_centre, is_cyl), zero_n, q_n[1]),
+                    g.mux(at_centre, one, q_n[2])]
+        ne = []
+        for i in range(3):
+            alt = gen["ne"][i] if general else zero_n
+            plane_i = one if i == 2 else zero_n
+            ne.append(g.mux(is_plane, plane_i, g.mux(is_round, ne_round[i], alt), f"ne{i}"))
+
+        # 3. normal in the world, phi, tangential force, moment about the tip
+        n = [g.dot(R[i], ne, nrm, name=f"n{i}") for i in range(3)]
+        dot = g.dot(n, [m["f0"], m["f1"], m["f2"]], F["dot"], name="nf")
+        nn2 = g.dot(n, n, F["normal2"], name="nn2")
+        nn = g.sqrt(nn2, nrm, "nn")
+        degenerate = g.eq(nn, 0)
+        with g.guard(g.not_(degenerate)):
+            phi_q = g.div(dot, nn, force, "phi_q")
+        phi = g.mux(degenerate, g.zero(force), phi_q, "phi")
+        f2 = F["force2"]
+        ft2 = g.max0(g.sub(m["ff"], g.square(phi, f2), f2), "ft2")
+        ft = g.sqrt(ft2, force, "ft")
+        t = [g.sub(m[f"m{i}"], g.mul(c, m[f"u{i}"], F["moment"]), F["moment"], f"t{i}")
+             for i in range(3)]
+
+        # 4. normalised residues (clamped: beyond Z_CLAMP the particle is FAR)
+        zs = []
+        z_r, far_r = _zscore(g, r, m["inv_sd"], "r")
+        zs.append(z_r)
+        fars = [far_r]
+        for i in range(3):
+            z, far = _zscore(g, t[i], m["inv_sm"], f"t{i}")
+            zs.append(z)
+            fars.append(far)
+        cone = g.mul(m["mu"], g.max0(phi), force, "cone")
+        z_f, far_f = _zscore(g, g.max0(g.sub(ft, cone, force)), m["inv_sf"], "ft")
+        zs.append(z_f)
+        fars.append(far_f)
+        pull = g.mux(g.lt(phi, g.zero(force)), phi,
+                     g.mux(g.lt(m["fmax"], phi), g.sub(phi, m["fmax"], force), g.zero(force)))
+        z_p, far_p = _zscore(g, pull, m["inv_sphi"], "pull")
+        zs.append(z_p)
+        fars.append(far_p)
+        z2 = F["zscore2"]
+        half_sq = g.sum([g.mul(z, z, z2, f"zz{k}") for k, z in enumerate(zs)], z2, "chi2")
+        half_sq = g.shr(half_sq, 1, "half_chi2")
+        lut = g.lut(phi, _phi_table(noise), ll, 0.0, FX.PHI_LUT_STEP_LOG2, "cone_norm")
+        ll_c = g.sub(g.sub(m["log_norm"], g.cast(half_sq, ll), ll), lut, ll, "ll_contact")
+        floor = g.const(FX.LL_FLOOR, ll)
+        far = _any(g, fars + [g.lt(ll_c, floor)])
+        if general:
+            unsup = g.and_(is_gen, gi["unsup"])
+            far = g.or_(far, unsup)
+        ll_c = g.mux(far, floor, ll_c)
+
+    ll_out = g.mux(is_none, m["ll_none"], ll_c, "ll")
+    g.output("ll", ll_out)
+    g.output("r", g.mux(is_none, g.zero(pos), r))
+    flags = [(FX.FLAG_DEGENERATE, g.and_(is_contact, degenerate)),
+             (FX.FLAG_FAR, g.and_(is_contact, far))]
+    if general:
+        flags.append((FX.FLAG_UNSUPPORTED, unsup))
+    for bit, node in flags:
+        g.output(f"flag_{bit}", node)
+    return g
+
+
+def _any(g, xs):
+    out = xs[0]
+    for x in xs[1:]:
+        out = g.or_(out, x)
+    return out
+
+
+def _zscore(g, x, inv_sigma, name):
+    """x / sigma clamped to +-Z_CLAMP (and whether it was clamped)."""
+    z = g.mul(x, inv_sigma, F["zscore_wide"], f"z_{name}")
+    zmax = g.const(FX.Z_CLAMP, z.fmt)
+    zmin = g.const(-FX.Z_CLAMP, z.fmt)
+    hi, lo = g.lt(zmax, z), g.lt(z, zmin)
+    z = g.mux(hi, zmax, g.mux(lo, zmin, z))
+    return g.cast(z, F["zscore"], f"zc_{name}"), g.or_(hi, lo)
+
+
+def _general(g, gi, q, steps, is_gen):
+    """The bisection lane: closest point of a central quadric in normalised form."""
+    qn_f, u_f, t_f, t2_f, t4_f, t6_f, poly_f = (F[k] for k in ("qn", "u", "t", "t2", "t4", "t6", "poly"))
+    sh, pn_f, pos = F["shape"], F["pn"], F["pos"]
+    out = {}
+    with g.guard(is_gen):
+        l = [gi["l0"], gi["l1"], gi["l2"]]
+        qn = [g.mul(q[i], gi["invS"], qn_f, f"qn{i}") for i in range(3)]
+        a = [g.mul(l[i], g.square(qn[i], F["qn2"]), F["qn2"], f"a{i}") for i in range(3)]
+        minus_one = g.const(-1.0, F["qn2"])
+        delta = g.mux(gi["cone"], g.zero(F["qn2"]), minus_one)
+        f_q = g.sum(a + [delta], F["qn2"], "f_q")
+        outside = g.not_(g.lt(f_q, g.zero(F["qn2"])), "outside")  # sigma = +1
+        wf = F["w"]
+        one_s, two_l = g.const(1.0, wf), [g.add(x, x, wf) for x in l]
+        w = [g.mux(outside, g.sub(tl, one_s, wf), g.sub(g.sub(g.zero(wf), tl, wf), one_s, wf),
+                   f"w{i}") for i, tl in enumerate(two_l)]
+        uhi = g.mux(outside, gi["uhi_out"], gi["uhi_in"], "uhi")
+        pk = g.mux(outside, gi["pk_out"], gi["pk_in"], "pk")
+        rl = g.mux(outside, gi["rl_out"], gi["rl_in"], "rl")
+        one_t = g.const(1.0, t_f)
+
+        def factors(u):
+            """T_j = 1 + u w_j and 1 - u."""
+            T = [g.add(one_t, g.mul(u, w[j], t_f), t_f, f"T{j}") for j in range(3)]
+            return T, g.sub(one_t, u, t_f, "one_minus_u")
+
+        lo = g.zero(u_f)
+        zero_p = g.zero(poly_f)
+        for k in range(1, steps + 1):
+            mid = g.add(lo, g.shr(uhi, k), u_f, f"mid{k}")
+            T, om = factors(mid)
+            S = [g.square(T[j], t2_f) for j in range(3)]
+            S12, S02, S01 = g.mul(S[1], S[2], t4_f), g.mul(S[0], S[2], t4_f), g.mul(S[0], S[1], t4_f)
+            S012 = g.mul(S01, S[2], t6_f)
+            E = g.sum([g.mul(a[0], S12, poly_f), g.mul(a[1], S02, poly_f), g.mul(a[2], S01, poly_f)],
+                      poly_f)
+            P = g.sub(g.mul(g.square(om, t2_f), E, poly_f),
+                      g.mux(gi["cone"], zero_p, g.cast(S012, poly_f)), poly_f, f"P{k}")
+            go = g.mux(outside, g.lt(zero_p, P), g.lt(P, zero_p))
+            lo = g.mux(go, mid, lo, f"lo{k}")
+        u = g.add(lo, g.shr(uhi, steps + 1), u_f, "u")
+        T, om = factors(u)
+        T_k = g.mux(g.eq(pk, 0), T[0], g.mux(g.eq(pk, 1), T[1], T[2]))
+        fill = g.and_(g.not_(g.eq(pk, 3)), g.lt(T_k, g.const(FX.FILL_BELOW, t_f)), "fill")
+        fill_i = [g.and_(fill, g.eq(pk, i)) for i in range(3)]
+        pn = []
+        for i in range(3):
+            num = g.mul(qn[i], om, qn_f, f"num{i}")
+            with g.guard(g.not_(fill_i[i])):
+                pn.append(g.div(num, T[i], pn_f, f"pn{i}"))
+        # the hard case: p'_k^2 = (-delta - sum_{i != k} l'_i p'_i^2) / l'_k
+        b = []
+        for i in range(3):
+            with g.guard(g.not_(fill_i[i])):
+                b.append(g.mul(l[i], g.square(pn[i], F["qn2"]), F["qn2"]))
+        others = g.sum([g.mux(fill_i[i], g.zero(F["qn2"]), b[i]) for i in range(3)], F["qn2"])
+        rhs = g.sub(g.sub(g.zero(F["qn2"]), delta, F["qn2"]), others, F["qn2"])
+        with g.guard(fill):
+            pk2 = g.max0(g.mul(rhs, rl, F["qn2"]))
+            pk_mag = g.sqrt(pk2, pn_f, "pk_mag")
+        q_k = g.mux(g.eq(pk, 0), qn[0], g.mux(g.eq(pk, 1), qn[1], qn[2]))
+        pk_val = g.mux(g.lt(q_k, g.zero(qn_f)), g.sub(g.zero(pn_f), pk_mag, pn_f), pk_mag)
+        pn = [g.mux(fill_i[i], pk_val, pn[i], f"p{i}") for i in range(3)]
+        diff = [g.mul(g.sub(qn[i], pn[i], pn_f), gi["S"], pos, f"dq{i}") for i in range(3)]
+        out["r2"] = g.dot(diff, diff, F["r2"], name="r2_gen")
+        out["ne"] = [g.mul(l[i], pn[i], F["normal"], f"ne_gen{i}") for i in range(3)]
+        out["outside"] = outside
+    return out
+
+
+# -- the host's side ------------------------------------------------------------
+class DatapathInputError(ValueError):
+    """Input the datapath cannot take (names the argument and what is wrong)."""
+
+
+def _check(name, x, shape, dtype_kind="f"):
+    x = np.asarray(x)
+    if dtype_kind == "f" and not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
+        raise DatapathInputError(f"{name} must be numeric, not dtype {x.dtype}")
+    if dtype_kind == "i" and not np.issubdtype(x.dtype, np.integer):
+        raise DatapathInputError(f"{name} must be an integer array, not dtype {x.dtype}")
+    if x.shape != shape:
+        raise DatapathInputError(f"{name} must have shape {shape}, not {x.shape}")
+    if dtype_kind == "f" and not np.all(np.isfinite(x)):
+        raise DatapathInputError(f"{name} has non-finite values")
+    return x
+
+
+def _q(fmt_name, x, name):
+    """Quantise host floats to a format; an out-of-range value is bad input."""
+    try:
+        return F[fmt_name].quantise(x, name)
+    except ValueError as e:
+        raise DatapathInputError(str(e)) from None
+
+
+def prepare_particles(kind, R_e, p_e, l, delta, c, general=True):
+    """Particle registers (dict of int64 arrays) from the golden filter's per-particle
+    geometry. ``kind`` (N,) int codes (-1: no contact)."""
+    kind = _check("kind", kind, np.shape(kind), "i")
+    if kind.ndim != 1:
+        raise DatapathInputError(f"kind must be 1-D, not shape {kind.shape}")
+    n = kind.shape[0]
+    R_e = _check("R_e", R_e, (n, 3, 3))
+    p_e = _check("p_e", p_e, (n, 3))
+    l = _check("l", l, (n, 3))
+    delta = _check("delta", delta, (n,))
+    c = _check("c", c, (n,))
+    valid = (kind == -1) | ((kind >= 0) & (kind <= max(GENERAL_CODES)))
+    if not valid.all():
+        i = int(np.flatnonzero(~valid)[0])
+        raise DatapathInputError(f"kind[{i}] = {int(kind[i])} is not a kind code")
+    gen_rows = np.isin(kind, GENERAL_CODES)
+    if not general and gen_rows.any():
+        i = int(np.flatnonzero(gen_rows)[0])
+        raise DatapathInputError(f"kind[{i}] = {int(kind[i])} is a general quadric, which this "
+                                 f"datapath (general=False) does not support")
+    none = kind < 0
+    regs = {"kind": np.where(none, KIND_NONE, kind).astype(np.int64)}
+    for i in range(3):
+        for j in range(3):
+            regs[f"R{i}{j}"] = _q("rot", np.where(none, 0.0, R_e[:, i, j]), f"R_e[:, {i}, {j}]")
+    for i in range(3):
+        regs[f"pe{i}"] = _q("pos", np.where(none, 0.0, p_e[:, i]), f"p_e[:, {i}]")
+    regs["c"] = _q("pos", np.where(none, 0.0, c), "c")
+    round_ = (kind == SPHERE) | (kind == CYLINDER)
+    rad = np.where(round_, 1.0 / np.sqrt(np.where(round_, l[:, 0], 1.0)), 0.0)
+    regs["rad"] = _q("pos", rad, "radius")
+    if general:
+        regs.update(_prepare_general(l, delta, gen_rows))
+    return regs
+
+
+def _prepare_general(l, delta, rows):
+    n = l.shape[0]
+    lg = np.where(rows[:, None], l, 0.0)
+    lmax = np.max(np.abs(lg), axis=1)
+    lmax = np.where(rows & (lmax > 0), lmax, 1.0)
+    S = 1.0 / np.sqrt(lmax)  # the smallest semi-axis
+    lp = lg / lmax[:, None]  # |l'| <= 1, one of them +-1
+    nz = lp != 0
+    smax = np.max(np.where(nz, 1.0 / np.sqrt(np.where(nz, np.abs(lp), 1.0)), 1.0), axis=1) * S
+    unsup = rows & ((S < FX.MIN_SCALE) | (smax / S > FX.ASPECT_MAX * (1 + 1e-9)))
+    regs = {"invS": F["inv_scale"].quantise(np.where(unsup | ~rows, 0.0, 1.0 / S)),
+            "S": F["pos"].quantise(np.where(unsup | ~rows, 0.0, S)),
+            "cone": (rows & (delta == 0)).astype(np.int64), "unsup": unsup.astype(np.int64)}
+    lq = F["shape"].quantise(np.where(unsup[:, None], 0.0, lp))
+    for i in range(3):
+        regs[f"l{i}"] = lq[:, i]
+    lpq = F["shape"].real(lq)
+    for side, sign in (("out", -1.0), ("in", 1.0)):
+        # poles: 1 + 2 mu sigma l'_j = 0 on this side, at u = 1 / (1 + 2 |l'_j|)
+        cand = np.where(sign * lpq > 0, np.abs(lpq), 0.0)
+        k = np.argmax(cand, axis=1)
+        best = cand[np.arange(n), k]
+        has = best > 0
+        uhi = np.where(has, 1.0 / (1.0 + 2.0 * np.where(has, best, 1.0)), 1.0 - 2.0**-F["u"].frac)
+        regs[f"uhi_{side}"] = F["u"].quantise(np.where(rows, uhi, 0.0))
+        regs[f"pk_{side}"] = np.where(has & rows, k, 3).astype(np.int64)
+        rl = np.where(has & rows, 1.0 / np.where(has, lpq[np.arange(n), k], 1.0), 0.0)
+        regs[f"rl_{side}"] = F["recip_shape"].quantise(rl)
+    return regs
+
+
+def prepare_measurement(meas, const: Constants):
+    """Measurement registers (dict of Python ints) from a golden ``Measurement``."""
+    regs = {}
+    z = meas.R_m[:, 2]
+    Fw, Mw = np.asarray(meas.force, dtype=float), np.asarray(meas.torque, dtype=float)
+    for name, x in (("p_m", meas.p_m), ("force", Fw), ("torque", Mw)):
+        _check(name, x, (3,))
+    lim = F["force"].hi * 2.0**-F["force"].frac
+    Fw = np.clip(Fw, -lim, lim)  # a sensor beyond +-128 N saturates (its own flag is the host's)
+    u = np.cross(z, Fw)
+    for i in range(3):
+        regs[f"pm{i}"] = int(_q("pos", meas.p_m[i], f"p_m[{i}]"))
+        regs[f"z{i}"] = int(_q("rot", z[i], f"z[{i}]"))
+        regs[f"f{i}"] = int(_q("force", Fw[i], f"force[{i}]"))
+        regs[f"m{i}"] = int(_q("moment", np.clip(Mw[i], -lim, lim), f"torque[{i}]"))
+        regs[f"u{i}"] = int(_q("force", np.clip(u[i], -lim, lim), f"u[{i}]"))
+    fq = F["force"].real([regs[f"f{i}"] for i in range(3)])
+    regs["ff"] = int(_q("force2", float(fq @ fq), "|f|^2"))
+    ll_none = max(log_lik_none(meas, const), FX.LL_FLOOR)
+    regs["ll_none"] = int(_q("ll", ll_none, "no-contact log-likelihood"))
+    regs["log_norm"] = int(_q("ll", const.log_norm_contact + const.log_p_phi, "log_norm"))
+    regs["inv_sd"] = int(_q("inv_sigma", math.sqrt(const.k_d), "1/s_d"))
+    regs["inv_sm"] = int(_q("inv_sigma", math.sqrt(const.k_m), "1/s_M"))
+    regs["inv_sf"] = int(_q("inv_sigma", math.sqrt(const.k_f), "1/s_F"))
+    regs["inv_sphi"] = int(_q("inv_sigma", 1.0 / const.s_phi, "1/s_phi"))
+    regs["fmax"] = int(_q("force", const.f_max, "F_max"))
+    regs["mu"] = int(_q("coef", const.mu, "friction"))
+    return regs
+
+
+def flags_of(outputs, overflow):
+    """The flag word of each evaluation from the graph's flag outputs."""
+    flags = np.where(overflow, FX.FLAG_OVERFLOW, 0).astype(np.uint8)
+    for name, v in outputs.items():
+        if name.startswith("flag_"):
+            flags |= np.where(v != 0, int(name[5:]), 0).astype(np.uint8)
+    return flags
+
+
+@dataclass
+class FixedModel:
+    """The bit-accurate model as a likelihood backend of the golden filter: the same
+    call as ``golden.likelihood.log_lik`` (floats in, floats and flags out)."""
+    noise: Noise = Noise()
+    steps: int = FX.BISECTION_STEPS
+    general: bool = True
+    name = "fixed"
+
+    def __post_init__(self):
+        self.graph = build_lane(self.noise, self.steps, self.general)
+
+    def evaluate_regs(self, particle, meas_regs):
+        """Integer registers in, integer outputs (ll, r) and flags out."""
+        out, ovf = evaluate(self.graph, particle, meas_regs)
+        return out["ll"], out["r"], flags_of(out, ovf)
+
+    def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
+        regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
+        ll, _, flags = self.evaluate_regs(regs, prepare_measurement(meas, const))
+        return F["ll"].real(ll), flags

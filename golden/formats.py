@@ -1,0 +1,78 @@
+"""The fixed-point formats of the datapath: the one table that the NumPy model
+(``golden/datapath.py``) and the HDL (``hdl/lane.py``, through the same graph) read.
+
+``Fmt(width, frac)`` is a signed two's-complement number, value = int * 2**-frac.
+Why each width (README, "Fixed-point error analysis", has the measured errors):
+
+- Geometry (pos, rot): the log-likelihood target (0.05 where log L > -50) lets the
+  geometry chain add only about 2.5 um at the largest distances that matter (dll/dr =
+  r / s_d**2 = 2e4 per metre at 4.9 mm, s_d = 0.5 mm). Positions carry 0.24 um (22
+  fractional bits) over +-8 m, rotation entries 2**-23 (0.1 um of lever error at 1 m).
+  These do not fit an 18x18 multiplier: each geometry product takes 2-4 DSP tiles.
+- Force and moment: 18 fractional bits (4 uN); the pull tail's slope (1/s_phi**2 = 100
+  per N) is the binding one. Normalised residues (z-scores: r/s_d, t/s_M, ...) are
+  clamped at +-Z_CLAMP by a compare-and-select, not a saturation, so far particles are
+  floored and flagged FAR, not counted as overflows.
+- General quadrics (bisection): the shape is normalised by its smallest semi-axis S
+  (|l'| <= 1), the point q' = q / S, and the root parameter u in [0, 1) (mu = u/(1-u),
+  lam = mu S**2 ...); every factor T = 1 + u w lies in (0, 3], so products of three
+  squared factors stay below 729 and a term a_i * T_j**2 T_k**2 below 2.6e6 for
+  |q'| <= 32. The sign test needs about 2**-30 relative precision near the root, so
+  these words are 32-48 bits (wide multipliers; narrowing the early bisection steps is
+  issue 4's lever).
+- Log-likelihood: 10 fractional bits (1e-3) over +-8192; the floor is LL_FLOOR.
+"""
+from .dataflow import BOOL, Fmt
+
+FORMATS = {
+    # geometry, metres / unitless rotation entries
+    "pos": Fmt(26, 22),      # p_m, p_e, X, d = X - p_e, q, c, radius, r, S
+    "rot": Fmt(25, 23),      # R_e entries, probe axis z = R_m[:, 2]
+    "r2": Fmt(52, 44),       # squared distances (m^2), sqrt input
+    # wrench, N and Nm; u = z x f (N)
+    "force": Fmt(26, 18),    # f, u, phi, |f_t|, mu phi, F_max
+    "force2": Fmt(36, 18),   # |f|^2, phi^2, |f_t|^2
+    "moment": Fmt(26, 18),   # m, m - c u
+    "normal": Fmt(29, 22),   # n_e and n = R_e n_e (any positive scale, |n| < 64)
+    "dot": Fmt(38, 20),      # n . f
+    "normal2": Fmt(44, 30),  # |n|^2
+    # normalised residues and the log-likelihood
+    "inv_sigma": Fmt(24, 10),  # 1/s_d, 1/s_M, 1/s_F, 1/s_phi (to 8192)
+    "zscore_wide": Fmt(32, 12),  # r/s_d etc. before the clamp
+    "zscore": Fmt(20, 12),   # ... clamped to +-Z_CLAMP
+    "zscore2": Fmt(28, 12),  # the sum of their squares
+    "ll": Fmt(24, 10),       # log-likelihood terms and the result
+    "coef": Fmt(20, 16),     # mu, the friction coefficient
+    # general quadrics: normalised shape and the bisection
+    "inv_scale": Fmt(26, 16),  # 1/S (S >= MIN_SCALE)
+    "qn": Fmt(32, 26),       # q' = q / S, |q'| < 32
+    "shape": Fmt(22, 20),    # l' = l S^2, |l'| <= 1
+    "w": Fmt(24, 20),        # 2 l' and w = 2 sigma l' - 1 in [-3, 1]
+    "recip_shape": Fmt(28, 20),  # 1 / l'_k, the pole axis's (<= ASPECT_MAX**2)
+    "qn2": Fmt(42, 30),      # a_i = l'_i q'_i^2 (< 1024)
+    "u": Fmt(34, 32),        # the root parameter u in [0, 1)
+    "t": Fmt(34, 30),        # T = 1 + u w in (0, 3]; 1 - u
+    "t2": Fmt(36, 30),       # T^2 < 9
+    "t4": Fmt(38, 30),       # T_i^2 T_j^2 < 81
+    "t6": Fmt(42, 30),       # T_0^2 T_1^2 T_2^2 < 729
+    "poly": Fmt(54, 30),     # the terms of P(u) and P(u) itself (< 2**23)
+    "pn": Fmt(32, 26),       # p' = q' (1 - u) / T, the closest point normalised
+    "kind": Fmt(4, 0, signed=False),
+    "axis": Fmt(2, 0, signed=False),
+    "bool": BOOL,
+}
+
+Z_CLAMP = 45.0         # |z-score| beyond this: the particle is FAR (0.5 z^2 > 1000)
+LL_FLOOR = -1024.0     # the log-likelihood saturates here (flagged FAR)
+MIN_SCALE = 0.008      # m: smallest semi-axis a general quadric may have
+ASPECT_MAX = 8.0       # largest/smallest semi-axis of a general quadric
+FILL_BELOW = 2.0**-6   # the hard case: fill p'_k from the surface when T_k is below this
+PHI_LUT_STEP_LOG2 = -3  # the cone normaliser's table: phi in steps of 1/8 N
+PHI_LUT_SIZE = 512      # ... over [0, 64) N
+BISECTION_STEPS = 30   # default number of bisection steps (u to 2**-30)
+
+# Flag bits of every evaluation (the float model's FLAG_DEGENERATE is bit 0 too).
+FLAG_DEGENERATE = 1    # undefined normal (cone apex): phi = 0
+FLAG_OVERFLOW = 2      # some value saturated
+FLAG_FAR = 4           # a residue beyond Z_CLAMP or log L below LL_FLOOR: floored
+FLAG_UNSUPPORTED = 8   # a general quadric outside MIN_SCALE / ASPECT_MAX: floored

@@ -1,0 +1,91 @@
+"""Particle sets for the datapath's tests: every kind near its surface, with a
+measurement whose force presses along the surface normal (so the log-likelihoods
+span the range that matters), plus the edge cases."""
+import numpy as np
+
+from golden.contact import closest_point
+from golden.frames import rotvec_to_R
+from golden.kinds import KINDS, shape_terms
+from golden.likelihood import Measurement
+
+GENERAL = [k for k in KINDS.values() if k.code > 2]
+
+
+def random_rotation(rng, n):
+    v = rng.normal(size=(n, 3))
+    v *= (rng.uniform(0, np.pi, n) / np.linalg.norm(v, axis=1))[:, None]
+    return rotvec_to_R(v)
+
+
+def _align(a, b):
+    """Rotations taking unit vectors a (n, 3) to b (n, 3)."""
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=1)
+    cosang = np.sum(a * b, axis=1)
+    ang = np.arctan2(s, cosang)
+    axis = np.where(s[:, None] > 1e-12, axis / np.maximum(s, 1e-300)[:, None], np.array([1.0, 0, 0]))
+    return rotvec_to_R(axis * ang[:, None])
+
+
+def shapes(rng, kind, n, smin=0.01, smax=0.1, aspect=6.0):
+    """Parameter rows (n, 9) of one kind: semi-axes within [smin, smax], aspect bounded."""
+    th = np.zeros((n, 9))
+    base = rng.uniform(smin, smax / 2, n)
+    for col in (6, 7, 8):
+        th[:, col] = np.minimum(base * rng.uniform(1, aspect, n), smax)
+    if kind.name in ("sphere", "cylinder"):
+        th[:, 6] = rng.uniform(smin, smax, n)
+    return th
+
+
+def surface_batch(rng, n, kinds, r_sigma=0.008, phi=(2.0, 30.0), friction=0.2, seed_meas=None):
+    """n particles of the given kinds and one measurement: each particle's contact point
+    X is at a signed distance ~N(0, r_sigma) from its surface, its world normal near
+    -f. Returns (kind, R_e, p_e, l, delta, c, meas)."""
+    kind_objs = [kinds[i] for i in rng.integers(0, len(kinds), n)]
+    code = np.array([k.code for k in kind_objs])
+    th = np.zeros((n, 9))
+    for k in set(kind_objs):
+        rows = code == k.code
+        th[rows] = shapes(rng, k, int(rows.sum()))
+    l, delta = shape_terms(code, th)
+    # a surface point per particle: project a random point (radial scaling) onto it
+    q0 = rng.normal(size=(n, 3)) * np.maximum(th[:, 6:9], 0.01)
+    p_s, _ = closest_point(q0, l, delta)
+    plane = code == 0
+    p_s[plane] = np.c_[rng.uniform(-0.2, 0.2, (plane.sum(), 2)), np.zeros(plane.sum())]
+    ne = l * p_s
+    ne[plane] = [0, 0, 1]
+    nrm = np.linalg.norm(ne, axis=1)
+    bad = nrm == 0
+    ne[bad], nrm[bad] = [0, 0, 1], 1
+    ne /= nrm[:, None]
+    # the tool: a random pose; the force along -n_world plus some friction
+    Rm = random_rotation(rng, 1)[0]
+    pm = rng.uniform(-0.3, 0.3, 3)
+    c = rng.uniform(0.08, 0.15, n)
+    X = pm + c[:, None] * Rm[:, 2]
+    fdir = rng.normal(size=3)
+    fdir /= np.linalg.norm(fdir)
+    n_world = fdir + 0.05 * rng.normal(size=(n, 3))
+    n_world /= np.linalg.norm(n_world, axis=1)[:, None]
+    R_e = _align(ne, n_world) @ rotvec_to_R(ne * rng.uniform(-np.pi, np.pi, n)[:, None])
+    r = rng.normal(0, r_sigma, n)
+    q = p_s + r[:, None] * ne
+    p_e = X - np.einsum("nij,nj->ni", R_e, q)
+    mag = rng.uniform(*phi)
+    t = np.cross(fdir, rng.normal(size=3))
+    f_world = mag * fdir + friction * mag * t / np.linalg.norm(t) + rng.normal(0, 0.5, 3)
+    lever = c.mean() * Rm[:, 2]
+    m_world = np.cross(lever, f_world) + rng.normal(0, 0.1, 3)
+    meas = Measurement(Rm, pm, f_world, m_world)
+    return code, R_e, p_e, l, delta, c, meas
+
+
+def float_distance(code, R_e, p_e, l, delta, c, meas):
+    """The float model's signed distance of each particle (plane: q_3)."""
+    X = meas.p_m + c[:, None] * meas.R_m[:, 2]
+    q = np.einsum("nji,nj->ni", R_e, X - p_e)
+    _, r = closest_point(q, l, delta)
+    r = np.where(code == 0, q[:, 2], r)
+    return r
