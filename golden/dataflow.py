@@ -93,9 +93,13 @@ class Node:
         return f"<{self.op} {self.name or self.index} {self.fmt}>"
 
 
-# Clock cycles each operation takes in the HDL (its output is a register).
+COMBINATIONAL = ("shr", "eqk", "and", "or", "not")  # wiring and single gates
+
+
 def latency(node):
-    if node.op in ("input", "const"):
+    """Clock cycles an operation takes in the HDL (0: combinational, else its output
+    is a register)."""
+    if node.op in ("input", "const") or node.op in COMBINATIONAL:
         return 0
     if node.op == "mul":
         return 2  # registered product, then round/saturate
@@ -383,6 +387,7 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
     if n_rows is None:
         raise ValueError("no particle inputs")
     vals, ovf = {}, np.zeros(n_rows, dtype=bool)
+    rows_of = {}  # guard index -> the rows where it holds (None: all)
     for n in graph.nodes:
         if n.op == "input":
             src = particle if n.attrs["scope"] == "particle" else meas
@@ -394,13 +399,20 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
         if n.op == "const":
             vals[n.index] = np.full(n_rows, n.attrs["value"], dtype=np.int64)
             continue
-        if n.guard is None or not masked:
+        rows = None
+        if n.guard is not None and masked:
+            if n.guard.index not in rows_of:
+                gv = vals[n.guard.index].astype(bool)
+                rows_of[n.guard.index] = None if gv.all() else np.flatnonzero(gv)
+            rows = rows_of[n.guard.index]
+        if rows is None:
             v, clipped = _eval_node(n, vals)
             if clipped is not None and n.saturates:
                 clipped = clipped if n.guard is None else clipped & vals[n.guard.index].astype(bool)
                 ovf |= clipped
+        elif rows.size == 0:
+            v, clipped = np.zeros(n_rows, dtype=np.int64), None
         else:
-            rows = np.flatnonzero(vals[n.guard.index])
             sub = {x.index: vals[x.index][rows] for x in n.args}
             v_rows, clipped = _eval_node(n, sub)
             v = np.zeros(n_rows, dtype=np.int64)

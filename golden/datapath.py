@@ -38,7 +38,7 @@ from . import formats as FX
 from .dataflow import Graph, evaluate
 from .formats import FORMATS as F
 from .kinds import KINDS, PLANE
-from .likelihood import Constants, log_lik_none
+from .likelihood import Constants, Measurement, log_lik_none
 from .prior import Noise
 
 KIND_NONE = 15  # the datapath's code for "no contact"
@@ -437,6 +437,22 @@ class FixedModel:
         return out["ll"], out["r"], flags_of(out, ovf)
 
     def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
+        """``golden.likelihood.log_lik`` through the datapath: (log L, flags)."""
         regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
         ll, _, flags = self.evaluate_regs(regs, prepare_measurement(meas, const))
         return F["ll"].real(ll), flags
+
+    def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):
+        """``golden.likelihood.log_lik_sum`` (the resample-move's batch) with this model's
+        numbers. Always the NumPy model: in the ``rtl`` backend too, the move's history
+        re-evaluations are the host's (bit-equal to the datapath, by test), so the
+        simulated RTL computes every measurement update and the run fits its time."""
+        n, H = kind.shape[0], batch.weight.shape[0]
+        regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
+        metas = [prepare_measurement(Measurement(batch.R_m[h], batch.p_m[h], batch.force[h],
+                                                 batch.torque[h]), const) for h in range(H)]
+        # one evaluation over the n x H (particle, measurement) pairs
+        tiled = {k: np.tile(v, H) for k, v in regs.items()}
+        meas = {k: np.repeat(np.array([m[k] for m in metas], dtype=np.int64), n) for k in metas[0]}
+        out, _ = evaluate(self.graph, tiled, meas)
+        return F["ll"].real(out["ll"]).reshape(H, n).T @ batch.weight

@@ -135,8 +135,12 @@ def _gauss_logpdf(x, mean, cov):
 class ParticleFilter:
     """The filter over one prior; ``step(meas)`` returns P(O_k = j) for ``prior.names``."""
 
-    def __init__(self, prior: Prior, config: FilterConfig = FilterConfig(), seed: int = 0):
-        self.prior, self.config = prior, config
+    def __init__(self, prior: Prior, config: FilterConfig = FilterConfig(), seed: int = 0,
+                 backend=None):
+        """``backend``: the likelihood (an object with ``log_lik`` and ``log_lik_sum``
+        of ``golden.likelihood``'s signatures, e.g. ``golden.datapath.FixedModel``);
+        None is the float model."""
+        self.prior, self.config, self.backend = prior, config, backend
         self.rng = np.random.default_rng(seed)
         self.const = Constants.from_noise(prior.noise)
         self.names = prior.names
@@ -297,7 +301,8 @@ class ParticleFilter:
         return prob, log_pred
 
     def _log_lik(self, meas):
-        return log_lik(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c, meas, self.const)
+        f = log_lik if self.backend is None else self.backend.log_lik
+        return f(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c, meas, self.const)
 
     def _track_episode(self, prob, ll):
         """Start, extend or end the current object's episode; keep ep_ll current."""
@@ -398,8 +403,9 @@ class ParticleFilter:
         """Set class j's ``rows`` to x and return their episode log-likelihood."""
         self._set_class_x(rows, j, x)
         self._geometry(rows)
-        return log_lik_sum(self.kind[rows], self.R_e[rows], self.p_e[rows], self.l[rows],
-                           self.delta[rows], self.c[rows], batch, self.const)
+        f = log_lik_sum if self.backend is None else self.backend.log_lik_sum
+        return f(self.kind[rows], self.R_e[rows], self.p_e[rows], self.l[rows],
+                 self.delta[rows], self.c[rows], batch, self.const)
 
     def _move(self, j, sel, cov, ep):
         """Random-walk Metropolis on the episode posterior (resample-move)."""
@@ -457,10 +463,11 @@ class ParticleFilter:
         return objects, {"mean": float(c_mean), "std": float(c_std)}
 
 
-def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None):
+def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, backend=None):
     """Filter a whole demonstration; returns the result dict of INTERFACES.md (plus a
-    ``stats`` entry). ``progress(k, T)`` is called now and then on long runs."""
-    pf = ParticleFilter(prior, config, seed)
+    ``stats`` entry). ``progress(k, T)`` is called now and then on long runs;
+    ``backend`` as for ``ParticleFilter``."""
+    pf = ParticleFilter(prior, config, seed, backend)
     T = len(t)
     prob = np.empty((T, len(pf.names)))
     for k in range(T):
@@ -476,7 +483,7 @@ def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None):
         "map": [names[i] for i in np.argmax(prob, axis=1)],
         "objects": objects,
         "probe_length": probe,
-        "backend": "float",
+        "backend": "float" if backend is None else backend.name,
         "particles": config.particles,
         "seed": seed,
         "stats": dict(pf.stats),

@@ -45,7 +45,7 @@ def surface_batch(rng, n, kinds, r_sigma=0.008, phi=(2.0, 30.0), friction=0.2, s
     kind_objs = [kinds[i] for i in rng.integers(0, len(kinds), n)]
     code = np.array([k.code for k in kind_objs])
     th = np.zeros((n, 9))
-    for k in set(kind_objs):
+    for k in sorted(set(kind_objs), key=lambda k: k.code):
         rows = code == k.code
         th[rows] = shapes(rng, k, int(rows.sum()))
     l, delta = shape_terms(code, th)

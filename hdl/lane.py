@@ -1,0 +1,367 @@
+"""The likelihood datapath in Amaranth: ``Lanes`` turns the dataflow graph of
+``golden.datapath.build_lane`` into ``lanes`` identical pipelines that accept one
+particle each per clock (initiation interval 1).
+
+Every graph operation becomes registered logic with the latency ``golden.dataflow``
+assigns it (a product: a registered full product, then round/saturate; a divider or a
+square root: one stage per result bit, as in ``hdl.arith``). Operations are scheduled
+as soon as their operands are ready and operands are delayed to meet: short delays in
+registers, long ones (waiting for the bisection) in ``lib.memory`` circular buffers,
+which are block RAM on the FPGA. The saturation bits of the operations, each gated by
+its guard, are ORed into an overflow flag as they appear.
+
+Backpressure stalls the whole pipeline: ``en = ~o.valid | o.ready`` clocks every
+register and memory and is ``i.ready``. The measurement (``meas``) is a plain input
+that must hold while particles of that measurement are in flight.
+"""
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
+from amaranth.lib import data, stream, wiring
+from amaranth.lib.memory import Memory
+from amaranth.lib.wiring import In, Out
+
+from golden import formats as FX
+from golden.dataflow import Fmt, div_quotient_bits, latency, sqrt_root_bits
+
+MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
+
+
+def shape_of(fmt):
+    return signed(fmt.width) if fmt.signed else unsigned(fmt.width)
+
+
+def particle_layout(graph):
+    return data.StructLayout({n: shape_of(x.fmt) for n, x in graph.inputs.items()
+                              if x.attrs["scope"] == "particle"})
+
+
+def meas_layout(graph):
+    return data.StructLayout({n: shape_of(x.fmt) for n, x in graph.inputs.items()
+                              if x.attrs["scope"] == "meas"})
+
+
+def result_layout(graph):
+    return data.StructLayout({"ll": shape_of(graph.outputs["ll"].fmt),
+                              "r": shape_of(graph.outputs["r"].fmt), "flags": unsigned(8)})
+
+
+def _cast(m, x, a, fmt, name):
+    """(value, clipped) expressions of x (format a) cast to fmt: golden.dataflow.cast_int."""
+    s = fmt.frac - a.frac
+    if s > 0:
+        x = x << s
+    elif s < 0:
+        x = (x >> -s) + x[-s - 1]
+    hi, lo = x > fmt.hi, x < fmt.lo
+    return Mux(hi, fmt.hi, Mux(lo, fmt.lo, x)), hi | lo
+
+
+def _align(x, a, frac):
+    return x << (frac - a.frac) if frac > a.frac else x
+
+
+class Lanes(wiring.Component):
+    """``lanes`` copies of the datapath ``graph`` in lockstep.
+
+    Members
+    -------
+    i : In(stream.Signature(ArrayLayout(particle_layout(graph), lanes)))
+    meas : In(meas_layout(graph))
+    o : Out(stream.Signature(ArrayLayout(result_layout(graph), lanes)))
+    """
+
+    def __init__(self, graph, lanes=1):
+        if not isinstance(lanes, int) or lanes < 1:
+            raise ValueError(f"lanes must be a positive integer, not {lanes!r}")
+        missing = {"ll", "r"} - set(graph.outputs)
+        if missing:
+            raise ValueError(f"the graph has no output {sorted(missing)}")
+        self.graph, self.lanes = graph, lanes
+        self._time = graph.schedule()
+        super().__init__({
+            "i": In(stream.Signature(data.ArrayLayout(particle_layout(graph), lanes))),
+            "meas": In(meas_layout(graph)),
+            "o": Out(stream.Signature(data.ArrayLayout(result_layout(graph), lanes))),
+        })
+
+    @property
+    def latency(self):
+        """Cycles from an accepted particle to its result, without stalls."""
+        return max(self._time[n.index] for n in self.graph.outputs.values()) + 1
+
+    def elaborate(self, platform):
+        m = Module()
+        en = Signal()
+        m.d.comb += [en.eq(~self.o.valid | self.o.ready), self.i.ready.eq(en)]
+        valid = self.i.valid
+        for k in range(self.latency):
+            v = self.o.valid if k == self.latency - 1 else Signal(name=f"valid_{k}")
+            with m.If(en):
+                m.d.sync += v.eq(valid)
+            valid = v
+        for lane in range(self.lanes):
+            _LaneBuilder(m, en, self.graph, self._time, self.i.payload[lane], self.meas,
+                         self.o.payload[lane], f"l{lane}").build(self.latency - 1)
+        return m
+
+
+class _LaneBuilder:
+    def __init__(self, m, en, graph, time, p_in, meas, out, prefix):
+        self.m, self.en, self.g, self.t = m, en, graph, time
+        self.p_in, self.meas, self.out, self.prefix = p_in, meas, out, prefix
+        self.sig = {}  # node index -> signal at its own time
+        self.taps = {}  # (node index, time) -> signal
+
+    def _sync(self, *stmts):
+        with self.m.If(self.en):
+            self.m.d.sync += list(stmts)
+
+    def _reg(self, shape, name):
+        return Signal(shape, name=f"{self.prefix}_{name}")
+
+    # -- delays -------------------------------------------------------------------
+    def _plan_taps(self, t_out):
+        need = {}
+        for n in self.g.nodes:
+            if self.t[n.index] is None:
+                continue
+            start = self.t[n.index] - latency(n)
+            for a in n.args:
+                if self.t[a.index] is not None and start > self.t[a.index]:
+                    need.setdefault(a.index, set()).add(start)
+            if n.saturates and n.guard is not None and self.t[n.guard.index] < self.t[n.index]:
+                need.setdefault(n.guard.index, set()).add(self.t[n.index])
+        for n in self.g.outputs.values():
+            if self.t[n.index] is not None and self.t[n.index] < t_out:
+                need.setdefault(n.index, set()).add(t_out)
+        return need
+
+    def _delay(self, idx, times):
+        """The taps of node idx at ``times``: a chain of register runs (short segments)
+        and memories (long ones), built right after the node so consumers see them."""
+        src, prev = self.sig[idx], self.t[idx]
+        for t in sorted(times):
+            d = t - prev
+            if d < MEMORY_DELAY_MIN:
+                for k in range(d):
+                    r = self._reg(src.shape(), f"n{idx}_t{prev + k + 1}")
+                    self._sync(r.eq(src))
+                    src = r
+            else:
+                src, = self._memory_delay([idx], [src], prev, d)
+            self.taps[(idx, t)] = src
+            prev = t
+
+    def _memory_delay(self, members, srcs, t0, d):
+        width = sum(len(s) for s in srcs)
+        mem = Memory(shape=unsigned(width), depth=d, init=[])
+        tag = f"t{t0}_d{d}_n{members[0]}"
+        self.m.submodules[f"{self.prefix}_dly_{tag}"] = mem
+        wp, rp = mem.write_port(), mem.read_port()
+        ptr = self._reg(range(d), f"ptr_{tag}")
+        nxt = Mux(ptr == d - 1, 0, ptr + 1)
+        self.m.d.comb += [wp.addr.eq(ptr), wp.data.eq(Cat(*srcs)), wp.en.eq(self.en),
+                          rp.addr.eq(nxt), rp.en.eq(self.en)]
+        self._sync(ptr.eq(nxt))
+        outs, pos = [], 0
+        for s in srcs:
+            part = rp.data[pos:pos + len(s)]
+            outs.append(part.as_signed() if s.shape().signed else part)
+            pos += len(s)
+        return outs
+
+    def at(self, node, time):
+        """The value of ``node`` as it is at ``time``."""
+        if self.t[node.index] is None or time == self.t[node.index]:
+            return self.sig[node.index]
+        return self.taps[(node.index, time)]
+
+    # -- operations -----------------------------------------------------------------
+    def build(self, t_out):
+        for n in self.g.nodes:
+            if n.op == "input" and n.attrs["scope"] == "particle":
+                r = self._reg(shape_of(n.fmt), n.name)
+                self._sync(r.eq(getattr(self.p_in, n.name)))
+                self.sig[n.index] = r
+            elif n.op == "input":
+                self.sig[n.index] = getattr(self.meas, n.name)
+            elif n.op == "const":
+                self.sig[n.index] = Const(n.attrs["value"], shape_of(n.fmt))
+        need = self._plan_taps(t_out)
+        for n in self.g.nodes:
+            if n.op == "input" and n.attrs["scope"] == "particle" and n.index in need:
+                self._delay(n.index, need[n.index])
+        ovf_bits = {}  # time -> [clip & guard]
+        for n in self.g.nodes:
+            if n.op in ("input", "const"):
+                continue
+            clip = self._op(n)
+            if n.index in need:
+                self._delay(n.index, need[n.index])
+            if clip is not None:
+                t = self.t[n.index]
+                if n.guard is not None:
+                    # a guard that settles after the node: hold the clip bit until then
+                    while t < self.t[n.guard.index]:
+                        c = self._reg(1, f"n{n.index}_clip_t{t + 1}")
+                        self._sync(c.eq(clip))
+                        clip, t = c, t + 1
+                    clip = clip & self.at(n.guard, t)
+                ovf_bits.setdefault(t, []).append(clip)
+        self._finish(t_out, ovf_bits)
+
+    def _op(self, n):
+        """Build node n's logic; returns its registered clip bit (or None)."""
+        start = self.t[n.index] - latency(n)
+        args = [_Operand(self.at(a, start)) for a in n.args]
+        fmts = [a.fmt for a in n.args]
+        name = f"n{n.index}"
+        m, op = self.m, n.op
+        out = self._reg(shape_of(n.fmt), name)
+        clip = None
+        if op in ("add", "sub", "lt"):
+            frac = max(f.frac for f in fmts)
+            x, y = (_align(a.value, f, frac) for a, f in zip(args, fmts))
+            if op == "lt":
+                self._sync(out.eq(x < y))
+            else:
+                width = max(f.width + frac - f.frac for f in fmts) + 1
+                s = x + y if op == "add" else x - y
+                v, clip = _cast(m, s, Fmt(width, frac), n.fmt, f"{self.prefix}_{name}")
+                self._sync(out.eq(v))
+        elif op == "mul":
+            pw = fmts[0].width + fmts[1].width
+            p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod")
+            self._sync(p.eq(args[0].value * args[1].value))
+            v, clip = _cast(m, p, Fmt(pw, fmts[0].frac + fmts[1].frac), n.fmt, f"{self.prefix}_{name}")
+            self._sync(out.eq(v))
+        elif op == "cast":
+            v, clip = _cast(m, args[0].value, fmts[0], n.fmt, f"{self.prefix}_{name}")
+            self._sync(out.eq(v))
+        elif op == "shr":  # the combinational ones (golden.dataflow.COMBINATIONAL)
+            out = args[0].value >> n.attrs["k"]
+        elif op == "eqk":
+            out = args[0].value == n.attrs["k"]
+        elif op == "and":
+            out = args[0].value & args[1].value
+        elif op == "or":
+            out = args[0].value | args[1].value
+        elif op == "not":
+            out = ~args[0].value
+        elif op == "mux":
+            self._sync(out.eq(Mux(args[0].value, args[1].value, args[2].value)))
+        elif op == "lut":
+            table = n.attrs["table"]
+            mem = Memory(shape=shape_of(n.fmt), depth=len(table), init=table)
+            m.submodules[f"{self.prefix}_{name}_rom"] = mem
+            rp = mem.read_port()
+            s = n.attrs["shift"]
+            idx = Signal(signed(fmts[0].width + 2), name=f"{self.prefix}_{name}_idx")
+            m.d.comb += idx.eq((args[0].value - n.attrs["lo"] + (1 << (s - 1))) >> s)
+            m.d.comb += [rp.addr.eq(Mux(idx < 0, 0, Mux(idx > len(table) - 1, len(table) - 1, idx))),
+                         rp.en.eq(self.en)]
+            out = rp.data
+        elif op == "div":
+            out, clip = self._div(n, args[0].value, args[1].value, fmts, name)
+        elif op == "sqrt":
+            out, clip = self._sqrt(n, args[0].value, fmts[0], name)
+        else:
+            raise AssertionError(op)
+        self.sig[n.index] = out
+        if clip is None or not n.saturates:
+            return None
+        c = self._reg(1, f"{name}_clip")  # registered with the value, valid at its time
+        self._sync(c.eq(clip))
+        return c
+
+    def _div(self, n, num, den, fmts, name):
+        """Restoring division of magnitudes (hdl.arith.PipelinedDivider's stages)."""
+        m, pfx = self.m, f"{self.prefix}_{name}"
+        s = n.fmt.frac - fmts[0].frac + fmts[1].frac
+        nb, qb, dw = fmts[0].width + s, div_quotient_bits(n), fmts[1].width
+        r, d = Signal(unsigned(nb), name=f"{pfx}_r"), Signal(unsigned(dw), name=f"{pfx}_d")
+        neg, num_neg, dz = (Signal(name=f"{pfx}_{k}") for k in ("neg", "nneg", "dz"))
+        self._sync(r.eq(Mux(num < 0, -num, num) << s), d.eq(Mux(den < 0, -den, den)),
+                   neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
+        q, big = Const(0, qb), Const(0, 1)
+        for k in reversed(range(qb)):
+            trial = d << k
+            take = r >= trial
+            r2 = Signal(unsigned(min(nb, dw - 1 + k)), name=f"{pfx}_r{k}")
+            q2 = Signal(unsigned(qb), name=f"{pfx}_q{k}")
+            d2 = Signal(unsigned(dw), name=f"{pfx}_d{k}")
+            f2 = [Signal(name=f"{pfx}_{x}{k}") for x in ("neg", "nneg", "dz", "big")]
+            self._sync(r2.eq(Mux(take, r - trial, r)), q2.eq(q | (take << k)), d2.eq(d),
+                       f2[0].eq(neg), f2[1].eq(num_neg), f2[2].eq(dz),
+                       f2[3].eq(r >= (d << qb)) if (k == qb - 1 and nb > qb) else f2[3].eq(big))
+            r, q, d = r2, q2, d2
+            neg, num_neg, dz, big = f2
+        fmt = n.fmt
+        v, sat = _cast(m, Mux(neg, -q, q), type(fmt)(qb + 1, fmt.frac), fmt, pfx)
+        out, clip = self._reg(shape_of(fmt), name), Signal(name=f"{pfx}_ovf")
+        with m.If(dz):
+            m.d.comb += clip.eq(1)
+            self._sync(out.eq(Mux(num_neg, fmt.lo, fmt.hi)))
+        with m.Elif(big):
+            m.d.comb += clip.eq(1)
+            self._sync(out.eq(Mux(neg, fmt.lo, fmt.hi)))
+        with m.Else():
+            m.d.comb += clip.eq(sat)
+            self._sync(out.eq(v))
+        return out, clip
+
+    def _sqrt(self, n, a, afmt, name):
+        """Digit-by-digit square root of max(a, 0) << s (hdl.arith.PipelinedSqrt's stages)."""
+        m, pfx = self.m, f"{self.prefix}_{name}"
+        s = 2 * n.fmt.frac - afmt.frac
+        rb = sqrt_root_bits(n)
+        width = 2 * rb
+        rem = Signal(unsigned(width), name=f"{pfx}_x")
+        m.d.comb += rem.eq(Mux(a < 0, 0, a) << s)
+        root = Const(0, rb)
+        for k in reversed(range(rb)):
+            trial = (root << (k + 1)) | (1 << (2 * k))
+            take = rem >= trial
+            rem2 = Signal(unsigned(width), name=f"{pfx}_rem{k}")
+            root2 = Signal(unsigned(rb), name=f"{pfx}_root{k}")
+            self._sync(root2.eq(root | (take << k)), rem2.eq(Mux(take, rem - trial, rem)))
+            rem, root = rem2, root2
+        v, clip = _cast(m, root, type(n.fmt)(rb + 1, n.fmt.frac), n.fmt, pfx)
+        out = self._reg(shape_of(n.fmt), name)
+        self._sync(out.eq(v))
+        return out, clip
+
+    def _finish(self, t_out, ovf_bits):
+        """Overflow: OR of the gated clip bits, accumulated along the pipeline."""
+        acc, t_acc = Const(0, 1), 0
+        for t in sorted(ovf_bits):
+            bits = ovf_bits[t]
+            # bring the accumulator to time t, then add this time's bits
+            while t_acc < t:
+                r = self._reg(1, f"ovf_t{t_acc + 1}")
+                self._sync(r.eq(acc))
+                acc, t_acc = r, t_acc + 1
+            acc = acc | _or_all(bits)
+        while t_acc < t_out:
+            r = self._reg(1, f"ovf_t{t_acc + 1}")
+            self._sync(r.eq(acc))
+            acc, t_acc = r, t_acc + 1
+        flags = acc << 1  # FLAG_OVERFLOW
+        assert FX.FLAG_OVERFLOW == 2
+        for name, node in self.g.outputs.items():
+            if name.startswith("flag_"):
+                flags = flags | (self.at(node, t_out) << (int(name[5:]).bit_length() - 1))
+        self.m.d.comb += [self.out.ll.eq(self.at(self.g.outputs["ll"], t_out)),
+                          self.out.r.eq(self.at(self.g.outputs["r"], t_out)),
+                          self.out.flags.eq(flags)]
+
+
+def _or_all(bits):
+    out = bits[0]
+    for b in bits[1:]:
+        out = out | b
+    return out
+
+
+class _Operand:
+    def __init__(self, value):
+        self.value = value
