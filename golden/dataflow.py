@@ -24,7 +24,7 @@ and ``Graph.overflow`` ORs the bits of the operations whose guard is true (a gua
 the condition under which an operation's result is used, e.g. "this particle is a
 general quadric"). Nothing wraps.
 
-The HDL gives every operation a latency (``LATENCY``), schedules the graph as soon as
+The HDL gives every operation a latency (``latency``), schedules the graph as soon as
 possible and delays operands so they meet; the NumPy model evaluates node by node,
 vectorised over particles, and evaluates a guarded node only on the rows where its
 guard holds (its value is never used elsewhere).
@@ -45,8 +45,8 @@ class Fmt:
     signed: bool = True
 
     def __post_init__(self):
-        if not 1 <= self.width <= 96:
-            raise ValueError(f"format width must be in [1, 96], not {self.width}")
+        if not 1 <= self.width <= 256:
+            raise ValueError(f"format width must be in [1, 256], not {self.width}")
 
     @property
     def lo(self):
@@ -96,17 +96,17 @@ class Node:
 COMBINATIONAL = ("shr", "eqk", "and", "or", "not")  # wiring and single gates
 
 
-def latency(node):
+def latency(node, digits=1):
     """Clock cycles an operation takes in the HDL (0: combinational, else its output
-    is a register)."""
+    is a register); dividers and square roots resolve ``digits`` result bits a stage."""
     if node.op in ("input", "const") or node.op in COMBINATIONAL:
         return 0
     if node.op == "mul":
         return 2  # registered product, then round/saturate
     if node.op == "sqrt":
-        return sqrt_root_bits(node) + 1
+        return -(-sqrt_root_bits(node) // digits) + 1
     if node.op == "div":
-        return div_quotient_bits(node) + 2
+        return -(-div_quotient_bits(node) // digits) + 2
     return 1
 
 
@@ -251,7 +251,7 @@ class Graph:
         self.outputs[name] = node
 
     # -- analysis ----------------------------------------------------------------
-    def schedule(self):
+    def schedule(self, digits=1):
         """Cycle at which each node's register holds its value (inputs: 0; the
         measurement's inputs and constants: None, they are always there)."""
         t = {}
@@ -262,7 +262,7 @@ class Graph:
                 t[n.index] = 0
             else:
                 start = max([t[a.index] for a in n.args if t[a.index] is not None], default=0)
-                t[n.index] = start + latency(n)
+                t[n.index] = start + latency(n, digits)
         return t
 
     def overflow_bits(self):

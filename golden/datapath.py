@@ -144,8 +144,13 @@ def _build_lane(noise, steps, general):
         # 3. normal in the world, phi, tangential force, moment about the tip
         n = [g.dot(R[i], ne, nrm, name=f"n{i}") for i in range(3)]
         dot = g.dot(n, [m["f0"], m["f1"], m["f2"]], F["dot"], name="nf")
-        nn2 = g.dot(n, n, F["normal2"], name="nn2")
-        nn = g.sqrt(nn2, nrm, "nn")
+        # |n|: a plane's is 1, a sphere's or cylinder's rho (|R_e n_e| = |n_e|), a general
+        # quadric's from a square root (so the closed forms need none)
+        nn = g.mux(g.or_(is_plane, at_centre), one, g.cast(root, nrm), "nn_closed")
+        if general:
+            with g.guard(is_gen):
+                nn_gen = g.sqrt(g.dot(n, n, F["normal2"], name="nn2"), nrm, "nn_gen")
+            nn = g.mux(is_gen, nn_gen, nn, "nn")
         degenerate = g.eq(nn, 0)
         with g.guard(g.not_(degenerate)):
             phi_q = g.div(dot, nn, force, "phi_q")

@@ -37,7 +37,7 @@ FORMATS = {
     "dot": Fmt(38, 20),      # n . f
     "normal2": Fmt(44, 30),  # |n|^2
     # normalised residues and the log-likelihood
-    "inv_sigma": Fmt(24, 10),  # 1/s_d, 1/s_M, 1/s_F, 1/s_phi (to 8192)
+    "inv_sigma": Fmt(32, 18),  # 1/s_d, 1/s_M, 1/s_F, 1/s_phi (to 8192, 4e-6)
     "zscore_wide": Fmt(32, 12),  # r/s_d etc. before the clamp
     "zscore": Fmt(20, 12),   # ... clamped to +-Z_CLAMP
     "zscore2": Fmt(28, 12),  # the sum of their squares
@@ -55,7 +55,7 @@ FORMATS = {
     "t2": Fmt(36, 30),       # T^2 < 9
     "t4": Fmt(38, 30),       # T_i^2 T_j^2 < 81
     "t6": Fmt(42, 30),       # T_0^2 T_1^2 T_2^2 < 729
-    "poly": Fmt(54, 30),     # the terms of P(u) and P(u) itself (< 2**23)
+    "poly": Fmt(62, 38),     # the terms of P(u) and P(u) itself (< 2**23)
     "pn": Fmt(32, 26),       # p' = q' (1 - u) / T, the closest point normalised
     "kind": Fmt(4, 0, signed=False),
     "axis": Fmt(2, 0, signed=False),
@@ -66,7 +66,7 @@ Z_CLAMP = 45.0         # |z-score| beyond this: the particle is FAR (0.5 z^2 > 1
 LL_FLOOR = -1024.0     # the log-likelihood saturates here (flagged FAR)
 MIN_SCALE = 0.008      # m: smallest semi-axis a general quadric may have
 ASPECT_MAX = 8.0       # largest/smallest semi-axis of a general quadric
-FILL_BELOW = 2.0**-6   # the hard case: fill p'_k from the surface when T_k is below this
+FILL_BELOW = 2.0**-3   # the hard case: fill p'_k from the surface when T_k is below this
 PHI_LUT_STEP_LOG2 = -3  # the cone normaliser's table: phi in steps of 1/8 N
 PHI_LUT_SIZE = 512      # ... over [0, 64) N
 BISECTION_STEPS = 30   # default number of bisection steps (u to 2**-30)

@@ -4,7 +4,7 @@ particle each per clock (initiation interval 1).
 
 Every graph operation becomes registered logic with the latency ``golden.dataflow``
 assigns it (a product: a registered full product, then round/saturate; a divider or a
-square root: one stage per result bit, as in ``hdl.arith``). Operations are scheduled
+square root: ``digits`` result bits per stage, the stages of ``hdl.arith``). Operations are scheduled
 as soon as their operands are ready and operands are delayed to meet: short delays in
 registers, long ones (waiting for the bisection) in ``lib.memory`` circular buffers,
 which are block RAM on the FPGA. The saturation bits of the operations, each gated by
@@ -69,14 +69,17 @@ class Lanes(wiring.Component):
     o : Out(stream.Signature(ArrayLayout(result_layout(graph), lanes)))
     """
 
-    def __init__(self, graph, lanes=1):
+    def __init__(self, graph, lanes=1, digits=2):
         if not isinstance(lanes, int) or lanes < 1:
             raise ValueError(f"lanes must be a positive integer, not {lanes!r}")
+        if digits not in (1, 2, 3, 4):
+            raise ValueError(f"digits (result bits per divider/sqrt stage) must be 1-4, not {digits!r}")
+        self.digits = digits
         missing = {"ll", "r"} - set(graph.outputs)
         if missing:
             raise ValueError(f"the graph has no output {sorted(missing)}")
         self.graph, self.lanes = graph, lanes
-        self._time = graph.schedule()
+        self._time = graph.schedule(digits)
         super().__init__({
             "i": In(stream.Signature(data.ArrayLayout(particle_layout(graph), lanes))),
             "meas": In(meas_layout(graph)),
@@ -100,16 +103,18 @@ class Lanes(wiring.Component):
             valid = v
         for lane in range(self.lanes):
             _LaneBuilder(m, en, self.graph, self._time, self.i.payload[lane], self.meas,
-                         self.o.payload[lane], f"l{lane}").build(self.latency - 1)
+                         self.o.payload[lane], f"l{lane}", self.digits).build(self.latency - 1)
         return m
 
 
 class _LaneBuilder:
-    def __init__(self, m, en, graph, time, p_in, meas, out, prefix):
+    def __init__(self, m, en, graph, time, p_in, meas, out, prefix, digits):
+        self.digits = digits
         self.m, self.en, self.g, self.t = m, en, graph, time
         self.p_in, self.meas, self.out, self.prefix = p_in, meas, out, prefix
         self.sig = {}  # node index -> signal at its own time
         self.taps = {}  # (node index, time) -> signal
+        self._ptrs = {}  # delay-line depth -> its write pointer
 
     def _sync(self, *stmts):
         with self.m.If(self.en):
@@ -124,12 +129,12 @@ class _LaneBuilder:
         for n in self.g.nodes:
             if self.t[n.index] is None:
                 continue
-            start = self.t[n.index] - latency(n)
+            start = self.t[n.index] - latency(n, self.digits)
             for a in n.args:
                 if self.t[a.index] is not None and start > self.t[a.index]:
                     need.setdefault(a.index, set()).add(start)
-            if n.saturates and n.guard is not None and self.t[n.guard.index] < self.t[n.index]:
-                need.setdefault(n.guard.index, set()).add(self.t[n.index])
+            if n.saturates and n.guard is not None and self.t[n.guard.index] < self.t[n.index] - 1:
+                need.setdefault(n.guard.index, set()).add(self.t[n.index] - 1)
         for n in self.g.outputs.values():
             if self.t[n.index] is not None and self.t[n.index] < t_out:
                 need.setdefault(n.index, set()).add(t_out)
@@ -157,11 +162,14 @@ class _LaneBuilder:
         tag = f"t{t0}_d{d}_n{members[0]}"
         self.m.submodules[f"{self.prefix}_dly_{tag}"] = mem
         wp, rp = mem.write_port(), mem.read_port()
-        ptr = self._reg(range(d), f"ptr_{tag}")
+        if d not in self._ptrs:  # one write pointer per depth, shared
+            ptr = self._reg(range(d), f"ptr_d{d}")
+            self._sync(ptr.eq(Mux(ptr == d - 1, 0, ptr + 1)))
+            self._ptrs[d] = ptr
+        ptr = self._ptrs[d]
         nxt = Mux(ptr == d - 1, 0, ptr + 1)
         self.m.d.comb += [wp.addr.eq(ptr), wp.data.eq(Cat(*srcs)), wp.en.eq(self.en),
                           rp.addr.eq(nxt), rp.en.eq(self.en)]
-        self._sync(ptr.eq(nxt))
         outs, pos = [], 0
         for s in srcs:
             part = rp.data[pos:pos + len(s)]
@@ -198,7 +206,7 @@ class _LaneBuilder:
             if n.index in need:
                 self._delay(n.index, need[n.index])
             if clip is not None:
-                t = self.t[n.index]
+                t = self.t[n.index] - 1  # the clip is combinational, before the register
                 if n.guard is not None:
                     # a guard that settles after the node: hold the clip bit until then
                     while t < self.t[n.guard.index]:
@@ -210,8 +218,9 @@ class _LaneBuilder:
         self._finish(t_out, ovf_bits)
 
     def _op(self, n):
-        """Build node n's logic; returns its registered clip bit (or None)."""
-        start = self.t[n.index] - latency(n)
+        """Build node n's logic; returns its clip bit (combinational, valid the cycle
+        before the node's register), or None."""
+        start = self.t[n.index] - latency(n, self.digits)
         args = [_Operand(self.at(a, start)) for a in n.args]
         fmts = [a.fmt for a in n.args]
         name = f"n{n.index}"
@@ -267,11 +276,7 @@ class _LaneBuilder:
         else:
             raise AssertionError(op)
         self.sig[n.index] = out
-        if clip is None or not n.saturates:
-            return None
-        c = self._reg(1, f"{name}_clip")  # registered with the value, valid at its time
-        self._sync(c.eq(clip))
-        return c
+        return clip if n.saturates else None
 
     def _div(self, n, num, den, fmts, name):
         """Restoring division of magnitudes (hdl.arith.PipelinedDivider's stages)."""
@@ -283,18 +288,22 @@ class _LaneBuilder:
         self._sync(r.eq(Mux(num < 0, -num, num) << s), d.eq(Mux(den < 0, -den, den)),
                    neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
         q, big = Const(0, qb), Const(0, 1)
-        for k in reversed(range(qb)):
-            trial = d << k
-            take = r >= trial
+        bits = list(reversed(range(qb)))
+        for stage in range(0, qb, self.digits):
+            ks = bits[stage:stage + self.digits]
+            big_next = r >= (d << qb) if (stage == 0 and nb > qb) else big
+            for k in ks:  # this stage's quotient bits, MSB first (combinational)
+                trial = d << k
+                take = r >= trial
+                r, q = Mux(take, r - trial, r), q | (take << k)
+            k = ks[-1]
             r2 = Signal(unsigned(min(nb, dw - 1 + k)), name=f"{pfx}_r{k}")
             q2 = Signal(unsigned(qb), name=f"{pfx}_q{k}")
             d2 = Signal(unsigned(dw), name=f"{pfx}_d{k}")
-            f2 = [Signal(name=f"{pfx}_{x}{k}") for x in ("neg", "nneg", "dz", "big")]
-            self._sync(r2.eq(Mux(take, r - trial, r)), q2.eq(q | (take << k)), d2.eq(d),
-                       f2[0].eq(neg), f2[1].eq(num_neg), f2[2].eq(dz),
-                       f2[3].eq(r >= (d << qb)) if (k == qb - 1 and nb > qb) else f2[3].eq(big))
+            f2 = Signal(4, name=f"{pfx}_flags{k}")  # neg, num_neg, dz, big
+            self._sync(r2.eq(r), q2.eq(q), d2.eq(d), f2.eq(Cat(neg, num_neg, dz, big_next)))
             r, q, d = r2, q2, d2
-            neg, num_neg, dz, big = f2
+            neg, num_neg, dz, big = f2[0], f2[1], f2[2], f2[3]
         fmt = n.fmt
         v, sat = _cast(m, Mux(neg, -q, q), type(fmt)(qb + 1, fmt.frac), fmt, pfx)
         out, clip = self._reg(shape_of(fmt), name), Signal(name=f"{pfx}_ovf")
@@ -318,12 +327,16 @@ class _LaneBuilder:
         rem = Signal(unsigned(width), name=f"{pfx}_x")
         m.d.comb += rem.eq(Mux(a < 0, 0, a) << s)
         root = Const(0, rb)
-        for k in reversed(range(rb)):
-            trial = (root << (k + 1)) | (1 << (2 * k))
-            take = rem >= trial
+        bits = list(reversed(range(rb)))
+        for stage in range(0, rb, self.digits):
+            for k in bits[stage:stage + self.digits]:  # combinational within the stage
+                trial = (root << (k + 1)) | (1 << (2 * k))
+                take = rem >= trial
+                rem, root = Mux(take, rem - trial, rem), root | (take << k)
+            k = bits[min(stage + self.digits, rb) - 1]
             rem2 = Signal(unsigned(width), name=f"{pfx}_rem{k}")
             root2 = Signal(unsigned(rb), name=f"{pfx}_root{k}")
-            self._sync(root2.eq(root | (take << k)), rem2.eq(Mux(take, rem - trial, rem)))
+            self._sync(root2.eq(root), rem2.eq(rem))
             rem, root = rem2, root2
         v, clip = _cast(m, root, type(n.fmt)(rb + 1, n.fmt.frac), n.fmt, pfx)
         out = self._reg(shape_of(n.fmt), name)

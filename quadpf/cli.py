@@ -38,15 +38,39 @@ class Progress:
         self.stream.flush()
 
 
+def make_backend(name, prior, lanes=1, vcd=None):
+    """The likelihood of a backend name: None (float), the bit-accurate model, or the
+    simulated datapath (with the bisection lane only if the prior has a general
+    quadric: plane, sphere and cylinder need only the closed forms)."""
+    if name not in BACKENDS:
+        raise UsageError(f"unknown backend {name!r}; available: {', '.join(BACKENDS)}")
+    if (lanes != 1 or vcd) and name != "rtl":
+        raise UsageError("--lanes and --vcd apply to the rtl backend only")
+    if not isinstance(lanes, int) or lanes < 1:
+        raise UsageError(f"--lanes must be a positive integer, not {lanes!r}")
+    if name == "float":
+        return None
+    from golden.datapath import GENERAL_CODES, FixedModel
+    from golden.kinds import KINDS
+    if name == "fixed":
+        return FixedModel(prior.noise)
+    from sim.harness import RtlModel
+    general = any(KINDS[o.kind].code in GENERAL_CODES for o in prior.objects)
+    return RtlModel(prior.noise, general=general, lanes=lanes, vcd=vcd)
+
+
 def _cmd_run(args):
     demo = read_demo(args.demo)
     prior = read_prior(args.prior)
-    if args.backend != "float":
-        raise UsageError(f"backend {args.backend!r} is not built yet (the fixed-point model "
-                         f"and the datapath come with issue 3); available: float")
     config = FilterConfig(particles=args.particles, resampler=args.resampler)
-    result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
-                       progress=None if args.quiet else Progress(f"quadpf run ({args.backend})"))
+    backend = make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd)
+    try:
+        result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
+                           progress=None if args.quiet else Progress(f"quadpf run ({args.backend})"),
+                           backend=backend)
+    finally:
+        if hasattr(backend, "rtl"):
+            backend.rtl.close()
     write_result(args.out, result)
     if args.plot:
         from .plot import plot_probabilities
@@ -79,6 +103,8 @@ def parser():
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--backend", choices=BACKENDS, default="float")
     r.add_argument("--resampler", choices=sorted(RESAMPLERS), default="systematic")
+    r.add_argument("--lanes", type=int, default=1, help="rtl: datapath lanes simulated")
+    r.add_argument("--vcd", help="rtl: write the simulation's waveforms to this VCD file")
     r.add_argument("--plot", help="write the probability plot (Fig. 7) to this PNG")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
     r.set_defaults(func=_cmd_run)

@@ -71,10 +71,27 @@ def test_bad_prior_is_named(demo_files, tmp_path, capsys):
     assert not out.exists()
 
 
-def test_backend_not_built_is_a_clear_error(demo_files, tmp_path, capsys):
+def test_rtl_result_is_identical_to_fixed(demo_files, tmp_path):
+    """The simulated datapath and the bit-accurate model give the same result file."""
+    full, prior = demo_files
+    d = read_demo(full)
+    short = tmp_path / "s.csv"
+    write_demo(short, d.t[40:100], d.p[40:100], d.q[40:100], d.wrench[40:100], d.labels[40:100])
+    res = {}
+    for backend in ("fixed", "rtl"):
+        out = tmp_path / f"{backend}.json"
+        assert main(["run", str(short), "--prior", str(prior), "--out", str(out), "--particles", "48",
+                     "--backend", backend, "--quiet"]) == 0
+        res[backend] = json.loads(out.read_text())
+    assert res["rtl"].pop("backend") == "rtl" and res["fixed"].pop("backend") == "fixed"
+    assert res["rtl"] == res["fixed"]
+    assert "table" in res["rtl"]["map"]
+
+
+def test_rtl_options_on_another_backend_are_a_clear_error(demo_files, tmp_path, capsys):
     csv, prior = demo_files
     out = tmp_path / "r.json"
-    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "rtl",
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--lanes", "2",
                  "--quiet"]) == 2
     assert "rtl" in capsys.readouterr().err and not out.exists()
 
