@@ -6,8 +6,11 @@ STAMP   := $(VENV)/.installed
 BUILD   := build
 SEED    ?= 0
 PARTICLES ?= 20000
+BOARD   ?= ulx3s-85f
+# The top-level design built by `make bitstream`: the flow's smoke design until the real top lands.
+TOP     ?= hdl.smoke:SmokeTop
 
-.PHONY: venv test test-fast demo bench accept clean
+.PHONY: venv test test-fast demo bench accept clean bitstream
 
 venv: $(STAMP)
 $(STAMP): pyproject.toml
@@ -35,6 +38,11 @@ bench: $(STAMP)
 accept: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/python -m golden.accept --particles 20000 --seeds 0 1 2 3 4 --out $(BUILD)/accept.json
+
+# Bitstream for BOARD (constraints/$(BOARD).toml) with the YoWASP tools of the venv:
+# $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.
+bitstream: $(STAMP)
+	$(BIN)/python -m hdl.build --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD)
 
 clean:
 	rm -rf $(VENV) $(BUILD) .pytest_cache
