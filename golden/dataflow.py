@@ -135,6 +135,7 @@ class Graph:
         self.nodes = []
         self.inputs = {}  # name -> node; attrs["scope"] is "particle" or "meas"
         self.outputs = {}
+        self.overflow_floor = {}  # output name -> the value it takes on an overflow
         self._guards = []
 
     # -- construction ------------------------------------------------------------
@@ -247,8 +248,12 @@ class Graph:
             xs = nxt
         return xs[0] if xs[0].fmt == fmt else self.cast(xs[0], fmt, name)
 
-    def output(self, name, node):
+    def output(self, name, node, on_overflow=None):
+        """An output; ``on_overflow`` (a real): its value wherever an overflow occurred
+        (a saturated intermediate makes the result untrustworthy)."""
         self.outputs[name] = node
+        if on_overflow is not None:
+            self.overflow_floor[name] = int(node.fmt.quantise(on_overflow, name))
 
     # -- analysis ----------------------------------------------------------------
     def schedule(self, digits=1):
@@ -424,4 +429,7 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
             key = f"{n.op}:{n.name or n.index}"
             clips[key] = clips.get(key, 0) + int(np.sum(clipped))
         vals[n.index] = np.asarray(v, dtype=np.int64)
-    return {k: vals[node.index] for k, node in graph.outputs.items()}, ovf
+    out = {k: vals[node.index] for k, node in graph.outputs.items()}
+    for k, v in graph.overflow_floor.items():
+        out[k] = np.where(ovf, v, out[k])
+    return out, ovf

@@ -192,7 +192,7 @@ def _build_lane(noise, steps, general):
         ll_c = g.mux(far, floor, ll_c)
 
     ll_out = g.mux(is_none, m["ll_none"], ll_c, "ll")
-    g.output("ll", ll_out)
+    g.output("ll", ll_out, on_overflow=FX.LL_FLOOR)
     g.output("r", g.mux(is_none, g.zero(pos), r))
     flags = [(FX.FLAG_DEGENERATE, g.and_(is_contact, degenerate)),
              (FX.FLAG_FAR, g.and_(is_contact, far))]

@@ -363,8 +363,13 @@ class _LaneBuilder:
         for name, node in self.g.outputs.items():
             if name.startswith("flag_"):
                 flags = flags | (self.at(node, t_out) << (int(name[5:]).bit_length() - 1))
-        self.m.d.comb += [self.out.ll.eq(self.at(self.g.outputs["ll"], t_out)),
-                          self.out.r.eq(self.at(self.g.outputs["r"], t_out)),
+        outs = {}
+        for name in ("ll", "r"):
+            v = self.at(self.g.outputs[name], t_out)
+            if name in self.g.overflow_floor:
+                v = Mux(acc, self.g.overflow_floor[name], v)
+            outs[name] = v
+        self.m.d.comb += [self.out.ll.eq(outs["ll"]), self.out.r.eq(outs["r"]),
                           self.out.flags.eq(flags)]
 
 

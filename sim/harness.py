@@ -38,6 +38,7 @@ class RtlDatapath:
         self._i_bits = self.dut.i.payload.as_value()
         self._o_bits = self.dut.o.payload.as_value()
         self._job = None
+        self._closed = self._bench_done = False
         self.cycles = 0  # simulated clock cycles so far
         self.evaluations = 0
         sim = Simulator(self.dut)
@@ -54,9 +55,22 @@ class RtlDatapath:
         return self.dut.latency
 
     def close(self):
+        """End the testbench (and write out the VCD)."""
+        if not self._closed:
+            self._closed = True
+            for _ in range(8):  # the testbench returns at its next cycle
+                if self._bench_done:
+                    break
+                self.sim.advance()
         if self._vcd is not None:
             self._vcd.__exit__(None, None, None)
             self._vcd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
     def _check(self, particle, meas):
         n = None
@@ -84,6 +98,8 @@ class RtlDatapath:
     def run(self, particle, meas):
         """Integer registers in (as ``golden.datapath.prepare_*`` make them); returns
         (ll, r, flags) int arrays (N,) and the cycles the batch took."""
+        if self._closed:
+            raise HarnessError("the simulation is closed")
         n = self._check(particle, meas)
         if n == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.uint8), 0
@@ -125,7 +141,7 @@ class RtlDatapath:
 
     async def _bench(self, ctx):
         dut = self.dut
-        while True:
+        while not self._closed:
             job = self._job
             if job is None or job.done:
                 ctx.set(dut.i.valid, 0)
@@ -149,6 +165,7 @@ class RtlDatapath:
             self.cycles += 1
             if accepted:
                 job.sent += 1
+        self._bench_done = True
 
 
 class _Job:

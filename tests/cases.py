@@ -89,3 +89,45 @@ def float_distance(code, R_e, p_e, l, delta, c, meas):
     _, r = closest_point(q, l, delta)
     r = np.where(code == 0, q[:, 2], r)
     return r
+
+
+def edge_batch(rng, kinds, n_each=6):
+    """Edge cases of every kind: the contact point at the centre, on each axis (inside
+    and outside), on a pole's plane (the bracket's end: the hard case), far away, at the
+    edge of the position format (saturation), and shapes the datapath does not support.
+    Same return as ``surface_batch``; a second measurement with a saturating force."""
+    code, R_e, p_e, l, delta, c, meas = surface_batch(rng, n_each * len(kinds) * 8, kinds)
+    X = meas.p_m + c[:, None] * meas.R_m[:, 2]
+    semi = 1.0 / np.sqrt(np.maximum(np.abs(l), 1e-12))
+    semi = np.where(l == 0, 0.05, semi)
+    q = np.zeros_like(X)
+    case = np.arange(code.size) % 8
+    axis = rng.integers(0, 3, code.size)
+    scale = rng.choice([0.3, 0.9, 1.0, 1.1, 2.0], code.size)
+    rows = np.arange(code.size)
+    q[case == 1] = 0.0                                              # centre / apex
+    on_axis = case == 2
+    q[rows[on_axis], axis[on_axis]] = (scale * semi[rows, axis])[on_axis]   # on an axis
+    pole = case == 3                                                # q_k = 0: hard case
+    q[pole] = rng.normal(size=(pole.sum(), 3)) * semi[pole] * 0.5
+    q[rows[pole], axis[pole]] = 0.0
+    far = case == 4
+    q[far] = rng.normal(size=(far.sum(), 3)) * 0.5                  # far away
+    sat = case == 5
+    q[sat] = np.sign(rng.normal(size=(sat.sum(), 3))) * 7.9        # position format's edge
+    keep = case >= 6                                                # on the surface, as drawn
+    q_keep = np.einsum("nji,nj->ni", R_e, X - p_e)
+    q[keep] = q_keep[keep]
+    p_e = X - np.einsum("nij,nj->ni", R_e, q)
+    p_e = np.clip(p_e, -7.99, 7.99)
+    unsup = (case == 0) & (code > 2)                                # aspect 20, or 4 mm
+    l[unsup] = l[unsup] * np.array([1.0, 400.0, 1.0]) if unsup.any() else l[unsup]
+    c = c.copy()
+    c[(case == 0) & (code <= 2)] = 0.0                              # zero probe length
+    return code, R_e, p_e, l, delta, c, meas
+
+
+def saturating_measurement(meas):
+    """The same tool pose with a force and moment at the edge of their formats."""
+    from golden.likelihood import Measurement as M
+    return M(meas.R_m, meas.p_m, np.array([127.0, -127.0, 127.0]), np.array([120.0, -120.0, 3.0]))

@@ -1,0 +1,207 @@
+"""The bit-accurate model of the datapath against the float golden model, and its
+flags, saturation and input checks."""
+import numpy as np
+import pytest
+
+from cases import edge_batch, float_distance, saturating_measurement, surface_batch
+from golden import formats as FX
+from golden.dataflow import Fmt, Graph, evaluate
+from golden.datapath import (DatapathInputError, FixedModel, build_lane, prepare_measurement,
+                             prepare_particles)
+from golden.formats import FORMATS as F
+from golden.kinds import KINDS
+from golden.likelihood import Constants, log_lik
+from golden.prior import Noise
+from hdl.lane import particle_layout
+
+NOISE = Noise(distance=0.0005)
+CONST = Constants.from_noise(NOISE)
+ALL = list(KINDS.values())
+
+
+@pytest.fixture(scope="module")
+def model():
+    return FixedModel(NOISE)
+
+
+def _run(model, batch, meas=None):
+    *geo, m = batch
+    meas = m if meas is None else meas
+    ll, r, flags = model.evaluate_regs(prepare_particles(*geo), prepare_measurement(meas, CONST))
+    return F["ll"].real(ll), F["pos"].real(r), flags
+
+
+def test_model_matches_float_on_every_kind(model):
+    """Distance within 10 um where |r| <= 20 mm; log L within 0.05 where log L > -50."""
+    rng = np.random.default_rng(7)
+    worst_r, worst_ll, seen = {}, {}, {}
+    for _ in range(6):
+        batch = surface_batch(rng, 2000, ALL)
+        code = batch[0]
+        ll, r, flags = _run(model, batch)
+        llf, _ = log_lik(*batch, CONST)
+        rf = float_distance(*batch)
+        assert not np.any(flags & FX.FLAG_OVERFLOW)
+        for k in ALL:
+            s = code == k.code
+            mr, ml = s & (np.abs(rf) <= 0.02), s & (llf > -50)
+            seen[k.name] = seen.get(k.name, 0) + int(ml.sum())
+            worst_r[k.name] = max(worst_r.get(k.name, 0), np.abs(r - rf)[mr].max())
+            worst_ll[k.name] = max(worst_ll.get(k.name, 0), np.abs(ll - llf)[ml].max())
+    assert min(seen.values()) > 500, seen
+    assert max(worst_r.values()) <= 10e-6, worst_r
+    assert max(worst_ll.values()) <= 0.05, worst_ll
+
+
+def test_closed_form_edge_cases_match_float(model):
+    """The sphere's centre and the cylinder's axis (exactly, on the fixed-point grid: the
+    normal is e_z there in both models; next to them it is arbitrary)."""
+    rng = np.random.default_rng(3)
+    code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 300, [KINDS["sphere"], KINDS["cylinder"]])
+    from golden.likelihood import Measurement
+    p_m = F["pos"].real(F["pos"].quantise(meas.p_m))
+    meas = Measurement(meas.R_m, p_m, meas.force, meas.torque)
+    c = np.zeros_like(c)  # the tip at p_m: X exact
+    R_e = np.broadcast_to(np.eye(3), R_e.shape).copy()
+    p_e = np.broadcast_to(p_m, p_e.shape).copy()
+    p_e[code == 2, 1] += 0.05  # along the cylinder's axis
+    rad = rng.uniform(0.01, 0.02, code.size)  # |r| = rad: log L above the floor
+    l = np.where(l > 0, 1.0 / rad[:, None] ** 2, 0.0)
+    batch = (code, R_e, p_e, l, delta, c, meas)
+    ll, r, flags = _run(model, batch)
+    llf, _ = log_lik(*batch, CONST)
+    assert np.abs(r - float_distance(*batch)).max() < 1e-6
+    ok = llf > FX.LL_FLOOR
+    assert ok.sum() > 50 and np.abs(ll - llf)[ok].max() < 0.05
+    assert not np.any(flags & FX.FLAG_DEGENERATE)
+
+
+def test_far_particles_saturate_to_the_floor_flagged(model):
+    rng = np.random.default_rng(4)
+    code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 500, ALL)
+    p_e = p_e + np.array([0.0, 0.0, 0.3])  # 30 cm away
+    ll, r, flags = _run(model, (code, R_e, p_e, l, delta, c, meas))
+    llf, _ = log_lik(code, R_e, p_e, l, delta, c, meas, CONST)
+    below = llf < FX.LL_FLOOR  # (an infinite quadric may still pass near the point)
+    assert below.mean() > 0.95
+    assert np.all(ll[below] == FX.LL_FLOOR) and np.all(flags[below] & FX.FLAG_FAR)
+
+
+def test_saturation_is_flagged_and_never_wraps(model):
+    rng = np.random.default_rng(5)
+    batch = edge_batch(rng, ALL)
+    meas = saturating_measurement(batch[-1])
+    ll, r, flags = _run(model, batch, meas)
+    assert np.all(flags & FX.FLAG_OVERFLOW)  # |f_t| = 220 N does not fit +-128 N
+    assert np.all(ll == FX.LL_FLOOR) and np.all(np.isfinite(r))
+    # the position format's edge: d = X - p_e beyond +-8 m saturates, flagged
+    ll, r, flags = _run(model, batch)
+    code = batch[0]
+    sat = (np.arange(code.size) % 8 == 5)
+    assert np.all(flags[sat] & (FX.FLAG_OVERFLOW | FX.FLAG_FAR))
+    assert np.all(ll[sat] == FX.LL_FLOOR)  # an overflow floors the result too
+    assert np.all(ll[(flags & FX.FLAG_OVERFLOW) != 0] == FX.LL_FLOOR)
+
+
+def test_unsupported_shapes_are_floored_and_flagged(model):
+    rng = np.random.default_rng(6)
+    code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 200, ALL[3:])
+    l = l * np.array([400.0, 1.0, 1.0])  # one semi-axis 20x shorter: aspect beyond 8
+    ll, r, flags = _run(model, (code, R_e, p_e, l, delta, c, meas))
+    assert np.all(flags & FX.FLAG_UNSUPPORTED) and np.all(ll == FX.LL_FLOOR)
+
+
+def test_cone_apex_is_degenerate(model):
+    rng = np.random.default_rng(8)
+    code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 50, [KINDS["cone"]])
+    p_e = meas.p_m + c[:, None] * meas.R_m[:, 2]  # the tip at the apex
+    ll, r, flags = _run(model, (code, R_e, p_e, l, delta, c, meas))
+    assert np.all(flags & FX.FLAG_DEGENERATE) and np.all(r == 0)
+
+
+def test_no_contact_particles_get_the_measurement_value(model):
+    rng = np.random.default_rng(9)
+    code, *rest, meas = surface_batch(rng, 40, ALL)
+    code = np.where(np.arange(40) % 2, -1, code)
+    ll, r, flags = _run(model, (code, *rest, meas))
+    regs = prepare_measurement(meas, CONST)
+    assert np.all(ll[1::2] == F["ll"].real(regs["ll_none"])) and np.all(flags[1::2] == 0)
+
+
+def test_guarded_evaluation_equals_full_evaluation(model):
+    """The model evaluates a guarded node only where its guard holds; the HDL computes
+    everything everywhere. Both give the same outputs and overflow bits."""
+    rng = np.random.default_rng(10)
+    for meas_of in (lambda m: m, saturating_measurement):
+        *geo, meas = edge_batch(rng, ALL)
+        code = geo[0]
+        geo[0] = np.where(np.arange(code.size) % 9 == 0, -1, code)
+        regs, mregs = prepare_particles(*geo), prepare_measurement(meas_of(meas), CONST)
+        a, ova = evaluate(model.graph, regs, mregs)
+        b, ovb = evaluate(model.graph, regs, mregs, masked=False)
+        assert all(np.array_equal(a[k], b[k]) for k in a) and np.array_equal(ova, ovb)
+
+
+def test_fast_lane_equals_the_full_lane_on_its_kinds():
+    rng = np.random.default_rng(11)
+    *geo, meas = edge_batch(rng, ALL[:3])
+    fast, full = FixedModel(NOISE, general=False), FixedModel(NOISE)
+    mregs = prepare_measurement(meas, CONST)
+    a = fast.evaluate_regs(prepare_particles(*geo, general=False), mregs)
+    b = full.evaluate_regs(prepare_particles(*geo), mregs)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_the_formats_table_sets_the_hardware_widths():
+    g = build_lane(NOISE, general=True)
+    layout = particle_layout(g)
+    for name, fmt_name in [("R00", "rot"), ("pe0", "pos"), ("c", "pos"), ("invS", "inv_scale"),
+                           ("l0", "shape"), ("uhi_out", "u")]:
+        assert layout[name].width == F[fmt_name].width
+    assert g.outputs["ll"].fmt == F["ll"] and g.outputs["r"].fmt == F["pos"]
+
+
+@pytest.mark.parametrize("bad, match", [
+    (lambda a: {**a, "R_e": a["R_e"][:, :2]}, "R_e must have shape"),
+    (lambda a: {**a, "kind": a["kind"].astype(float)}, "kind must be an integer array"),
+    (lambda a: {**a, "kind": np.full_like(a["kind"], 9)}, "not a kind code"),
+    (lambda a: {**a, "c": np.full_like(a["c"], np.nan)}, "c has non-finite"),
+    (lambda a: {**a, "p_e": a["p_e"] + 20.0}, "does not fit"),
+])
+def test_bad_particle_input_is_a_clear_error(bad, match):
+    rng = np.random.default_rng(12)
+    code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 10, ALL)
+    args = bad(dict(kind=code, R_e=R_e, p_e=p_e, l=l, delta=delta, c=c))
+    with pytest.raises(DatapathInputError, match=match):
+        prepare_particles(**args)
+
+
+def test_a_general_quadric_on_the_fast_lane_is_a_clear_error():
+    rng = np.random.default_rng(13)
+    *geo, meas = surface_batch(rng, 10, [KINDS["ellipsoid"]])
+    with pytest.raises(DatapathInputError, match="general quadric"):
+        FixedModel(NOISE, general=False).log_lik(*geo, meas, CONST)
+
+
+def test_bad_measurement_is_a_clear_error():
+    rng = np.random.default_rng(14)
+    *_, meas = surface_batch(rng, 2, ALL)
+    from golden.likelihood import Measurement
+    far = Measurement(meas.R_m, meas.p_m + 100.0, meas.force, meas.torque)
+    with pytest.raises(DatapathInputError, match="p_m"):
+        prepare_measurement(far, CONST)
+
+
+def test_graph_rejects_bad_construction():
+    g = Graph()
+    a = g.input("a", Fmt(16, 8))
+    with pytest.raises(ValueError, match="declared twice"):
+        g.input("a", Fmt(16, 8))
+    with pytest.raises(ValueError, match="formats differ"):
+        g.mux(g.lt(a, a), a, g.cast(a, Fmt(20, 8)))
+    with pytest.raises(ValueError, match="does not fit"):
+        g.const(1000.0, Fmt(8, 4))
+    with pytest.raises(ValueError, match="bisection steps"):
+        build_lane(NOISE, steps=2)
+    with pytest.raises(KeyError, match="missing particle input"):
+        evaluate(g, {}, {})

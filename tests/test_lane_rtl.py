@@ -1,0 +1,140 @@
+# amaranth: UnusedElaboratable=no
+"""The datapath in Amaranth's simulator equals the bit-accurate model bit for bit,
+with random stalls on the output's ready; its latency and interface checks."""
+import numpy as np
+import pytest
+from amaranth.sim import Simulator
+
+from cases import edge_batch, saturating_measurement, surface_batch
+from golden.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.kinds import KINDS
+from golden.likelihood import Constants
+from golden.prior import Noise
+from hdl.lane import Lanes
+from sim.harness import HarnessError, RtlDatapath
+
+NOISE = Noise(distance=0.0005)
+CONST = Constants.from_noise(NOISE)
+ALL = list(KINDS.values())
+CLOSED = ALL[:3]
+
+
+def _batches(rng, kinds, n_surface, n_edge_rounds):
+    """(particle regs, measurement regs) pairs: near-surface particles (a ninth with no
+    contact), edge cases, and a measurement that saturates."""
+    general = len(kinds) > 3
+    out = []
+    code, *geo, meas = surface_batch(rng, n_surface, kinds)
+    code = np.where(np.arange(code.size) % 9 == 0, -1, code)
+    out.append((prepare_particles(code, *geo, general=general), prepare_measurement(meas, CONST)))
+    for _ in range(n_edge_rounds):
+        *geo, meas = edge_batch(rng, kinds)
+        regs = prepare_particles(*geo, general=general)
+        out.append((regs, prepare_measurement(meas, CONST)))
+        out.append((regs, prepare_measurement(saturating_measurement(meas), CONST)))
+    return out
+
+
+def _check_equal(general, lanes, stall, n_surface, n_edge_rounds, seed):
+    model = FixedModel(NOISE, general=general)
+    rtl = RtlDatapath(model.graph, lanes=lanes, stall=stall, seed=seed)
+    rng = np.random.default_rng(seed)
+    kinds = ALL if general else CLOSED
+    total = 0
+    with rtl:
+        _compare(model, rtl, _batches(rng, kinds, n_surface, n_edge_rounds))
+        total = rtl.evaluations
+    return total, rtl
+
+
+def _compare(model, rtl, batches):
+    for regs, mregs in batches:
+        want = model.evaluate_regs(regs, mregs)
+        ll, r, flags, cycles = rtl.run(regs, mregs)
+        for name, a, b in zip(("ll", "r", "flags"), want, (ll, r, flags)):
+            bad = np.flatnonzero(a != b)
+            assert bad.size == 0, f"{name} differs at {bad[:5]}: model {a[bad[:5]]}, rtl {b[bad[:5]]}"
+
+
+def test_closed_form_lane_equals_model():
+    total, rtl = _check_equal(general=False, lanes=1, stall=0.3, n_surface=300, n_edge_rounds=1, seed=1)
+    assert total >= 500
+
+
+def test_general_lane_equals_model_two_lanes():
+    total, _ = _check_equal(general=True, lanes=2, stall=0.3, n_surface=60, n_edge_rounds=0, seed=2)
+    assert total == 60
+
+
+@pytest.mark.slow
+def test_20000_evaluations_bit_exact():
+    """Every kind, random and edge cases, random output stalls: 16,000+ on the closed-form
+    lane and 4,000+ on the full lane with the bisection (about 2 minutes)."""
+    n_fast, _ = _check_equal(general=False, lanes=1, stall=0.3, n_surface=12000, n_edge_rounds=4, seed=3)
+    n_full, _ = _check_equal(general=True, lanes=2, stall=0.3, n_surface=2500, n_edge_rounds=1, seed=4)
+    assert n_fast >= 16000 and n_full >= 4000 and n_fast + n_full >= 20000
+
+
+def test_latency_is_what_the_component_says():
+    model = FixedModel(NOISE, general=False)
+    dut = Lanes(model.graph, lanes=1)
+    rng = np.random.default_rng(5)
+    code, *geo, meas = surface_batch(rng, 1, CLOSED)
+    regs = prepare_particles(code, *geo, general=False)
+    mregs = prepare_measurement(meas, CONST)
+    layout = dut.i.payload.shape()
+    payload = layout.const([{k: int(v[0]) for k, v in regs.items()}])
+    seen = []
+
+    async def bench(ctx):
+        ctx.set(dut.meas, dut.meas.shape().const(mregs))
+        ctx.set(dut.o.ready, 1)
+        ctx.set(dut.i.payload, payload)
+        ctx.set(dut.i.valid, 1)
+        await ctx.tick()  # accepted at this edge
+        ctx.set(dut.i.valid, 0)
+        for cycle in range(1, dut.latency + 5):
+            if ctx.get(dut.o.valid):
+                seen.append(cycle)
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-8)
+    sim.add_testbench(bench)
+    sim.run()
+    assert seen == [dut.latency]
+
+
+def test_vcd_is_written_when_asked(tmp_path):
+    model = FixedModel(NOISE, general=False)
+    path = tmp_path / "lane.vcd"
+    rtl = RtlDatapath(model.graph, vcd=path)
+    rng = np.random.default_rng(6)
+    code, *geo, meas = surface_batch(rng, 4, CLOSED)
+    rtl.run(prepare_particles(code, *geo, general=False), prepare_measurement(meas, CONST))
+    rtl.close()
+    assert path.stat().st_size > 10_000 and b"$enddefinitions" in path.read_bytes()[:200_000]
+
+
+def test_harness_rejects_bad_input():
+    model = FixedModel(NOISE, general=False)
+    rng = np.random.default_rng(7)
+    code, *geo, meas = surface_batch(rng, 3, CLOSED)
+    regs, mregs = prepare_particles(code, *geo, general=False), prepare_measurement(meas, CONST)
+    with RtlDatapath(model.graph) as rtl:
+        with pytest.raises(HarnessError, match="'c' is missing"):
+            rtl.run({k: v for k, v in regs.items() if k != "c"}, mregs)
+        with pytest.raises(HarnessError, match="must be integers"):
+            rtl.run({**regs, "c": regs["c"].astype(float)}, mregs)
+        with pytest.raises(HarnessError, match="outside"):
+            rtl.run({**regs, "kind": regs["kind"] + 100}, mregs)
+        with pytest.raises(HarnessError, match="shape"):
+            rtl.run({**regs, "c": regs["c"][:2]}, mregs)
+        with pytest.raises(HarnessError, match="'mu' is missing"):
+            rtl.run(regs, {k: v for k, v in mregs.items() if k != "mu"})
+    with pytest.raises(HarnessError, match="closed"):
+        rtl.run(regs, mregs)
+    with pytest.raises(HarnessError, match="stall"):
+        RtlDatapath(model.graph, stall=1.5)
+    with pytest.raises(ValueError, match="lanes"):
+        Lanes(model.graph, lanes=0)
