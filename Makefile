@@ -10,7 +10,7 @@ BOARD   ?= ulx3s-85f
 # The top-level design built by `make bitstream`: the flow's smoke design until the real top lands.
 TOP     ?= hdl.smoke:SmokeTop
 
-.PHONY: venv test test-fast demo bench accept clean bitstream
+.PHONY: venv test test-fast sim demo bench accept clean bitstream
 
 venv: $(STAMP)
 $(STAMP): pyproject.toml
@@ -25,6 +25,10 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
+# The main job: the demonstration through the cycle-accurate simulation of the datapath.
+sim: $(STAMP)
+	$(BIN)/python -m sim.demo --out $(BUILD)/sim
+
 demo: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/quadpf demo $(BUILD)/demo.csv --prior-out $(BUILD)/prior.json --seed $(SEED)
@@ -34,6 +38,7 @@ demo: $(STAMP)
 bench: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/python -m golden.bench --out $(BUILD)/bench.json
+	$(BIN)/python -m sim.bench --out $(BUILD)/bench_datapath.json
 
 accept: $(STAMP)
 	mkdir -p $(BUILD)

@@ -1,0 +1,25 @@
+"""The fixed-point backend against the float one on the whole demonstration."""
+import numpy as np
+import pytest
+
+from golden.datapath import FixedModel
+from golden.demo import make_demo
+from golden.filter import FilterConfig, run
+from sim.demo import param_differences
+
+
+@pytest.mark.slow
+def test_fixed_backend_agrees_with_float_on_the_demonstration():
+    """Same seed and particle count: the same most probable object on >= 99.5% of the
+    steps, parameter estimates within 0.5 mm and 5 mrad (about 1.5 minutes)."""
+    demo = make_demo(0)
+    config = FilterConfig(particles=3000)
+    args = (demo.prior, demo.t, demo.p, demo.q, demo.wrench, config, 0)
+    res_float = run(*args)
+    res_fixed = run(*args, backend=FixedModel(demo.prior.noise))
+    agree = np.mean(np.array(res_fixed["map"]) == np.array(res_float["map"]))
+    mm, mrad = param_differences(res_fixed, res_float)
+    assert res_fixed["backend"] == "fixed"
+    assert agree >= 0.995, agree
+    assert mm <= 0.5 and mrad <= 5.0, (mm, mrad)
+    assert [o["name"] for o in res_fixed["objects"]] == [o["name"] for o in res_float["objects"]]
