@@ -108,6 +108,8 @@ class Lanes(wiring.Component):
 
 
 class _LaneBuilder:
+    """Builds one lane of the graph into module ``m``: registers, delay lines, flags."""
+
     def __init__(self, m, en, graph, time, p_in, meas, out, prefix, digits):
         self.digits = digits
         self.m, self.en, self.g, self.t = m, en, graph, time
@@ -221,7 +223,7 @@ class _LaneBuilder:
         """Build node n's logic; returns its clip bit (combinational, valid the cycle
         before the node's register), or None."""
         start = self.t[n.index] - latency(n, self.digits)
-        args = [_Operand(self.at(a, start)) for a in n.args]
+        args = [self.at(a, start) for a in n.args]
         fmts = [a.fmt for a in n.args]
         name = f"n{n.index}"
         m, op = self.m, n.op
@@ -229,7 +231,7 @@ class _LaneBuilder:
         clip = None
         if op in ("add", "sub", "lt"):
             frac = max(f.frac for f in fmts)
-            x, y = (_align(a.value, f, frac) for a, f in zip(args, fmts))
+            x, y = (_align(a, f, frac) for a, f in zip(args, fmts))
             if op == "lt":
                 self._sync(out.eq(x < y))
             else:
@@ -240,24 +242,24 @@ class _LaneBuilder:
         elif op == "mul":
             pw = fmts[0].width + fmts[1].width
             p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod")
-            self._sync(p.eq(args[0].value * args[1].value))
+            self._sync(p.eq(args[0] * args[1]))
             v, clip = _cast(m, p, Fmt(pw, fmts[0].frac + fmts[1].frac), n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
         elif op == "cast":
-            v, clip = _cast(m, args[0].value, fmts[0], n.fmt, f"{self.prefix}_{name}")
+            v, clip = _cast(m, args[0], fmts[0], n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
         elif op == "shr":  # the combinational ones (golden.dataflow.COMBINATIONAL)
-            out = args[0].value >> n.attrs["k"]
+            out = args[0] >> n.attrs["k"]
         elif op == "eqk":
-            out = args[0].value == n.attrs["k"]
+            out = args[0] == n.attrs["k"]
         elif op == "and":
-            out = args[0].value & args[1].value
+            out = args[0] & args[1]
         elif op == "or":
-            out = args[0].value | args[1].value
+            out = args[0] | args[1]
         elif op == "not":
-            out = ~args[0].value
+            out = ~args[0]
         elif op == "mux":
-            self._sync(out.eq(Mux(args[0].value, args[1].value, args[2].value)))
+            self._sync(out.eq(Mux(args[0], args[1], args[2])))
         elif op == "lut":
             table = n.attrs["table"]
             mem = Memory(shape=shape_of(n.fmt), depth=len(table), init=table)
@@ -265,14 +267,14 @@ class _LaneBuilder:
             rp = mem.read_port()
             s = n.attrs["shift"]
             idx = Signal(signed(fmts[0].width + 2), name=f"{self.prefix}_{name}_idx")
-            m.d.comb += idx.eq((args[0].value - n.attrs["lo"] + (1 << (s - 1))) >> s)
+            m.d.comb += idx.eq((args[0] - n.attrs["lo"] + (1 << (s - 1))) >> s)
             m.d.comb += [rp.addr.eq(Mux(idx < 0, 0, Mux(idx > len(table) - 1, len(table) - 1, idx))),
                          rp.en.eq(self.en)]
             out = rp.data
         elif op == "div":
-            out, clip = self._div(n, args[0].value, args[1].value, fmts, name)
+            out, clip = self._div(n, args[0], args[1], fmts, name)
         elif op == "sqrt":
-            out, clip = self._sqrt(n, args[0].value, fmts[0], name)
+            out, clip = self._sqrt(n, args[0], fmts[0], name)
         else:
             raise AssertionError(op)
         self.sig[n.index] = out
@@ -378,8 +380,3 @@ def _or_all(bits):
     for b in bits[1:]:
         out = out | b
     return out
-
-
-class _Operand:
-    def __init__(self, value):
-        self.value = value
