@@ -87,9 +87,8 @@ def _build_lane(noise, steps, general):
         ("pm0", pos), ("pm1", pos), ("pm2", pos), ("z0", rot), ("z1", rot), ("z2", rot),
         ("f0", force), ("f1", force), ("f2", force), ("m0", F["moment"]), ("m1", F["moment"]),
         ("m2", F["moment"]), ("u0", force), ("u1", force), ("u2", force), ("ff", F["force2"]),
-        ("ll_none", ll), ("log_norm", ll), ("inv_sd", F["inv_sigma"]),
-        ("inv_sm", F["inv_sigma"]), ("inv_sf", F["inv_sigma"]), ("inv_sphi", F["inv_sigma"]),
-        ("fmax", force), ("mu", F["coef"])]}
+        ("ll_none", ll), ("log_norm", ll), ("fmax", force), ("mu", F["coef"])]
+        + [(k, FX.inv_sigma_format(v)) for k, v in inv_sigmas(Constants.from_noise(noise)).items()]}
 
     is_plane, is_sph, is_cyl = g.eq(kind, PLANE), g.eq(kind, SPHERE), g.eq(kind, CYLINDER)
     is_round = g.or_(is_sph, is_cyl)
@@ -406,13 +405,17 @@ def prepare_measurement(meas, const: Constants):
     ll_none = max(log_lik_none(meas, const), FX.LL_FLOOR)
     regs["ll_none"] = int(_q("ll", ll_none, "no-contact log-likelihood"))
     regs["log_norm"] = int(_q("ll", const.log_norm_contact + const.log_p_phi, "log_norm"))
-    regs["inv_sd"] = int(_q("inv_sigma", math.sqrt(const.k_d), "1/s_d"))
-    regs["inv_sm"] = int(_q("inv_sigma", math.sqrt(const.k_m), "1/s_M"))
-    regs["inv_sf"] = int(_q("inv_sigma", math.sqrt(const.k_f), "1/s_F"))
-    regs["inv_sphi"] = int(_q("inv_sigma", 1.0 / const.s_phi, "1/s_phi"))
+    for k, v in inv_sigmas(const).items():
+        regs[k] = int(FX.inv_sigma_format(v).quantise(v, k))
     regs["fmax"] = int(_q("force", const.f_max, "F_max"))
     regs["mu"] = int(_q("coef", const.mu, "friction"))
     return regs
+
+
+def inv_sigmas(const):
+    """The noise constants 1/sigma the datapath scales its residues by."""
+    return {"inv_sd": math.sqrt(const.k_d), "inv_sm": math.sqrt(const.k_m),
+            "inv_sf": math.sqrt(const.k_f), "inv_sphi": 1.0 / const.s_phi}
 
 
 def flags_of(outputs, overflow):

@@ -12,7 +12,8 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
 - Force and moment: 18 fractional bits (4 uN); the pull tail's slope (1/s_phi**2 = 100
   per N) is the binding one. Normalised residues (z-scores: r/s_d, t/s_M, ...) are
   clamped at +-Z_CLAMP by a compare-and-select, not a saturation, so far particles are
-  floored and flagged FAR, not counted as overflows.
+  floored and flagged FAR, not counted as overflows. They and the noise constants
+  1/sigma are 18 bits, so squaring and scaling take one or two 18x18 tiles.
 - General quadrics (bisection): the shape is normalised by its smallest semi-axis S
   (|l'| <= 1), the point q' = q / S, and the root parameter u in [0, 1) (mu = u/(1-u),
   lam = mu S**2 ...); every factor T = 1 + u w lies in (0, 3], so products of three
@@ -22,6 +23,8 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   issue 4's lever).
 - Log-likelihood: 10 fractional bits (1e-3) over +-8192; the floor is LL_FLOOR.
 """
+import math
+
 from .dataflow import BOOL, Fmt
 
 FORMATS = {
@@ -37,12 +40,12 @@ FORMATS = {
     "dot": Fmt(38, 20),      # n . f
     "normal2": Fmt(44, 30),  # |n|^2
     # normalised residues and the log-likelihood
-    "inv_sigma": Fmt(32, 18),  # 1/s_d, 1/s_M, 1/s_F, 1/s_phi (to 8192, 4e-6)
+    # 1/s_d, 1/s_M, 1/s_F, 1/s_phi: 18 bits, the fraction set by inv_sigma_format
     "zscore_wide": Fmt(32, 12),  # r/s_d etc. before the clamp
-    "zscore": Fmt(20, 12),   # ... clamped to +-Z_CLAMP
+    "zscore": Fmt(18, 12),   # ... clamped to +-Z_CLAMP (one 18x18 tile to square)
     "zscore2": Fmt(28, 12),  # the sum of their squares
     "ll": Fmt(24, 10),       # log-likelihood terms and the result
-    "coef": Fmt(20, 16),     # mu, the friction coefficient
+    "coef": Fmt(18, 16),     # mu, the friction coefficient
     # general quadrics: normalised shape and the bisection
     "inv_scale": Fmt(26, 16),  # 1/S (S >= MIN_SCALE)
     "qn": Fmt(32, 26),       # q' = q / S, |q'| < 32
@@ -62,7 +65,19 @@ FORMATS = {
     "bool": BOOL,
 }
 
-Z_CLAMP = 45.0         # |z-score| beyond this: the particle is FAR (0.5 z^2 > 1000)
+
+
+def inv_sigma_format(value):
+    """An 18-bit format for a noise constant 1/sigma (one 18x18 tile's operand): as many
+    fractional bits as its integer part leaves, so its relative precision is 2**-17
+    whatever the sigma (the noise model is fixed per build, like the cone's table)."""
+    if not 0 < value < 2.0**16:
+        raise ValueError(f"1/sigma = {value} is outside (0, 65536)")
+    int_bits = max(0, math.floor(math.log2(value)) + 1)
+    return Fmt(18, 17 - int_bits)
+
+
+Z_CLAMP = 30.0         # |z-score| beyond this: the particle is FAR (0.5 z^2 > 450)
 LL_FLOOR = -1024.0     # the log-likelihood saturates here (flagged FAR)
 MIN_SCALE = 0.008      # m: smallest semi-axis a general quadric may have
 ASPECT_MAX = 8.0       # largest/smallest semi-axis of a general quadric

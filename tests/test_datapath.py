@@ -65,7 +65,7 @@ def test_closed_form_edge_cases_match_float(model):
     R_e = np.broadcast_to(np.eye(3), R_e.shape).copy()
     p_e = np.broadcast_to(p_m, p_e.shape).copy()
     p_e[code == 2, 1] += 0.05  # along the cylinder's axis
-    rad = rng.uniform(0.01, 0.02, code.size)  # |r| = rad: log L above the floor
+    rad = rng.uniform(0.008, 0.014, code.size)  # |r| = rad: z below Z_CLAMP
     l = np.where(l > 0, 1.0 / rad[:, None] ** 2, 0.0)
     batch = (code, R_e, p_e, l, delta, c, meas)
     ll, r, flags = _run(model, batch)
