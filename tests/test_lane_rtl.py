@@ -70,8 +70,8 @@ def test_general_lane_equals_model_two_lanes():
 def test_20000_evaluations_bit_exact():
     """Every kind, random and edge cases, random output stalls: 16,000+ on the closed-form
     lane and 4,000+ on the full lane with the bisection (about 2 minutes)."""
-    n_fast, _ = _check_equal(general=False, lanes=1, stall=0.3, n_surface=12000, n_edge_rounds=4, seed=3)
-    n_full, _ = _check_equal(general=True, lanes=2, stall=0.3, n_surface=2500, n_edge_rounds=1, seed=4)
+    n_fast, _ = _check_equal(general=False, lanes=1, stall=0.3, n_surface=15000, n_edge_rounds=4, seed=3)
+    n_full, _ = _check_equal(general=True, lanes=2, stall=0.3, n_surface=3200, n_edge_rounds=1, seed=4)
     assert n_fast >= 16000 and n_full >= 4000 and n_fast + n_full >= 20000
 
 
