@@ -22,36 +22,13 @@ from amaranth.sim import Simulator
 from hdl.framing import CRC16, FRAME_HEADER, FrameReceiver, FrameTransmitter
 from hdl.uart import UARTRx, UARTTx
 from quadpf import protocol as p
+from streams import run_bounded, stream_get, stream_put
 
 MAXP, TIMEOUT = 16, 24
 BAD_CRC, BAD_LENGTH, TRUNCATED = p.STATUS_BAD_CRC, p.STATUS_BAD_LENGTH, p.STATUS_TRUNCATED
 
 
 # --- helpers ---------------------------------------------------------------------------
-
-async def stream_put(ctx, s, payload):
-    """Offer ``payload`` on stream ``s`` until it is transferred."""
-    ctx.set(s.valid, 1)
-    ctx.set(s.payload, payload)
-    await ctx.tick().until(s.ready)
-    ctx.set(s.valid, 0)
-
-
-async def stream_get(ctx, s):
-    """Accept one transfer from stream ``s`` and return its payload."""
-    ctx.set(s.ready, 1)
-    payload, = await ctx.tick().sample(s.payload).until(s.valid)
-    ctx.set(s.ready, 0)
-    return payload
-
-
-def run_bounded(sim, max_cycles):
-    """``sim.run()``, but fail instead of hanging if the testbenches are not done."""
-    for _ in range(4 * max_cycles):  # a 1 us clock takes 2 time steps per cycle
-        if not sim.advance():
-            return
-    pytest.fail(f"simulation not finished after {max_cycles} cycles: hung or lost data")
-
 
 def stream_rules(streams, violations):
     """A background testbench: once ``valid`` is high, it and the payload hold until the

@@ -13,33 +13,10 @@ from amaranth.lib.wiring import In, Out
 from amaranth.sim import Simulator
 
 from hdl.uart import UARTRx, UARTTx, uart_divisor
+from streams import run_bounded, stream_get, stream_put
 
 
 # --- helpers ---------------------------------------------------------------------------
-
-async def stream_put(ctx, s, payload):
-    """Offer ``payload`` on stream ``s`` until it is transferred."""
-    ctx.set(s.valid, 1)
-    ctx.set(s.payload, payload)
-    await ctx.tick().until(s.ready)
-    ctx.set(s.valid, 0)
-
-
-async def stream_get(ctx, s):
-    """Accept one transfer from stream ``s`` and return its payload."""
-    ctx.set(s.ready, 1)
-    payload, = await ctx.tick().sample(s.payload).until(s.valid)
-    ctx.set(s.ready, 0)
-    return payload
-
-
-def run_bounded(sim, max_cycles):
-    """``sim.run()``, but fail instead of hanging if the testbenches are not done."""
-    for _ in range(4 * max_cycles):  # a 1 us clock takes 2 time steps per cycle
-        if not sim.advance():
-            return
-    pytest.fail(f"simulation not finished after {max_cycles} cycles: hung or lost data")
-
 
 def frame_bits(byte, stop=1):
     """The 10 line levels of one 8N1 character."""
