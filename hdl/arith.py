@@ -17,11 +17,11 @@ component              NumPy mirror                          latency
 ``PipelinedSqrt``      ``fixed_arith.isqrt(x, width)``       ``(width + 1) // 2``
 =====================  ====================================  =========================
 """
-from amaranth.hdl import Const, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
-__all__ = ["SatMul", "PipelinedDivider", "PipelinedSqrt"]
+__all__ = ["SatMul", "PipelinedDivider", "PipelinedSqrt", "divider_stages", "sqrt_stages", "enabled"]
 
 
 def _check_width(name, value, lo, hi):
@@ -59,6 +59,70 @@ def _saturated(m, x, width, name):
     with m.Else():
         m.d.comb += value.eq(x)
     return value, ovf
+
+
+def enabled(m, en):
+    """``sync(*statements)``: add statements to the sync domain under the enable ``en``."""
+    def sync(*stmts):
+        with m.If(en):
+            m.d.sync += list(stmts)
+    return sync
+
+
+def divider_stages(m, sync, num, den, shift, quotient_bits, lo, hi, digits=1, name="div"):
+    """Restoring division ``trunc((num << shift) / den)`` of signed values, unrolled:
+    one stage registers the magnitudes and signs, then ``ceil(quotient_bits / digits)``
+    stages resolve ``digits`` quotient bits each, MSB first. Returns the combinational
+    ``(value, ovf)`` of the last stage, saturated to [lo, hi] (``den == 0``: hi if
+    ``num >= 0`` else lo, flagged), for the caller's output register."""
+    nb, qb, dw = len(num) + shift, quotient_bits, len(den)
+    r, d = Signal(unsigned(nb), name=f"{name}_r"), Signal(unsigned(dw), name=f"{name}_d")
+    neg, num_neg, dz = (Signal(name=f"{name}_{k}") for k in ("neg", "nneg", "dz"))
+    # |min| = 2**(width-1) fits the unsigned register of the same width
+    sync(r.eq(Mux(num < 0, -num, num) << shift), d.eq(Mux(den < 0, -den, den)),
+         neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
+    q, big = Const(0, qb), Const(0, 1)  # big: the quotient needs more than qb bits
+    bits = list(reversed(range(qb)))
+    for stage in range(0, qb, digits):
+        ks = bits[stage:stage + digits]
+        big_next = r >= (d << qb) if (stage == 0 and nb > qb) else big
+        for k in ks:  # before bit k the remainder is below D << (k+1)
+            trial = d << k
+            take = r >= trial
+            r, q = Mux(take, r - trial, r), q | (take << k)
+        k = ks[-1]
+        r2 = Signal(unsigned(min(nb, dw - 1 + k)), name=f"{name}_r{k}")
+        q2 = Signal(unsigned(qb), name=f"{name}_q{k}")
+        d2 = Signal(unsigned(dw), name=f"{name}_d{k}")
+        f2 = Signal(4, name=f"{name}_flags{k}")  # neg, num_neg, dz, big
+        sync(r2.eq(r), q2.eq(q), d2.eq(d), f2.eq(Cat(neg, num_neg, dz, big_next)))
+        r, q, d = r2, q2, d2
+        neg, num_neg, dz, big = f2[0], f2[1], f2[2], f2[3]
+    signed_q = Mux(neg, -q, q)
+    over, under = signed_q > hi, signed_q < lo
+    value = Mux(dz, Mux(num_neg, lo, hi), Mux(big, Mux(neg, lo, hi),
+                                              Mux(over, hi, Mux(under, lo, signed_q))))
+    return value, dz | big | over | under
+
+
+def sqrt_stages(m, sync, x, root_bits, digits=1, name="sqrt"):
+    """Digit-by-digit ``floor(sqrt(x))`` of an unsigned x: ``ceil(root_bits / digits)``
+    registered stages, each setting ``digits`` root bits (MSB first: with R = x - root^2,
+    bit k is set when R >= (root << (k+1)) + (1 << 2k)). Returns the last root register."""
+    width = max(len(x), 2 * root_bits)
+    rem, root = x, Const(0, root_bits)
+    bits = list(reversed(range(root_bits)))
+    for stage in range(0, root_bits, digits):
+        for k in bits[stage:stage + digits]:
+            trial = (root << (k + 1)) | (1 << (2 * k))
+            take = rem >= trial
+            rem, root = Mux(take, rem - trial, rem), root | (take << k)
+        k = bits[min(stage + digits, root_bits) - 1]
+        rem2 = Signal(unsigned(width), name=f"{name}_rem{k}")
+        root2 = Signal(unsigned(root_bits), name=f"{name}_root{k}")
+        sync(root2.eq(root), rem2.eq(rem))
+        rem, root = rem2, root2
+    return root
 
 
 class SatMul(wiring.Component):
@@ -182,62 +246,11 @@ class PipelinedDivider(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         en = _pipeline(m, self.i, self.o, self.latency)
-        nb, qb, dw = self.dividend_bits, self.quotient_bits, self.den_width
-
-        # Stage 0: magnitudes and flags.
-        num, den = self.i.payload.num, self.i.payload.den
-        r = Signal(unsigned(nb), name="rem_in")
-        d = Signal(unsigned(dw), name="den_in")
-        neg, num_neg, dz = Signal(name="neg_in"), Signal(name="num_neg_in"), Signal(name="dz_in")
-        with m.If(en):
-            m.d.sync += [
-                # |min| = 2**(width-1) fits the unsigned register of the same width
-                r.eq(Mux(num < 0, -num, num) << self.frac_bits),
-                d.eq(Mux(den < 0, -den, den)),
-                neg.eq((num < 0) ^ (den < 0)),
-                num_neg.eq(num < 0),
-                dz.eq(den == 0),
-            ]
-        q = Const(0, qb)
-        big = Const(0, 1)  # quotient >= 2**qb (only possible if nb > qb)
-
-        # One stage per quotient bit, MSB first.  Before the stage of bit k the
-        # remainder is below D << (k+1) (when the quotient fits), so after it the
-        # remainder is below D << k <= 2**(dw-1+k) and fits min(nb, dw-1+k) bits.
-        for k in reversed(range(qb)):
-            trial = d << k
-            take = r >= trial
-            r_next = Signal(unsigned(min(nb, dw - 1 + k)), name=f"rem_{k}")
-            q_next = Signal(unsigned(qb), name=f"quo_{k}")
-            d_next = Signal(unsigned(dw), name=f"den_{k}")
-            flags = [Signal(name=f"{n}_{k}") for n in ("neg", "num_neg", "dz", "big")]
-            with m.If(en):
-                m.d.sync += [
-                    r_next.eq(Mux(take, r - trial, r)),
-                    q_next.eq(q | (take << k)),
-                    d_next.eq(d),
-                    flags[0].eq(neg), flags[1].eq(num_neg), flags[2].eq(dz),
-                ]
-                if k == qb - 1 and nb > qb:
-                    m.d.sync += flags[3].eq(r >= (d << qb))
-                else:
-                    m.d.sync += flags[3].eq(big)
-            r, q, d = r_next, q_next, d_next
-            neg, num_neg, dz, big = flags
-
-        # Last stage: sign, saturate, den == 0.
         lo, hi = -(1 << (self.out_width - 1)), (1 << (self.out_width - 1)) - 1
-        value, ovf = _saturated(m, Mux(neg, -q, q), self.out_width, "quo")
+        value, ovf = divider_stages(m, enabled(m, en), self.i.payload.num, self.i.payload.den,
+                                    self.frac_bits, self.quotient_bits, lo, hi, name="div")
         with m.If(en):
-            with m.If(dz):
-                m.d.sync += [self.o.payload.value.eq(Mux(num_neg, lo, hi)),
-                             self.o.payload.ovf.eq(1)]
-            with m.Elif(big):
-                m.d.sync += [self.o.payload.value.eq(Mux(neg, lo, hi)),
-                             self.o.payload.ovf.eq(1)]
-            with m.Else():
-                m.d.sync += [self.o.payload.value.eq(value),
-                             self.o.payload.ovf.eq(ovf)]
+            m.d.sync += [self.o.payload.value.eq(value), self.o.payload.ovf.eq(ovf)]
         return m
 
 
@@ -278,17 +291,6 @@ class PipelinedSqrt(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         en = _pipeline(m, self.i, self.o, self.latency)
-        rem, root = self.i.payload.x, Const(0, self.root_width)
-        for k in reversed(range(self.root_width)):
-            trial = (root << (k + 1)) | (1 << (2 * k))
-            take = rem >= trial
-            # the last stage's root is the output register; its remainder is unused
-            rem_next = Signal(unsigned(self.width), name=f"rem_{k}")
-            root_next = self.o.payload.root if k == 0 else \
-                Signal(unsigned(self.root_width), name=f"root_{k}")
-            with m.If(en):
-                m.d.sync += root_next.eq(root | (take << k))
-                if k:
-                    m.d.sync += rem_next.eq(Mux(take, rem - trial, rem))
-            rem, root = rem_next, root_next
+        root = sqrt_stages(m, enabled(m, en), self.i.payload.x, self.root_width, name="sqrt")
+        m.d.comb += self.o.payload.root.eq(root)
         return m

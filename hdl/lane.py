@@ -22,6 +22,8 @@ from amaranth.lib.wiring import In, Out
 from golden import formats as FX
 from golden.dataflow import Fmt, div_quotient_bits, latency, sqrt_root_bits
 
+from .arith import divider_stages, sqrt_stages
+
 MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
 
 
@@ -281,66 +283,21 @@ class _LaneBuilder:
         return clip if n.saturates else None
 
     def _div(self, n, num, den, fmts, name):
-        """Restoring division of magnitudes (hdl.arith.PipelinedDivider's stages)."""
-        m, pfx = self.m, f"{self.prefix}_{name}"
+        """hdl.arith's divider stages, ``digits`` quotient bits a stage."""
         s = n.fmt.frac - fmts[0].frac + fmts[1].frac
-        nb, qb, dw = fmts[0].width + s, div_quotient_bits(n), fmts[1].width
-        r, d = Signal(unsigned(nb), name=f"{pfx}_r"), Signal(unsigned(dw), name=f"{pfx}_d")
-        neg, num_neg, dz = (Signal(name=f"{pfx}_{k}") for k in ("neg", "nneg", "dz"))
-        self._sync(r.eq(Mux(num < 0, -num, num) << s), d.eq(Mux(den < 0, -den, den)),
-                   neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
-        q, big = Const(0, qb), Const(0, 1)
-        bits = list(reversed(range(qb)))
-        for stage in range(0, qb, self.digits):
-            ks = bits[stage:stage + self.digits]
-            big_next = r >= (d << qb) if (stage == 0 and nb > qb) else big
-            for k in ks:  # this stage's quotient bits, MSB first (combinational)
-                trial = d << k
-                take = r >= trial
-                r, q = Mux(take, r - trial, r), q | (take << k)
-            k = ks[-1]
-            r2 = Signal(unsigned(min(nb, dw - 1 + k)), name=f"{pfx}_r{k}")
-            q2 = Signal(unsigned(qb), name=f"{pfx}_q{k}")
-            d2 = Signal(unsigned(dw), name=f"{pfx}_d{k}")
-            f2 = Signal(4, name=f"{pfx}_flags{k}")  # neg, num_neg, dz, big
-            self._sync(r2.eq(r), q2.eq(q), d2.eq(d), f2.eq(Cat(neg, num_neg, dz, big_next)))
-            r, q, d = r2, q2, d2
-            neg, num_neg, dz, big = f2[0], f2[1], f2[2], f2[3]
-        fmt = n.fmt
-        v, sat = _cast(m, Mux(neg, -q, q), type(fmt)(qb + 1, fmt.frac), fmt, pfx)
-        out, clip = self._reg(shape_of(fmt), name), Signal(name=f"{pfx}_ovf")
-        with m.If(dz):
-            m.d.comb += clip.eq(1)
-            self._sync(out.eq(Mux(num_neg, fmt.lo, fmt.hi)))
-        with m.Elif(big):
-            m.d.comb += clip.eq(1)
-            self._sync(out.eq(Mux(neg, fmt.lo, fmt.hi)))
-        with m.Else():
-            m.d.comb += clip.eq(sat)
-            self._sync(out.eq(v))
+        value, clip = divider_stages(self.m, self._sync, num, den, s, div_quotient_bits(n),
+                                     n.fmt.lo, n.fmt.hi, self.digits, f"{self.prefix}_{name}")
+        out = self._reg(shape_of(n.fmt), name)
+        self._sync(out.eq(value))
         return out, clip
 
     def _sqrt(self, n, a, afmt, name):
-        """Digit-by-digit square root of max(a, 0) << s (hdl.arith.PipelinedSqrt's stages)."""
-        m, pfx = self.m, f"{self.prefix}_{name}"
+        """hdl.arith's square-root stages on max(a, 0) << s, then round/saturate."""
         s = 2 * n.fmt.frac - afmt.frac
         rb = sqrt_root_bits(n)
-        width = 2 * rb
-        rem = Signal(unsigned(width), name=f"{pfx}_x")
-        m.d.comb += rem.eq(Mux(a < 0, 0, a) << s)
-        root = Const(0, rb)
-        bits = list(reversed(range(rb)))
-        for stage in range(0, rb, self.digits):
-            for k in bits[stage:stage + self.digits]:  # combinational within the stage
-                trial = (root << (k + 1)) | (1 << (2 * k))
-                take = rem >= trial
-                rem, root = Mux(take, rem - trial, rem), root | (take << k)
-            k = bits[min(stage + self.digits, rb) - 1]
-            rem2 = Signal(unsigned(width), name=f"{pfx}_rem{k}")
-            root2 = Signal(unsigned(rb), name=f"{pfx}_root{k}")
-            self._sync(root2.eq(root), rem2.eq(rem))
-            rem, root = rem2, root2
-        v, clip = _cast(m, root, type(n.fmt)(rb + 1, n.fmt.frac), n.fmt, pfx)
+        root = sqrt_stages(self.m, self._sync, Mux(a < 0, 0, a) << s, rb, self.digits,
+                           f"{self.prefix}_{name}")
+        v, clip = _cast(self.m, root, Fmt(rb + 1, n.fmt.frac), n.fmt, f"{self.prefix}_{name}")
         out = self._reg(shape_of(n.fmt), name)
         self._sync(out.eq(v))
         return out, clip
