@@ -96,13 +96,17 @@ class Node:
 COMBINATIONAL = ("shr", "eqk", "and", "or", "not")  # wiring and single gates
 
 
-def latency(node, digits=1):
+def latency(node, digits=1, deep=False):
     """Clock cycles an operation takes in the HDL (0: combinational, else its output
-    is a register); dividers and square roots resolve ``digits`` result bits a stage."""
+    is a register); dividers and square roots resolve ``digits`` result bits a stage.
+    ``deep``: sums and products get a register before their round/saturate, and a
+    product wider than 18 x 18 is split into registered 18 x 18 partial products."""
     if node.op in ("input", "const") or node.op in COMBINATIONAL:
         return 0
     if node.op == "mul":
-        return 2  # registered product, then round/saturate
+        return 3 if deep else 2  # (partial products,) product, then round/saturate
+    if node.op in ("add", "sub"):
+        return 2 if deep else 1
     if node.op == "sqrt":
         return -(-sqrt_root_bits(node) // digits) + 1
     if node.op == "div":
@@ -256,7 +260,7 @@ class Graph:
             self.overflow_floor[name] = int(node.fmt.quantise(on_overflow, name))
 
     # -- analysis ----------------------------------------------------------------
-    def schedule(self, digits=1):
+    def schedule(self, digits=1, deep=False):
         """Cycle at which each node's register holds its value (inputs: 0; the
         measurement's inputs and constants: None, they are always there)."""
         t = {}
@@ -267,7 +271,7 @@ class Graph:
                 t[n.index] = 0
             else:
                 start = max([t[a.index] for a in n.args if t[a.index] is not None], default=0)
-                t[n.index] = start + latency(n, digits)
+                t[n.index] = start + latency(n, digits, deep)
         return t
 
     def overflow_bits(self):

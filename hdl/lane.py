@@ -71,17 +71,17 @@ class Lanes(wiring.Component):
     o : Out(stream.Signature(ArrayLayout(result_layout(graph), lanes)))
     """
 
-    def __init__(self, graph, lanes=1, digits=2):
+    def __init__(self, graph, lanes=1, digits=2, deep=False):
         if not isinstance(lanes, int) or lanes < 1:
             raise ValueError(f"lanes must be a positive integer, not {lanes!r}")
         if digits not in (1, 2, 3, 4):
             raise ValueError(f"digits (result bits per divider/sqrt stage) must be 1-4, not {digits!r}")
-        self.digits = digits
+        self.digits, self.deep = digits, bool(deep)
         missing = {"ll", "r"} - set(graph.outputs)
         if missing:
             raise ValueError(f"the graph has no output {sorted(missing)}")
         self.graph, self.lanes = graph, lanes
-        self._time = graph.schedule(digits)
+        self._time = graph.schedule(digits, self.deep)
         super().__init__({
             "i": In(stream.Signature(data.ArrayLayout(particle_layout(graph), lanes))),
             "meas": In(meas_layout(graph)),
@@ -105,15 +105,15 @@ class Lanes(wiring.Component):
             valid = v
         for lane in range(self.lanes):
             _LaneBuilder(m, en, self.graph, self._time, self.i.payload[lane], self.meas,
-                         self.o.payload[lane], f"l{lane}", self.digits).build(self.latency - 1)
+                         self.o.payload[lane], f"l{lane}", self.digits, self.deep).build(self.latency - 1)
         return m
 
 
 class _LaneBuilder:
     """Builds one lane of the graph into module ``m``: registers, delay lines, flags."""
 
-    def __init__(self, m, en, graph, time, p_in, meas, out, prefix, digits):
-        self.digits = digits
+    def __init__(self, m, en, graph, time, p_in, meas, out, prefix, digits, deep):
+        self.digits, self.deep = digits, deep
         self.m, self.en, self.g, self.t = m, en, graph, time
         self.p_in, self.meas, self.out, self.prefix = p_in, meas, out, prefix
         self.sig = {}  # node index -> signal at its own time
@@ -133,7 +133,7 @@ class _LaneBuilder:
         for n in self.g.nodes:
             if self.t[n.index] is None:
                 continue
-            start = self.t[n.index] - latency(n, self.digits)
+            start = self.t[n.index] - latency(n, self.digits, self.deep)
             for a in n.args:
                 if self.t[a.index] is not None and start > self.t[a.index]:
                     need.setdefault(a.index, set()).add(start)
@@ -224,7 +224,7 @@ class _LaneBuilder:
     def _op(self, n):
         """Build node n's logic; returns its clip bit (combinational, valid the cycle
         before the node's register), or None."""
-        start = self.t[n.index] - latency(n, self.digits)
+        start = self.t[n.index] - latency(n, self.digits, self.deep)
         args = [self.at(a, start) for a in n.args]
         fmts = [a.fmt for a in n.args]
         name = f"n{n.index}"
@@ -239,12 +239,17 @@ class _LaneBuilder:
             else:
                 width = max(f.width + frac - f.frac for f in fmts) + 1
                 s = x + y if op == "add" else x - y
+                if self.deep:  # the sum's carry chain, then the saturation's compares
+                    r = Signal(signed(width), name=f"{self.prefix}_{name}_sum")
+                    self._sync(r.eq(s))
+                    s = r
                 v, clip = _cast(m, s, Fmt(width, frac), n.fmt, f"{self.prefix}_{name}")
                 self._sync(out.eq(v))
         elif op == "mul":
             pw = fmts[0].width + fmts[1].width
             p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod")
-            self._sync(p.eq(args[0] * args[1]))
+            self._sync(p.eq(self._partial_products(args[0], args[1], name) if self.deep
+                            else args[0] * args[1]))
             v, clip = _cast(m, p, Fmt(pw, fmts[0].frac + fmts[1].frac), n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
         elif op == "cast":
@@ -281,6 +286,24 @@ class _LaneBuilder:
             raise AssertionError(op)
         self.sig[n.index] = out
         return clip if n.saturates else None
+
+    def _partial_products(self, a, b, name):
+        """a * b from registered 18 x 18 partial products (one MULT18X18D each): 17-bit
+        unsigned chunks from the bottom, the top one signed; returns their shifted sum."""
+        def chunks(x):
+            out, pos = [], 0
+            while len(x) - pos > 18:
+                out.append((x[pos:pos + 17], pos))
+                pos += 17
+            out.append((x[pos:].as_signed(), pos))
+            return out
+        total = 0
+        for i, (xa, pa) in enumerate(chunks(a)):
+            for j, (xb, pb) in enumerate(chunks(b)):
+                pp = Signal(signed(len(xa) + len(xb) + 1), name=f"{self.prefix}_{name}_pp{i}{j}")
+                self._sync(pp.eq(xa * xb))
+                total = total + (pp << (pa + pb))
+        return total
 
     def _div(self, n, num, den, fmts, name):
         """hdl.arith's divider stages, ``digits`` quotient bits a stage."""

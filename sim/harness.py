@@ -24,11 +24,11 @@ class HarnessError(ValueError):
 class RtlDatapath:
     """A live simulation of ``lanes`` lanes of ``graph``; ``run`` a batch at a time."""
 
-    def __init__(self, graph, lanes=1, stall=0.0, seed=0, vcd=None):
+    def __init__(self, graph, lanes=1, stall=0.0, seed=0, vcd=None, digits=2, deep=False):
         if not 0.0 <= stall < 1.0:
             raise HarnessError(f"stall must be in [0, 1), not {stall!r}")
         self.graph, self.lanes, self.stall = graph, lanes, stall
-        self.dut = Lanes(graph, lanes)
+        self.dut = Lanes(graph, lanes, digits, deep)
         self._rng = np.random.default_rng(seed)
         self._p_layout, self._m_layout = particle_layout(graph), meas_layout(graph)
         self._names = list(self._p_layout.members)

@@ -35,9 +35,9 @@ def _batches(rng, kinds, n_surface, n_edge_rounds):
     return out
 
 
-def _check_equal(general, lanes, stall, n_surface, n_edge_rounds, seed):
+def _check_equal(general, lanes, stall, n_surface, n_edge_rounds, seed, **dut):
     model = FixedModel(NOISE, general=general)
-    rtl = RtlDatapath(model.graph, lanes=lanes, stall=stall, seed=seed)
+    rtl = RtlDatapath(model.graph, lanes=lanes, stall=stall, seed=seed, **dut)
     rng = np.random.default_rng(seed)
     kinds = ALL if general else CLOSED
     total = 0
@@ -64,6 +64,14 @@ def test_closed_form_lane_equals_model():
 def test_general_lane_equals_model_two_lanes():
     total, _ = _check_equal(general=True, lanes=2, stall=0.3, n_surface=60, n_edge_rounds=0, seed=2)
     assert total == 60
+
+
+@pytest.mark.parametrize("digits", [1, 3])
+def test_the_board_timing_configurations_equal_model(digits):
+    """Deep pipelining (registered partial products and sums) and other radices."""
+    total, _ = _check_equal(general=False, lanes=1, stall=0.3, n_surface=200, n_edge_rounds=1,
+                            seed=8 + digits, digits=digits, deep=True)
+    assert total >= 400
 
 
 @pytest.mark.slow
