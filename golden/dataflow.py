@@ -104,7 +104,10 @@ def latency(node, digits=1, deep=False):
     if node.op in ("input", "const") or node.op in COMBINATIONAL:
         return 0
     if node.op == "mul":
-        return 3 if deep else 2  # (partial products,) product, then round/saturate
+        if not deep:
+            return 2  # registered product, then round/saturate
+        a, b = (x.fmt.width for x in node.args)
+        return 1 + (mul_chunks(a) * mul_chunks(b) - 1).bit_length() + 1  # partials, tree, cast
     if node.op in ("add", "sub"):
         return 2 if deep else 1
     if node.op == "sqrt":
@@ -112,6 +115,11 @@ def latency(node, digits=1, deep=False):
     if node.op == "div":
         return -(-div_quotient_bits(node) // digits) + 2
     return 1
+
+
+def mul_chunks(width):
+    """18 x 18 tiles a signed operand takes: 17-bit unsigned chunks, the top one signed."""
+    return 1 + max(0, -(-(width - 18) // 17))
 
 
 def _shift_bits(a_fmt, out_fmt):

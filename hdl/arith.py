@@ -87,9 +87,9 @@ def divider_stages(m, sync, num, den, shift, quotient_bits, lo, hi, digits=1, na
         ks = bits[stage:stage + digits]
         big_next = r >= (d << qb) if (stage == 0 and nb > qb) else big
         for k in ks:  # before bit k the remainder is below D << (k+1)
-            trial = d << k
-            take = r >= trial
-            r, q = Mux(take, r - trial, r), q | (take << k)
+            diff = r - (d << k)  # one carry chain: its sign says whether to take
+            take = ~diff[-1]
+            r, q = Mux(take, diff[:len(r)], r), q | (take << k)
         k = ks[-1]
         r2 = Signal(unsigned(min(nb, dw - 1 + k)), name=f"{name}_r{k}")
         q2 = Signal(unsigned(qb), name=f"{name}_q{k}")
@@ -114,9 +114,9 @@ def sqrt_stages(m, sync, x, root_bits, digits=1, name="sqrt"):
     bits = list(reversed(range(root_bits)))
     for stage in range(0, root_bits, digits):
         for k in bits[stage:stage + digits]:
-            trial = (root << (k + 1)) | (1 << (2 * k))
-            take = rem >= trial
-            rem, root = Mux(take, rem - trial, rem), root | (take << k)
+            diff = rem - ((root << (k + 1)) | (1 << (2 * k)))
+            take = ~diff[-1]
+            rem, root = Mux(take, diff[:len(rem)], rem), root | (take << k)
         k = bits[min(stage + digits, root_bits) - 1]
         rem2 = Signal(unsigned(width), name=f"{name}_rem{k}")
         root2 = Signal(unsigned(root_bits), name=f"{name}_root{k}")

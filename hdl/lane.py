@@ -47,14 +47,26 @@ def result_layout(graph):
 
 
 def _cast(m, x, a, fmt, name):
-    """(value, clipped) expressions of x (format a) cast to fmt: golden.dataflow.cast_int."""
+    """(value, clipped) expressions of x (format a) cast to fmt: golden.dataflow.cast_int.
+
+    The range test looks at the bits above the target width (all equal to the sign:
+    in range), a tree of gates rather than two comparators' carry chains."""
     s = fmt.frac - a.frac
     if s > 0:
         x = x << s
     elif s < 0:
         x = (x >> -s) + x[-s - 1]
-    hi, lo = x > fmt.hi, x < fmt.lo
-    return Mux(hi, fmt.hi, Mux(lo, fmt.lo, x)), hi | lo
+    shape = x.shape()
+    if not fmt.signed:
+        hi, lo = x > fmt.hi, x < fmt.lo
+        return Mux(hi, fmt.hi, Mux(lo, fmt.lo, x)), hi | lo
+    w = fmt.width
+    if shape.width < w or (shape.signed and shape.width == w):
+        return x, Const(0, 1)  # cannot leave the range
+    top = x[w - 1:]
+    neg = x[-1] if shape.signed else Const(0, 1)
+    in_range = (top == 0) | (top == (1 << len(top)) - 1) if shape.signed else (top == 0)
+    return Mux(in_range, x[:w].as_signed(), Mux(neg, fmt.lo, fmt.hi)), ~in_range
 
 
 def _align(x, a, frac):
@@ -161,6 +173,19 @@ class _LaneBuilder:
             prev = t
 
     def _memory_delay(self, members, srcs, t0, d):
+        """A circular buffer of depth d (d - 1 and an output register when deep: the
+        block RAM's clock-to-out then starts a cycle of its own)."""
+        if self.deep:
+            outs = self._memory_delay_raw(members, srcs, t0, d - 1)
+            regs = []
+            for i, o in zip(members, outs):
+                r = self._reg(o.shape(), f"n{i}_dly{t0 + d}")
+                self._sync(r.eq(o))
+                regs.append(r)
+            return regs
+        return self._memory_delay_raw(members, srcs, t0, d)
+
+    def _memory_delay_raw(self, members, srcs, t0, d):
         width = sum(len(s) for s in srcs)
         mem = Memory(shape=unsigned(width), depth=d, init=[])
         tag = f"t{t0}_d{d}_n{members[0]}"
@@ -247,9 +272,11 @@ class _LaneBuilder:
                 self._sync(out.eq(v))
         elif op == "mul":
             pw = fmts[0].width + fmts[1].width
-            p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod")
-            self._sync(p.eq(self._partial_products(args[0], args[1], name) if self.deep
-                            else args[0] * args[1]))
+            if self.deep:  # registered partial products and adder tree
+                p = self._partial_products(args[0], args[1], name)
+            else:
+                p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod")
+                self._sync(p.eq(args[0] * args[1]))
             v, clip = _cast(m, p, Fmt(pw, fmts[0].frac + fmts[1].frac), n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
         elif op == "cast":
@@ -275,8 +302,14 @@ class _LaneBuilder:
             s = n.attrs["shift"]
             idx = Signal(signed(fmts[0].width + 2), name=f"{self.prefix}_{name}_idx")
             m.d.comb += idx.eq((args[0] - n.attrs["lo"] + (1 << (s - 1))) >> s)
-            m.d.comb += [rp.addr.eq(Mux(idx < 0, 0, Mux(idx > len(table) - 1, len(table) - 1, idx))),
-                         rp.en.eq(self.en)]
+            size = len(table)
+            if size & (size - 1) == 0:  # in range: the sign and the bits above are zero
+                bits = size.bit_length() - 1
+                over = idx[bits:] != 0
+                addr = Mux(over, Mux(idx[-1], 0, size - 1), idx[:bits])
+            else:
+                addr = Mux(idx < 0, 0, Mux(idx > size - 1, size - 1, idx))
+            m.d.comb += [rp.addr.eq(addr), rp.en.eq(self.en)]
             out = rp.data
         elif op == "div":
             out, clip = self._div(n, args[0], args[1], fmts, name)
@@ -297,13 +330,25 @@ class _LaneBuilder:
                 pos += 17
             out.append((x[pos:].as_signed(), pos))
             return out
-        total = 0
+        terms = []
         for i, (xa, pa) in enumerate(chunks(a)):
             for j, (xb, pb) in enumerate(chunks(b)):
                 pp = Signal(signed(len(xa) + len(xb) + 1), name=f"{self.prefix}_{name}_pp{i}{j}")
                 self._sync(pp.eq(xa * xb))
-                total = total + (pp << (pa + pb))
-        return total
+                terms.append(pp << (pa + pb))
+        level = 0
+        while len(terms) > 1:  # a registered adder tree, one carry chain a level
+            nxt = []
+            for k in range(0, len(terms) - 1, 2):
+                r = Signal(signed(len(a) + len(b)), name=f"{self.prefix}_{name}_t{level}_{k}")
+                self._sync(r.eq(terms[k] + terms[k + 1]))
+                nxt.append(r)
+            if len(terms) % 2:
+                r = Signal(signed(len(a) + len(b)), name=f"{self.prefix}_{name}_t{level}_x")
+                self._sync(r.eq(terms[-1]))
+                nxt.append(r)
+            terms, level = nxt, level + 1
+        return terms[0]
 
     def _div(self, n, num, den, fmts, name):
         """hdl.arith's divider stages, ``digits`` quotient bits a stage."""
