@@ -191,12 +191,15 @@ class _LaneBuilder:
         tag = f"t{t0}_d{d}_n{members[0]}"
         self.m.submodules[f"{self.prefix}_dly_{tag}"] = mem
         wp, rp = mem.write_port(), mem.read_port()
-        if d not in self._ptrs:  # one write pointer per depth, shared
-            ptr = self._reg(range(d), f"ptr_d{d}")
-            self._sync(ptr.eq(Mux(ptr == d - 1, 0, ptr + 1)))
-            self._ptrs[d] = ptr
-        ptr = self._ptrs[d]
-        nxt = Mux(ptr == d - 1, 0, ptr + 1)
+        # write and read pointers, both registers (the read one runs a step ahead);
+        # shared per depth in simulation, one pair per memory when deep (fan-out)
+        key = (d, tag) if self.deep else d
+        if key not in self._ptrs:
+            ptr = self._reg(range(d), f"ptr_{tag}")
+            nxt = Signal(range(d), init=1 % d, name=f"{self.prefix}_nxt_{tag}")
+            self._sync(ptr.eq(nxt), nxt.eq(Mux(nxt == d - 1, 0, nxt + 1)))
+            self._ptrs[key] = ptr, nxt
+        ptr, nxt = self._ptrs[key]
         self.m.d.comb += [wp.addr.eq(ptr), wp.data.eq(Cat(*srcs)), wp.en.eq(self.en),
                           rp.addr.eq(nxt), rp.en.eq(self.en)]
         outs, pos = [], 0
