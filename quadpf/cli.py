@@ -9,7 +9,7 @@ from golden.resample import RESAMPLERS
 
 from .io import InputError, read_demo, read_prior, write_demo, write_prior, write_result
 
-BACKENDS = ("float", "fixed", "rtl")
+BACKENDS = ("float", "fixed", "rtl", "board")
 
 
 class UsageError(ValueError):
@@ -38,14 +38,17 @@ class Progress:
         self.stream.flush()
 
 
-def make_backend(name, prior, lanes=1, vcd=None):
-    """The likelihood of a backend name: None (float), the bit-accurate model, or the
+def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200):
+    """The likelihood of a backend name: None (float), the bit-accurate model, the
     simulated datapath (with the bisection lane only if the prior has a general
-    quadric: plane, sphere and cylinder need only the closed forms)."""
+    quadric: plane, sphere and cylinder need only the closed forms), or a board on a
+    serial port (``hdl/top.py``; its lane must be the one this prior's noise builds)."""
     if name not in BACKENDS:
         raise UsageError(f"unknown backend {name!r}; available: {', '.join(BACKENDS)}")
     if (lanes != 1 or vcd) and name != "rtl":
         raise UsageError("--lanes and --vcd apply to the rtl backend only")
+    if (port is None) == (name == "board"):
+        raise UsageError("--port is required by the board backend and only used by it")
     if not isinstance(lanes, int) or lanes < 1:
         raise UsageError(f"--lanes must be a positive integer, not {lanes!r}")
     if name == "float":
@@ -54,6 +57,9 @@ def make_backend(name, prior, lanes=1, vcd=None):
     from golden.kinds import KINDS
     if name == "fixed":
         return FixedModel(prior.noise)
+    if name == "board":
+        from .driver import Driver, SerialTransport
+        return Driver(SerialTransport(port, baud), noise=prior.noise)
     from sim.harness import RtlModel
     general = any(KINDS[o.kind].code in GENERAL_CODES for o in prior.objects)
     return RtlModel(prior.noise, general=general, lanes=lanes, vcd=vcd)
@@ -63,7 +69,8 @@ def _cmd_run(args):
     demo = read_demo(args.demo)
     prior = read_prior(args.prior)
     config = FilterConfig(particles=args.particles, resampler=args.resampler)
-    backend = make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd)
+    backend = make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd, port=args.port,
+                           baud=args.baud)
     try:
         result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
                            progress=None if args.quiet else Progress(f"quadpf run ({args.backend})"),
@@ -71,6 +78,8 @@ def _cmd_run(args):
     finally:
         if hasattr(backend, "rtl"):
             backend.rtl.close()
+        elif hasattr(backend, "transport"):
+            backend.transport.close()
     write_result(args.out, result)
     if args.plot:
         from .plot import plot_probabilities
@@ -105,6 +114,8 @@ def parser():
     r.add_argument("--resampler", choices=sorted(RESAMPLERS), default="systematic")
     r.add_argument("--lanes", type=int, default=1, help="rtl: datapath lanes simulated")
     r.add_argument("--vcd", help="rtl: write the simulation's waveforms to this VCD file")
+    r.add_argument("--port", help="board: the serial port of the board (e.g. /dev/ttyUSB0)")
+    r.add_argument("--baud", type=int, default=115200, help="board: the UART's baud rate")
     r.add_argument("--plot", help="write the probability plot (Fig. 7) to this PNG")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
     r.set_defaults(func=_cmd_run)

@@ -88,6 +88,17 @@ def test_rtl_result_is_identical_to_fixed(demo_files, tmp_path):
     assert "table" in res["rtl"]["map"]
 
 
+def test_board_backend_without_a_board_is_a_clear_error(demo_files, tmp_path, capsys):
+    csv, prior = demo_files
+    out = tmp_path / "r.json"
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "board",
+                 "--quiet"]) == 2
+    assert "--port" in capsys.readouterr().err
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "board",
+                 "--port", str(tmp_path / "no-such-tty"), "--quiet"]) == 2
+    assert "no-such-tty" in capsys.readouterr().err and not out.exists()
+
+
 def test_rtl_options_on_another_backend_are_a_clear_error(demo_files, tmp_path, capsys):
     csv, prior = demo_files
     out = tmp_path / "r.json"
