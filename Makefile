@@ -7,8 +7,8 @@ BUILD   := build
 SEED    ?= 0
 PARTICLES ?= 20000
 BOARD   ?= ulx3s-85f
-# The top-level design built by `make bitstream`: the flow's smoke design until the real top lands.
-TOP     ?= hdl.smoke:SmokeTop
+# The top-level design built by `make bitstream` (TOP=hdl.smoke:SmokeTop: the flow's smoke design).
+TOP     ?= hdl.top:make_top
 
 .PHONY: venv test test-fast sim demo bench accept clean bitstream
 

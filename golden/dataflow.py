@@ -282,9 +282,6 @@ class Graph:
                 t[n.index] = start + latency(n, digits, deep)
         return t
 
-    def overflow_bits(self):
-        """The (node, guard) pairs whose clipping counts as an overflow."""
-        return [(n, n.guard) for n in self.nodes if n.saturates]
 
 
 def _can_clip(a, fmt):

@@ -222,7 +222,7 @@ def _zscore(g, x, inv_sigma, name):
 def _general(g, gi, q, steps, is_gen):
     """The bisection lane: closest point of a central quadric in normalised form."""
     qn_f, u_f, t_f, t2_f, t4_f, t6_f, poly_f = (F[k] for k in ("qn", "u", "t", "t2", "t4", "t6", "poly"))
-    sh, pn_f, pos = F["shape"], F["pn"], F["pos"]
+    pn_f, pos = F["pn"], F["pos"]
     out = {}
     with g.guard(is_gen):
         l = [gi["l0"], gi["l1"], gi["l2"]]

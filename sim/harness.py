@@ -11,9 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from amaranth.sim import Simulator
 
-from golden.datapath import (KIND_NONE, FixedModel, flags_of, prepare_measurement,
-                             prepare_particles)
-from golden.formats import FORMATS as F
+from golden.datapath import KIND_NONE, FixedModel
 from hdl.lane import Lanes, meas_layout, particle_layout, result_layout
 
 

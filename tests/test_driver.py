@@ -1,0 +1,211 @@
+# amaranth: UnusedElaboratable=no
+"""quadpf/driver.py: record packing, the likelihood backend over the simulated board
+(batches larger than the store, payload-sized loads and reads, the particle cache),
+the UART path, and its errors."""
+import numpy as np
+import pytest
+
+from cases import surface_batch
+from golden.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.kinds import KINDS
+from golden.likelihood import Constants, Measurement
+from golden.prior import Noise
+from hdl.lane import meas_layout, particle_layout, result_layout
+from hdl.top import ParticleEngine
+from quadpf import protocol as p
+from quadpf.driver import (BoardError, Driver, DriverError, LinkError, SerialTransport,
+                           SimTransport, pack_records, unpack_records)
+
+NOISE = Noise(distance=0.0005)
+CONST = Constants.from_noise(NOISE)
+CLOSED = list(KINDS.values())[:3]
+MODEL = FixedModel(NOISE, general=False)
+
+
+def geometry(seed, n):
+    rng = np.random.default_rng(seed)
+    code, *geo, meas = surface_batch(rng, n, CLOSED)
+    code = np.where(np.arange(n) % 5 == 1, -1, code)
+    return (code, *geo), meas
+
+
+def sim_driver(capacity=32, max_payload=128, lanes=1, **kw):
+    engine = ParticleEngine(MODEL.graph, lanes, capacity, max_payload, 64, freeze_idle=True)
+    return Driver(SimTransport(engine), noise=NOISE, **kw)
+
+
+# -- records ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("layout_of", [particle_layout, meas_layout, result_layout])
+def test_packing_is_the_amaranth_layout(layout_of):
+    layout = layout_of(MODEL.graph)
+    rng = np.random.default_rng(0)
+    n = 50
+    cols = {}
+    for name, f in layout:
+        lo, hi = (-(1 << (f.width - 1)), (1 << (f.width - 1)) - 1) if f.shape.signed \
+            else (0, (1 << f.width) - 1)
+        v = rng.integers(lo, hi, n, endpoint=True)
+        v[:2] = lo, hi  # the extremes
+        cols[name] = v
+    data = pack_records(layout, cols, n)
+    nbytes = -(-layout.size // 8)
+    assert len(data) == n * nbytes
+    for i in range(n):
+        const = layout.const({k: int(v[i]) for k, v in cols.items()}).as_value().value
+        assert data[i * nbytes:(i + 1) * nbytes] == const.to_bytes(nbytes, "little")
+    back = unpack_records(layout, data, n)
+    assert all(np.array_equal(back[k], cols[k]) for k in cols)
+
+
+def test_packing_rejects_bad_columns():
+    layout = particle_layout(MODEL.graph)
+    (code, *geo), _ = geometry(0, 4)
+    regs = prepare_particles(code, *geo, general=False)
+    with pytest.raises(ValueError, match="'rad' is missing"):
+        pack_records(layout, {k: v for k, v in regs.items() if k != "rad"})
+    with pytest.raises(ValueError, match="'kind' has values outside"):
+        pack_records(layout, dict(regs, kind=regs["kind"] + 16))
+    with pytest.raises(ValueError, match="integers"):
+        pack_records(layout, dict(regs, c=regs["c"] * 1.0))
+    with pytest.raises(ValueError, match="one length"):
+        pack_records(layout, dict(regs, c=regs["c"][:3]))
+    with pytest.raises(ValueError, match="not 3 records"):
+        unpack_records(layout, b"\x00" * 100, 3)
+
+
+# -- the backend ------------------------------------------------------------------------------
+def test_log_lik_equals_fixed_model_across_chunks():
+    """40 particles through a 16-particle board with 2 records per load frame and 15
+    results per read: three runs, many frames; the numbers are the model's."""
+    drv = sim_driver(capacity=16)
+    assert (drv.capacity, drv.max_load, drv.max_read) == (16, 2, 15)
+    geo, meas = geometry(1, 40)
+    want_ll, want_flags = MODEL.log_lik(*geo, meas, CONST)
+    ll, flags = drv.log_lik(*geo, meas, CONST)
+    assert ll.dtype == np.float64 and flags.dtype == np.uint8
+    assert np.array_equal(ll, want_ll) and np.array_equal(flags, want_flags)
+    assert len(set(ll.tolist())) > 20
+    assert drv.status().evaluations == 40
+    regs = prepare_particles(*geo, general=False)
+    mregs = prepare_measurement(meas, CONST)
+    empty = drv.evaluate_regs({k: v[:0] for k, v in regs.items()}, mregs)
+    assert [x.size for x in empty] == [0, 0, 0]
+    got = drv.evaluate_regs({k: v[32:] for k, v in regs.items()}, mregs)  # on the board
+    want = MODEL.evaluate_regs({k: v[32:] for k, v in regs.items()}, mregs)
+    assert all(np.array_equal(a, b) for a, b in zip(got, want))
+
+
+def test_unchanged_particles_are_not_sent_again():
+    drv = sim_driver(capacity=32, max_payload=256)
+    geo, meas = geometry(2, 30)
+    t = drv.transport
+    drv.log_lik(*geo, meas, CONST)
+    first = t.sent
+    assert first > 30 * 45
+    rng = np.random.default_rng(3)
+    later = Measurement(meas.R_m, meas.p_m + rng.normal(0, 0.001, 3), meas.force, meas.torque)
+    ll, flags = drv.log_lik(*geo, later, CONST)
+    assert t.sent - first < 400  # STATUS, the measurement, RUN, polls and reads only
+    assert np.array_equal(ll, MODEL.log_lik(*geo, later, CONST)[0])
+    # one particle changes: one record goes
+    code, R_e, p_e, l, delta, c = geo
+    c = c.copy()
+    c[7] += 0.001
+    before = t.sent
+    ll, _ = drv.log_lik(code, R_e, p_e, l, delta, c, later, CONST)
+    assert 45 < t.sent - before < 45 + 400
+    assert np.array_equal(ll, MODEL.log_lik(code, R_e, p_e, l, delta, c, later, CONST)[0])
+    # with the cache off, everything is sent
+    drv.cache = False
+    before = t.sent
+    drv.log_lik(code, R_e, p_e, l, delta, c, later, CONST)
+    assert t.sent - before > 30 * 45
+
+
+def test_log_lik_sum_is_the_host_model():
+    drv = sim_driver()
+    (code, *geo), meas = geometry(4, 8)
+
+    class Batch:  # two measurements of the history, weighted
+        weight = np.array([0.25, 0.75])
+        R_m = np.stack([meas.R_m] * 2)
+        p_m = np.stack([meas.p_m, meas.p_m + 0.001])
+        force = np.stack([meas.force] * 2)
+        torque = np.stack([meas.torque] * 2)
+    got = drv.log_lik_sum(code, *geo, Batch, CONST)
+    assert np.array_equal(got, MODEL.log_lik_sum(code, *geo, Batch, CONST))
+
+
+def test_through_the_uart():
+    """The same exchange with the bytes through UARTTx -> UARTRx on both sides
+    (``hdl.top.SerialEngine``, the board's own wrapper), 4 cycles per bit."""
+    engine = ParticleEngine(MODEL.graph, 1, 8, 96, timeout=400, freeze_idle=True)
+    t = SimTransport(engine, uart_divisor=4)
+    drv = Driver(t, noise=NOISE)
+    assert drv.capacity == 8 and drv.status().line_errors == 0
+    geo, meas = geometry(5, 2)
+    ll, flags = drv.log_lik(*geo, meas, CONST)
+    want = MODEL.log_lik(*geo, meas, CONST)
+    assert np.array_equal(ll, want[0]) and np.array_equal(flags, want[1])
+    assert t.cycles > 40 * t.received  # 10 bits of 4 cycles per byte, at least
+
+
+# -- errors -------------------------------------------------------------------------------------
+def test_board_errors_name_the_command_and_status():
+    drv = sim_driver()
+    (code, *geo), meas = geometry(6, 3)
+    regs = prepare_particles(code, *geo, general=False)
+    payload = (31).to_bytes(4, "little") + pack_records(drv.p_layout, regs, 3)[:90]
+    with pytest.raises(BoardError, match="LOAD_PARTICLES: the board answered BAD_ARGUMENT") as e:
+        drv.call(p.CMD_LOAD_PARTICLES, payload)
+    assert (e.value.cmd, e.value.status) == (p.CMD_LOAD_PARTICLES, p.STATUS_BAD_ARGUMENT)
+    payload = bytes(4) + pack_records(drv.p_layout, regs, 3)  # 139 bytes, 128 fit
+    with pytest.raises(BoardError, match="BAD_LENGTH .the receiver rejected the 139-byte"):
+        drv.call(p.CMD_LOAD_PARTICLES, payload)
+    assert isinstance(e.value, DriverError) and isinstance(e.value, OSError)
+    with pytest.raises(BoardError, match="RUN: the board answered BAD_ARGUMENT"):
+        drv.run(1)  # nothing stored
+    with pytest.raises(BoardError, match="READ_RESULTS: the board answered BAD_ARGUMENT"):
+        drv.read_results(0, 1)  # no run yet
+    with pytest.raises(ValueError, match="do not fit"):
+        drv.load_particles(regs, start=30)
+    with pytest.raises(ValueError, match="'ff'"):
+        drv.set_measurement({k: v for k, v in prepare_measurement(meas, CONST).items()
+                             if k != "ff"})
+
+
+def test_a_different_datapath_is_refused():
+    engine = ParticleEngine(MODEL.graph, 1, 8, 128, 64, freeze_idle=True)
+    with pytest.raises(LinkError, match="graph id"):
+        Driver(SimTransport(engine), noise=Noise(friction=0.5))
+
+
+class _Silent:
+    name = "silent line"
+
+    def write(self, data):
+        pass
+
+    def read(self, n):
+        return b""
+
+    def discard_input(self):
+        pass
+
+
+class _Garbage(_Silent):
+    def read(self, n):
+        return b"\x00" * n
+
+
+def test_no_or_garbled_response_is_a_link_error():
+    with pytest.raises(LinkError, match="silent line: no response to STATUS"):
+        Driver(_Silent())
+    with pytest.raises(LinkError, match="not the sync byte"):
+        Driver(_Garbage())
+
+
+def test_serial_port_that_does_not_exist():
+    with pytest.raises(LinkError, match="/dev/quadpf-no-such-port") as e:
+        SerialTransport("/dev/quadpf-no-such-port", 115200, timeout=0.1)
+    assert "cannot open serial port" in str(e.value)

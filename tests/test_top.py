@@ -1,0 +1,350 @@
+# amaranth: UnusedElaboratable=no
+# (engines whose constructor rejects its parameters, and the board top, are never elaborated)
+"""hdl/top.py: the particle engine over its byte streams, driven by quadpf.driver.
+
+A small engine (64 particles, max_payload 256) is simulated with the request bytes fed
+straight into its ``rx`` stream.  Its results equal the bit-accurate model's bit for
+bit and its summaries NumPy's; malformed, corrupted and truncated frames, bad
+arguments and commands while busy are answered with the right status and change
+nothing.
+"""
+import json
+
+import numpy as np
+import pytest
+from amaranth.lib import stream, wiring
+from amaranth.lib.wiring import In, Out
+
+from cases import surface_batch
+from golden.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.kinds import KINDS
+from golden.likelihood import Constants, Measurement
+from golden.prior import Noise
+from hdl.build import REPORT_KEYS, load_board
+from hdl.lane import Lanes, meas_layout, particle_layout
+from hdl.top import (N_KINDS, STATUS_BYTES, SUMMARY_BYTES, ParticleEngine, graph_id,
+                     make_top)
+from quadpf import protocol as p
+from quadpf.driver import Driver, SimTransport, pack_records
+
+NOISE = Noise(distance=0.0005)
+CONST = Constants.from_noise(NOISE)
+CLOSED = list(KINDS.values())[:3]  # plane, sphere, cylinder
+MODEL = FixedModel(NOISE, general=False)
+P_LAYOUT = particle_layout(MODEL.graph)
+CAPACITY, MAXP, TIMEOUT = 64, 256, 64
+
+
+def make_driver(lanes=1, freeze_idle=True, capacity=CAPACITY, max_payload=MAXP):
+    engine = ParticleEngine(MODEL.graph, lanes, capacity, max_payload, TIMEOUT,
+                            freeze_idle=freeze_idle)
+    return Driver(SimTransport(engine), noise=NOISE)
+
+
+def batch(seed, n):
+    """Particle registers of n near-surface particles (every seventh: no contact) and
+    the measurement's registers."""
+    regs, mregs, _ = batch_and_meas(seed, n)
+    return regs, mregs
+
+
+def batch_and_meas(seed, n):
+    rng = np.random.default_rng(seed)
+    code, *geo, meas = surface_batch(rng, n, CLOSED)
+    code = np.where(np.arange(n) % 7 == 3, -1, code)
+    return (prepare_particles(code, *geo, general=False), prepare_measurement(meas, CONST),
+            meas)
+
+
+def moved(meas, rng):
+    """The measurement a little later: the tool moved by a millimetre, the force changed."""
+    return Measurement(meas.R_m, meas.p_m + rng.normal(0, 0.001, 3),
+                       meas.force * rng.uniform(0.8, 1.2), meas.torque)
+
+
+def numpy_summary(kind, ll, flags):
+    max_ll = np.full(N_KINDS, -(1 << 23), np.int64)
+    count = np.zeros(N_KINDS, np.int64)
+    flag_count = np.zeros((N_KINDS, 4), np.int64)
+    for k in range(N_KINDS):
+        sel = kind == k
+        count[k] = sel.sum()
+        if sel.any():
+            max_ll[k] = ll[sel].max()
+        for b in range(4):
+            flag_count[k, b] = ((flags[sel] >> b) & 1).sum()
+    return max_ll, count, flag_count
+
+
+def run_and_read(drv, n):
+    drv.run(n)
+    return drv.read_results(0, n)
+
+
+def assert_results_equal(got, want):
+    for name, a, b in zip(("ll", "r", "flags"), want, got):
+        bad = np.flatnonzero(a != b)
+        assert bad.size == 0, f"{name} differs at {bad[:5]}: model {a[bad[:5]]}, board {b[bad[:5]]}"
+
+
+def exchange(drv, raw, cmd=p.CMD_STATUS):
+    """Send raw bytes; (response cmd, status) of the one response."""
+    drv.transport.write(raw)
+    frame = drv.receive(cmd)
+    return frame.cmd, frame.payload[0]
+
+
+@pytest.fixture(scope="module")
+def board():
+    """One small engine (lanes 1) shared by the protocol tests; each loads what it uses."""
+    return make_driver()
+
+
+# -- interface ------------------------------------------------------------------------------
+def test_signature_and_parameters():
+    eng = ParticleEngine(MODEL.graph, 2, 64, 256, 64)
+    assert eng.signature.members["rx"] == In(stream.Signature(8))
+    assert eng.signature.members["tx"] == Out(stream.Signature(8))
+    assert eng.signature.members["line_errors"] == In(1)
+    assert eng.signature.members["busy"] == Out(1)
+    assert isinstance(eng, wiring.Component)
+    assert eng.latency == Lanes(MODEL.graph, 2).latency
+    assert (eng.particle_bytes, eng.result_bytes) == (45, 8)  # 359 and 58 bits
+    assert eng.meas_bytes == -(-meas_layout(MODEL.graph).size // 8)
+    assert eng.max_read == (256 - 1) // 8
+    with pytest.raises(ValueError, match="power of two"):
+        ParticleEngine(MODEL.graph, 3, 63)
+    with pytest.raises(ValueError, match="multiple of lanes"):
+        ParticleEngine(MODEL.graph, 2, 63)
+    with pytest.raises(ValueError, match="max_payload"):
+        ParticleEngine(MODEL.graph, 1, 64, max_payload=48)  # a record needs 4 + 45
+    with pytest.raises(ValueError, match="max_payload"):  # the measurement must fit
+        ParticleEngine(MODEL.graph, 1, 64, max_payload=eng.meas_bytes - 1)
+    with pytest.raises(TypeError, match="capacity"):
+        ParticleEngine(MODEL.graph, 1, 64.0)
+
+
+def test_graph_id_tells_lanes_apart():
+    assert graph_id(MODEL.graph) == graph_id(FixedModel(NOISE, general=False).graph)
+    # the noise reaches the graph through the cone normaliser's table (friction, force)
+    assert graph_id(MODEL.graph) != graph_id(FixedModel(Noise(friction=0.5), general=False).graph)
+    assert graph_id(MODEL.graph) != graph_id(FixedModel(NOISE, general=True).graph)
+
+
+def test_board_top_report_fields():
+    board = load_board("ulx3s-85f")
+    top = make_top(board)
+    fields = top.report_fields()
+    assert not set(fields) & set(REPORT_KEYS)
+    json.dumps(fields, allow_nan=False)
+    assert fields["lanes"] == 1 and fields["initiation_interval"] == 1
+    assert fields["particle_capacity"] == 8192
+    assert fields["latency_cycles"] == Lanes(MODEL.graph, digits=1, deep=True).latency
+    assert fields["clock_hz"] == board.sync_hz == 100e6
+    assert fields["likelihood_evaluations_per_second"] == 100e6
+    assert fields["particles_at_100hz"] == 8192
+    assert top.divisor == round(100e6 / 115200)
+    assert top.engine.general is False
+
+
+# -- end to end ------------------------------------------------------------------------------
+@pytest.mark.parametrize("lanes, freeze_idle", [(1, False), (2, True)])
+def test_end_to_end_equals_model(lanes, freeze_idle):
+    """Load mixed kinds (no contact included), measure, run, read back: the model's
+    numbers bit for bit and NumPy's summaries; a second, shorter run with another
+    measurement replaces them.  lanes 2 with an odd count pads the last beat."""
+    drv = make_driver(lanes, freeze_idle)
+    st = drv.status()
+    assert (st.version, st.lanes, st.capacity, st.stored, st.busy) == (1, lanes, CAPACITY, 0,
+                                                                        False)
+    assert st.latency == Lanes(MODEL.graph, lanes).latency
+    assert st.max_payload == MAXP and st.features == 0
+
+    n = 61
+    regs, mregs, meas = batch_and_meas(10 + lanes, n)
+    assert drv.load_particles(regs) == n
+    evaluations = 0
+    for k, count in enumerate([n, 33]):
+        if k:
+            mregs = prepare_measurement(moved(meas, np.random.default_rng(k)), CONST)
+        drv.set_measurement(mregs)
+        st = drv.run(count)
+        evaluations += count
+        assert (st.busy, st.stored, st.evaluations) == (False, n, evaluations)
+        sub = {name: v[:count] for name, v in regs.items()}
+        want = MODEL.evaluate_regs(sub, mregs)
+        got = drv.read_results(0, count)
+        assert_results_equal(got, want)
+        assert len(set(want[0].tolist())) > count // 2  # the numbers vary
+        s = drv.read_summary()
+        assert (s.run_count, s.evaluations) == (count, evaluations)
+        max_ll, cnt, fcnt = numpy_summary(sub["kind"], want[0], want[2])
+        assert np.array_equal(s.count, cnt) and np.array_equal(s.max_ll, max_ll)
+        assert np.array_equal(s.flag_count, fcnt)
+        assert cnt[15] > 0 and cnt[:3].min() > 0
+    # a read in the middle, across the lanes
+    assert_results_equal(drv.read_results(5, 7), [w[5:12] for w in want])
+
+
+def test_flags_are_counted():
+    """The tool 15 mm off: most particles beyond the residue clamp, FAR; the summary
+    counts them per kind."""
+    drv = make_driver()
+    regs, _, meas = batch_and_meas(3, 40)
+    far = prepare_measurement(Measurement(meas.R_m, meas.p_m + [0.015, 0, 0], meas.force,
+                                          meas.torque), CONST)
+    drv.load_particles(regs)
+    drv.set_measurement(far)
+    want = MODEL.evaluate_regs(regs, far)
+    assert_results_equal(run_and_read(drv, 40), want)
+    assert 10 < np.count_nonzero(want[2] & 4) < 40 - 3
+    _, _, fcnt = numpy_summary(regs["kind"], want[0], want[2])
+    assert np.array_equal(drv.read_summary().flag_count, fcnt)
+
+
+# -- rejected frames --------------------------------------------------------------------------
+def load_frame(start, regs):
+    n = len(regs["kind"])
+    payload = start.to_bytes(4, "little") + pack_records(P_LAYOUT, regs, n)
+    return p.encode_frame(p.CMD_LOAD_PARTICLES, payload)
+
+
+def test_corrupted_and_malformed_frames_change_nothing(board):
+    drv = board
+    n = 20
+    regs, mregs = batch(30, n)
+    drv.load_particles(regs)
+    drv.set_measurement(mregs)
+    baseline = run_and_read(drv, n)
+    assert_results_equal(baseline, MODEL.evaluate_regs(regs, mregs))
+    before = drv.status()
+
+    other, other_m = batch(31, 3)
+    good = load_frame(0, other)
+    # a flipped bit in the payload: BAD_CRC, from the receiver
+    bad = bytearray(good)
+    bad[20] ^= 0x08
+    assert exchange(drv, bytes(bad), p.CMD_LOAD_PARTICLES) == (p.ERROR_CMD, p.STATUS_BAD_CRC)
+    # ... and in the cmd byte
+    bad = bytearray(good)
+    bad[1] ^= 0x01
+    assert exchange(drv, bytes(bad)) == (p.ERROR_CMD, p.STATUS_BAD_CRC)
+    # a payload that is not a whole number of records: BAD_LENGTH, from the engine
+    short = p.encode_frame(p.CMD_LOAD_PARTICLES, good[4:-2][:4 + 45 + 7])
+    assert exchange(drv, short, p.CMD_LOAD_PARTICLES) == (0x82, p.STATUS_BAD_LENGTH)
+    assert exchange(drv, p.encode_frame(p.CMD_LOAD_PARTICLES, good[4:8]),
+                    p.CMD_LOAD_PARTICLES) == (0x82, p.STATUS_BAD_LENGTH)
+    # truncated: the line goes idle inside the frame
+    assert exchange(drv, good[:30], p.CMD_LOAD_PARTICLES) == (p.ERROR_CMD, p.STATUS_TRUNCATED)
+    # len above max_payload: BAD_LENGTH at once; the rest is skipped until the line idles
+    huge = p.encode_frame(p.CMD_LOAD_PARTICLES, bytes(4) + bytes(MAXP))
+    assert exchange(drv, huge, p.CMD_LOAD_PARTICLES) == (p.ERROR_CMD, p.STATUS_BAD_LENGTH)
+    drv.transport.settle()
+    # the measurement: corrupted, wrong length
+    meas = p.encode_frame(p.CMD_SET_MEASUREMENT, pack_records(drv.m_layout, other_m, 1))
+    bad = bytearray(meas)
+    bad[50] ^= 0x80
+    assert exchange(drv, bytes(bad), p.CMD_SET_MEASUREMENT) == (p.ERROR_CMD, p.STATUS_BAD_CRC)
+    assert exchange(drv, p.encode_frame(p.CMD_SET_MEASUREMENT, meas[4:-3]),
+                    p.CMD_SET_MEASUREMENT) == (0x83, p.STATUS_BAD_LENGTH)
+    # beyond the capacity: BAD_ARGUMENT (and a start that would wrap 32 bits)
+    for start in (CAPACITY - 2, 2**32 - 1):
+        frame = load_frame(start, other)
+        assert exchange(drv, frame, p.CMD_LOAD_PARTICLES) == (0x82, p.STATUS_BAD_ARGUMENT)
+
+    after = drv.status()
+    assert after.stored == before.stored == n
+    assert after.rx_errors - before.rx_errors == 5   # 3 bad CRCs, truncated, too long
+    assert after.rejected - before.rejected == 5     # 3 bad lengths, 2 bad arguments
+    assert_results_equal(run_and_read(drv, n), baseline)
+    # the good frame itself is accepted after all that
+    assert exchange(drv, good, p.CMD_LOAD_PARTICLES) == (0x82, p.STATUS_OK)
+    want = MODEL.evaluate_regs({k: np.r_[other[k], regs[k][3:]] for k in regs}, mregs)
+    drv.invalidate()
+    assert_results_equal(run_and_read(drv, n), want)
+
+
+def test_bad_commands_and_arguments(board):
+    drv = board
+    regs, mregs = batch(40, 10)
+    drv.load_particles(regs)
+    drv.set_measurement(mregs)
+    drv.run(10)
+    before = drv.status()
+    cases = [
+        (0x10, b"", 0x90, p.STATUS_UNKNOWN_CMD),
+        (0x7F, b"", p.ERROR_CMD, p.STATUS_UNKNOWN_CMD),
+        (0x00, b"\x01", 0x80, p.STATUS_UNKNOWN_CMD),
+        (p.CMD_STATUS, b"\x00", 0x81, p.STATUS_BAD_LENGTH),
+        (p.CMD_READ_SUMMARY, b"\x00\x00", 0x86, p.STATUS_BAD_LENGTH),
+        (p.CMD_RUN, b"\x01\x00\x00", 0x84, p.STATUS_BAD_LENGTH),
+        (p.CMD_RUN, (0).to_bytes(4, "little"), 0x84, p.STATUS_BAD_ARGUMENT),
+        (p.CMD_RUN, (before.stored + 1).to_bytes(4, "little"), 0x84, p.STATUS_BAD_ARGUMENT),
+        (p.CMD_RUN, (2**32 - 1).to_bytes(4, "little"), 0x84, p.STATUS_BAD_ARGUMENT),
+        (p.CMD_READ_RESULTS, bytes(4), 0x85, p.STATUS_BAD_LENGTH),
+        (p.CMD_READ_RESULTS, _rr(0, 0), 0x85, p.STATUS_BAD_ARGUMENT),
+        (p.CMD_READ_RESULTS, _rr(0, 11), 0x85, p.STATUS_BAD_ARGUMENT),  # the run had 10
+        (p.CMD_READ_RESULTS, _rr(9, 2), 0x85, p.STATUS_BAD_ARGUMENT),
+        (p.CMD_READ_RESULTS, _rr(2**32 - 1, 1), 0x85, p.STATUS_BAD_ARGUMENT),
+    ]
+    for cmd, payload, rcmd, status in cases:
+        assert exchange(drv, p.encode_frame(cmd, payload), min(cmd, 0x7E)) == (rcmd, status), \
+            (cmd, payload)
+    # more records than one response holds
+    big = make_driver(capacity=64, max_payload=90)  # (90 - 1) // 8 = 11 results a read
+    big.load_particles({k: v[:1].repeat(12) for k, v in regs.items()})
+    big.run(12)
+    assert exchange(big, p.encode_frame(p.CMD_READ_RESULTS, _rr(0, 12)),
+                    p.CMD_READ_RESULTS) == (0x85, p.STATUS_BAD_ARGUMENT)
+    assert exchange(big, p.encode_frame(p.CMD_READ_RESULTS, _rr(1, 11)),
+                    p.CMD_READ_RESULTS)[1] == p.STATUS_OK
+    after = drv.status()
+    assert after.rejected - before.rejected == len(cases)
+    assert after.rx_errors == before.rx_errors
+    assert after.stored == before.stored >= 10
+    # STATUS and READ_SUMMARY have the documented sizes
+    assert len(drv.call(p.CMD_STATUS)) == STATUS_BYTES
+    assert len(drv.call(p.CMD_READ_SUMMARY)) == SUMMARY_BYTES
+
+
+def _rr(start, count):
+    return start.to_bytes(4, "little") + count.to_bytes(4, "little")
+
+
+def test_commands_while_busy(board):
+    drv = board
+    n = CAPACITY
+    regs, mregs = batch(50, n)
+    drv.load_particles(regs)
+    drv.set_measurement(mregs)
+    baseline = run_and_read(drv, n)
+    other, other_m = batch(51, 1)
+    probes = [
+        (p.CMD_LOAD_PARTICLES, load_frame(0, other)),
+        (p.CMD_SET_MEASUREMENT, p.encode_frame(p.CMD_SET_MEASUREMENT,
+                                               pack_records(drv.m_layout, other_m, 1))),
+        (p.CMD_RUN, p.encode_frame(p.CMD_RUN, n.to_bytes(4, "little"))),
+        (p.CMD_READ_RESULTS, p.encode_frame(p.CMD_READ_RESULTS, _rr(0, 4))),
+        (p.CMD_READ_SUMMARY, p.encode_frame(p.CMD_READ_SUMMARY)),
+    ]
+    drv.run(n, wait=False)
+    st = drv.status()
+    assert st.busy and st.stored == n  # STATUS is answered while busy
+    drv.wait()
+    for cmd, frame in probes:  # each right after a RUN: a run of 64 takes ~150 cycles
+        drv.run(n, wait=False)
+        assert exchange(drv, frame, cmd) == (cmd | 0x80, p.STATUS_BUSY), p.CMD_NAMES[cmd]
+        assert drv.wait().busy is False
+    assert_results_equal(drv.read_results(0, n), baseline)
+    assert_results_equal(run_and_read(drv, n), baseline)
+    # a run of n particles takes n + latency cycles and a few (II = 1); the RUN response
+    # and the STATUS request take about 20 cycles
+    t = drv.transport
+    latency = drv.status().latency
+    drv.run(n, wait=False)
+    t.idle(n + latency - 30)
+    assert drv.status().busy
+    drv.wait()
+    drv.run(n, wait=False)
+    t.idle(n + latency)
+    assert not drv.status().busy
