@@ -103,7 +103,7 @@ from golden.datapath import KIND_NONE, build_lane
 from golden.prior import Noise
 from quadpf import protocol as P
 
-from .framing import FrameReceiver, FrameTransmitter
+from .framing import FrameReceiver, FrameTransmitter, _check_int
 from .lane import Lanes, meas_layout, particle_layout, result_layout
 from .uart import UARTRx, UARTTx, uart_divisor
 
@@ -146,12 +146,6 @@ def graph_id(graph):
     return zlib.crc32("\n".join(lines).encode())
 
 
-def _check_int(name, value, lo, hi=None):
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an integer, not {value!r}")
-    if value < lo or (hi is not None and value > hi):
-        bound = f"at least {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ValueError(f"{name} must be {bound}, not {value}")
 
 
 def _u(value, width):
