@@ -9,6 +9,8 @@ PARTICLES ?= 20000
 BOARD   ?= ulx3s-85f
 # The top-level design built by `make bitstream` (TOP=hdl.smoke:SmokeTop: the flow's smoke design).
 TOP     ?= hdl.top:make_top
+# PRIOR=file.json: build the lane for that prior's noise model (the driver checks it).
+PRIOR   ?=
 
 .PHONY: venv test test-fast sim demo bench accept clean bitstream
 
@@ -47,7 +49,7 @@ accept: $(STAMP)
 # Bitstream for BOARD (constraints/$(BOARD).toml) with the YoWASP tools of the venv:
 # $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.
 bitstream: $(STAMP)
-	$(BIN)/python -m hdl.build --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD)
+	$(BIN)/python -m hdl.build --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR))
 
 clean:
 	rm -rf $(VENV) $(BUILD) .pytest_cache

@@ -27,6 +27,7 @@ import argparse
 import dataclasses
 import importlib
 import importlib.metadata
+import inspect
 import json
 import math
 import os
@@ -552,7 +553,7 @@ def _write_json(path, data):
 # --- the build -------------------------------------------------------------------------
 
 def build(top_factory, board, build_dir, target_mhz=None, *, seed=None, check_timing=True,
-          constraints_dir=None, name="top"):
+          constraints_dir=None, name="top", top_options=None):
     """Build a bitstream of ``top_factory(board)`` for ``board`` into ``build_dir``.
 
     Parameters
@@ -573,6 +574,8 @@ def build(top_factory, board, build_dir, target_mhz=None, *, seed=None, check_ti
     check_timing : bool
         Raise :class:`TimingError` (after writing report.json) when a clock misses
         its target.
+    top_options : dict, optional
+        Keyword arguments for the factory (``--prior`` gives ``{"prior": path}``).
 
     Returns the report (also written to ``<build_dir>/report.json``).  Raises
     :class:`ConfigError`, :class:`ToolError`, :class:`TimingError`.
@@ -587,6 +590,12 @@ def build(top_factory, board, build_dir, target_mhz=None, *, seed=None, check_ti
     else:
         top_path = (f"{getattr(top_factory, '__module__', '?')}:"
                     f"{getattr(top_factory, '__qualname__', repr(top_factory))}")
+    options = dict(top_options or {})
+    try:
+        inspect.signature(top_factory).bind(board, **options)
+    except TypeError as e:
+        raise ConfigError(f"top {top_path} does not take the options {sorted(options)}: "
+                          f"{e}") from None
     build_dir = Path(build_dir)
     build_dir.mkdir(parents=True, exist_ok=True)
     report_path = build_dir / "report.json"
@@ -599,7 +608,7 @@ def build(top_factory, board, build_dir, target_mhz=None, *, seed=None, check_ti
     family = board.family
     clocking = board.clock_domain()
     _progress(f"{board.name}: {platform.device}, sync {clocking.config.describe()}")
-    top = top_factory(board)
+    top = top_factory(board, **options)
     extra = _report_fields(top)
 
     m = Module()
@@ -688,10 +697,14 @@ def main(argv=None):
     parser.add_argument("--target-mhz", type=float, default=None,
                         help="override the board file's clock target")
     parser.add_argument("--seed", type=int, default=None, help="nextpnr placement seed")
+    parser.add_argument("--prior", type=Path, default=None,
+                        help="prior JSON file whose noise model the lane is built for "
+                             "(passed to the top as prior=; hdl.top:make_top takes it)")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else Path("build") / Path(args.board).stem
     try:
-        build(args.top, args.board, out, args.target_mhz, seed=args.seed)
+        build(args.top, args.board, out, args.target_mhz, seed=args.seed,
+              top_options={} if args.prior is None else {"prior": args.prior})
     except TimingError as e:
         print(f"hdl.build: error: {e}", file=sys.stderr)
         return 1

@@ -177,13 +177,15 @@ class FrameReceiver(wiring.Component):
 
         # idle cycles since the last byte, minus one, saturating; timed_out is high in
         # the timeout-th idle cycle in a row (and after)
+        # (idle_full: idle == timeout - 1, kept as a register for timing)
         idle = Signal(range(self.timeout))
+        idle_full = Signal(init=self.timeout == 1)
         timed_out = Signal()
-        m.d.comb += timed_out.eq((idle == self.timeout - 1) & ~take)
+        m.d.comb += timed_out.eq(idle_full & ~take)
         with m.If(take):
-            m.d.sync += idle.eq(0)
-        with m.Elif(idle != self.timeout - 1):
-            m.d.sync += idle.eq(idle + 1)
+            m.d.sync += [idle.eq(0), idle_full.eq(self.timeout == 1)]
+        with m.Elif(~idle_full):
+            m.d.sync += [idle.eq(idle + 1), idle_full.eq(idle == self.timeout - 2)]
 
         def fault(code):
             """Emit ``code`` on ``error`` if that is free; count it in any case."""

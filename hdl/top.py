@@ -107,7 +107,7 @@ from .framing import FrameReceiver, FrameTransmitter, _check_int
 from .lane import Lanes, meas_layout, particle_layout, result_layout
 from .uart import UARTRx, UARTTx, uart_divisor
 
-__all__ = ["VERSION", "N_KINDS", "N_FLAGS", "STATUS_BYTES", "SUMMARY_BYTES",
+__all__ = ["VERSION", "DEFAULT_CAPACITY", "N_KINDS", "N_FLAGS", "STATUS_BYTES", "SUMMARY_BYTES",
            "SUMMARY_KIND_BYTES", "record_bytes", "graph_id", "ParticleEngine",
            "SerialEngine", "BoardTop", "make_top"]
 
@@ -257,7 +257,10 @@ class ParticleEngine(wiring.Component):
         dp = self.datapath
         m.submodules.datapath = EnableInserter(self.busy)(dp) if self.freeze_idle else dp
         connect(m, flipped(self.rx), fr.i)
-        connect(m, ft.o, flipped(self.tx))
+        # a register between the transmitter and the byte sink (its valid and data)
+        m.d.comb += ft.o.ready.eq(~self.tx.valid | self.tx.ready)
+        with m.If(ft.o.ready):
+            m.d.sync += [self.tx.valid.eq(ft.o.valid), self.tx.payload.eq(ft.o.payload)]
 
         # -- stores: one memory per lane --------------------------------------------
         pmem, kmem, rmem = [], [], []
@@ -284,7 +287,9 @@ class ParticleEngine(wiring.Component):
         rejected = Signal(16)
         line_errs = Signal(16)
         meas_sr = Signal(8 * MB)
-        run_start = Signal()                  # pulse: a RUN was accepted
+        run_start = Signal()                  # pulse (a register): a RUN was accepted
+        run_args = Signal(range(cap + 1))     # its count, taken with run_start
+        last_beat = Signal(range(depth))      # beats - 1, kept for the end test
         m.d.comb += dp.meas.eq(meas_sr[:MW])
         _sat_inc(m, line_errs, self.line_errors)
 
@@ -342,8 +347,14 @@ class ParticleEngine(wiring.Component):
         for j in range(L):
             m.d.comb += [r_wr[j].addr.eq(s2_beat), r_wr[j].data.eq(s2_res[j * RW:(j + 1) * RW]),
                          r_wr[j].en.eq(s2_valid & s2_ok[j])]
-        with m.If(s2_valid & (s2_beat == beats - 1)):
+        with m.If(s2_valid & (s2_beat == last_beat)):
             m.d.sync += [busy.eq(0), evaluations.eq(evaluations + run_count)]
+        # the run starts a cycle after its check (every control path a register)
+        m.d.sync += run_start.eq(0)
+        with m.If(run_start):
+            beats_new = (run_args + (L - 1)) >> lg
+            m.d.sync += [busy.eq(1), run_count.eq(run_args), beats.eq(beats_new),
+                         last_beat.eq(beats_new - 1)]
 
         lane_ll = [s2_res[j * RW + llf.offset:j * RW + llf.offset + llw].as_signed()
                    for j in range(L)]
@@ -367,11 +378,13 @@ class ParticleEngine(wiring.Component):
 
         # -- the command controller -----------------------------------------------------
         cmd, length = Signal(8), Signal(16)
+        len_is = Signal(5)  # the request's len: 0, 4, 8, M, >= 4 + P (registered tests)
         resp_cmd, status = Signal(8), Signal(8)
         src = Signal(range(5))
         data_len = Signal(16)
         take_frame = Signal()
         args = Signal(64)
+        bad = Signal()                        # a CHECK state's verdict, for its GO state
         max_k = (self.max_payload - LOAD_HEADER_BYTES) // PB
         nrec = Signal(range(max_k + 2))
         rem = Signal(16)
@@ -434,6 +447,7 @@ class ParticleEngine(wiring.Component):
         kind_array = Array(kind_recs)
         ksel = Signal(8 * SUMMARY_KIND_BYTES)
         first = Signal()
+        kidx = Signal(4)
         ok = P.STATUS_OK
 
         with m.FSM(name="ctrl"):
@@ -444,26 +458,29 @@ class ParticleEngine(wiring.Component):
                                  src.eq(_SRC_NONE), data_len.eq(0), take_frame.eq(0)]
                     m.next = "RESP_HDR"
                 with m.Elif(fr.frame.valid):
-                    m.d.sync += [cmd.eq(fr.frame.payload.cmd), length.eq(fr.frame.payload.len),
-                                 take_frame.eq(1)]
+                    flen = fr.frame.payload.len
+                    m.d.sync += [cmd.eq(fr.frame.payload.cmd), length.eq(flen),
+                                 take_frame.eq(1),
+                                 len_is.eq(Cat(flen == 0, flen == 4, flen == 8, flen == MB,
+                                               flen >= LOAD_HEADER_BYTES + PB))]
                     m.next = "DECODE"
 
             with m.State("DECODE"):
                 m.d.sync += resp_cmd.eq(Mux(cmd < 0x7F, cmd | P.RESPONSE_FLAG, P.ERROR_CMD))
                 with m.Switch(cmd):
                     with m.Case(P.CMD_STATUS):
-                        with m.If(length != 0):
+                        with m.If(~len_is[0]):
                             respond(P.STATUS_BAD_LENGTH)
                         with m.Else():
                             respond(ok, _SRC_STATUS, STATUS_BYTES)
                     with m.Case(P.CMD_LOAD_PARTICLES):
-                        with m.If(length < LOAD_HEADER_BYTES + PB):
+                        with m.If(~len_is[4]):
                             respond(P.STATUS_BAD_LENGTH)
                         with m.Else():
                             m.d.sync += [rem.eq(length - LOAD_HEADER_BYTES), nrec.eq(0)]
                             m.next = "LOAD_COUNT"
                     with m.Case(P.CMD_SET_MEASUREMENT):
-                        with m.If(length != MB):
+                        with m.If(~len_is[3]):
                             respond(P.STATUS_BAD_LENGTH)
                         with m.Elif(busy):
                             respond(P.STATUS_BUSY)
@@ -471,7 +488,7 @@ class ParticleEngine(wiring.Component):
                             start_read(0, MB)
                             m.next = "MEAS_READ"
                     with m.Case(P.CMD_RUN):
-                        with m.If(length != 4):
+                        with m.If(~len_is[1]):
                             respond(P.STATUS_BAD_LENGTH)
                         with m.Elif(busy):
                             respond(P.STATUS_BUSY)
@@ -479,7 +496,7 @@ class ParticleEngine(wiring.Component):
                             start_read(0, 4)
                             m.next = "RUN_ARGS"
                     with m.Case(P.CMD_READ_RESULTS):
-                        with m.If(length != 8):
+                        with m.If(~len_is[2]):
                             respond(P.STATUS_BAD_LENGTH)
                         with m.Elif(busy):
                             respond(P.STATUS_BUSY)
@@ -487,7 +504,7 @@ class ParticleEngine(wiring.Component):
                             start_read(0, 8)
                             m.next = "READ_ARGS"
                     with m.Case(P.CMD_READ_SUMMARY):
-                        with m.If(length != 0):
+                        with m.If(~len_is[0]):
                             respond(P.STATUS_BAD_LENGTH)
                         with m.Elif(busy):
                             respond(P.STATUS_BUSY)
@@ -519,10 +536,12 @@ class ParticleEngine(wiring.Component):
             args_state("LOAD_ARGS", "LOAD_CHECK")
             with m.State("LOAD_CHECK"):
                 start = args[32:]
-                with m.If(start + nrec > cap):
+                m.d.sync += [load_end.eq(start + nrec), widx.eq(start), bcnt.eq(0)]
+                m.next = "LOAD_GO"
+            with m.State("LOAD_GO"):
+                with m.If(load_end > cap):
                     respond(P.STATUS_BAD_ARGUMENT)
                 with m.Else():
-                    m.d.sync += [load_end.eq(start + nrec), widx.eq(start), bcnt.eq(0)]
                     start_read(LOAD_HEADER_BYTES, length)
                     m.next = "LOAD_WRITE"
             with m.State("LOAD_WRITE"):
@@ -549,19 +568,24 @@ class ParticleEngine(wiring.Component):
             args_state("RUN_ARGS", "RUN_CHECK")
             with m.State("RUN_CHECK"):
                 count = args[32:]
-                with m.If((count == 0) | (count > stored)):
+                m.d.sync += bad.eq((count == 0) | (count > stored))
+                m.next = "RUN_GO"
+            with m.State("RUN_GO"):
+                with m.If(bad):
                     respond(P.STATUS_BAD_ARGUMENT)
                 with m.Else():
-                    m.d.comb += run_start.eq(1)
-                    m.d.sync += [busy.eq(1), run_count.eq(count),
-                                 beats.eq((count + (L - 1)) >> lg)]
+                    m.d.sync += [run_start.eq(1), run_args.eq(args[32:])]
                     respond(ok)
 
             args_state("READ_ARGS", "READ_CHECK")
             with m.State("READ_CHECK"):
                 start, count = args[:32], args[32:]
-                with m.If((count == 0) | (count > self.max_read)
-                          | (start + count > run_count)):
+                m.d.sync += bad.eq((count == 0) | (count > self.max_read)
+                                   | (start + count > run_count))
+                m.next = "READ_GO"
+            with m.State("READ_GO"):
+                start, count = args[:32], args[32:]
+                with m.If(bad):
                     respond(P.STATUS_BAD_ARGUMENT)
                 with m.Else():
                     m.d.sync += [rec_i.eq(start), recs_left.eq(count)]
@@ -585,15 +609,18 @@ class ParticleEngine(wiring.Component):
                     with m.Else():
                         m.next = "FETCH"
             # a record in two steps (the summary's kind select, then the source)
-            with m.State("FETCH"):  # the result memories read rec_i in this cycle
-                m.d.sync += [ksel.eq(kind_array[(rec_i - 1)[:4]]), first.eq(rec_i == 0)]
+            with m.State("FETCH"):  # the result memories read rec_i from this cycle on
+                m.d.sync += [kidx.eq((rec_i - 1)[:4]), first.eq(rec_i == 0)]
+                m.next = "SELECT"
+            with m.State("SELECT"):
+                m.d.sync += ksel.eq(kind_array[kidx])
                 with m.Switch(src):
                     with m.Case(_SRC_STATUS):
                         m.d.sync += rec_bytes.eq(STATUS_BYTES)
                     with m.Case(_SRC_COUNT):
                         m.d.sync += rec_bytes.eq(4)
                     with m.Case(_SRC_SUMMARY):
-                        m.d.sync += rec_bytes.eq(Mux(rec_i == 0, SUMMARY_HEADER_BYTES,
+                        m.d.sync += rec_bytes.eq(Mux(first, SUMMARY_HEADER_BYTES,
                                                      SUMMARY_KIND_BYTES))
                     with m.Default():
                         m.d.sync += rec_bytes.eq(RB)
@@ -658,7 +685,7 @@ class SerialEngine(wiring.Component):
 
 
 # -- the board ---------------------------------------------------------------------------
-DEFAULT_CAPACITY = 8192   # with the fast lane: 189 of the 208 DP16KD (4096: 96)
+DEFAULT_CAPACITY = 4096   # with the fast lane: 96 of the 208 DP16KD (8192: 189, routes far worse)
 DEFAULT_MAX_PAYLOAD = 2029  # 4 + 45 records of 45 bytes; one 2k x 9 DP16KD
 DEFAULT_BAUD = 115200
 DEFAULT_TIMEOUT_S = 0.02  # inter-byte timeout inside a frame (USB adapters pause)
@@ -668,9 +695,9 @@ class BoardTop(wiring.Component):
     """``ParticleEngine`` on a board: its UART pins at ``baud``, a heartbeat LED.
 
     Defaults for the ULX3S-85F: the fast lane (plane, sphere, cylinder, no contact),
-    one lane, 8192 particles (the particle store 160 DP16KD, the results, kinds and
-    the receiver's buffer the rest of 189 of 208; the datapath's delay lines map to
-    distributed RAM).
+    one lane, 4096 particles (96 of the 208 DP16KD with the results, kinds and the
+    receiver's buffer; 8192 take 189 and route far worse; the datapath's short delay
+    lines map to distributed RAM).
     """
 
     def __init__(self, board, graph=None, lanes=1, capacity=DEFAULT_CAPACITY,
@@ -724,6 +751,17 @@ class BoardTop(wiring.Component):
         return m
 
 
-def make_top(board):
-    """The ``hdl.build`` factory: ``BoardTop(board)`` with the defaults."""
-    return BoardTop(board)
+def make_top(board, prior=None):
+    """The ``hdl.build`` factory: ``BoardTop(board)`` with the defaults; with ``prior``
+    (a prior JSON file, ``hdl.build --prior``) the lane is built for that prior's noise
+    model, which the host's driver checks through the graph id."""
+    if prior is None:
+        return BoardTop(board)
+    from quadpf.io import InputError, read_prior
+
+    from .build import ConfigError
+    try:
+        noise = read_prior(prior).noise
+    except (InputError, OSError) as e:
+        raise ConfigError(f"--prior: {e}") from None
+    return BoardTop(board, graph=build_lane(noise, general=False))

@@ -326,6 +326,11 @@ def test_cli_exit_codes(monkeypatch, capsys):
     assert hb.main(["--board", "icebreaker", "--top", "hdl.smoke:Nope", "--out",
                     "unused"]) == 2
     assert "top 'hdl.smoke:Nope': 'hdl.smoke' has no 'Nope'" in capsys.readouterr().err
+    # --prior goes to the factory as prior=; a factory without it is a clear error
+    assert hb.main(["--board", "icebreaker", "--top", "hdl.smoke:SmokeTop", "--prior",
+                    "p.json", "--out", "unused"]) == 2
+    assert "top hdl.smoke:SmokeTop does not take the options ['prior']" in \
+        capsys.readouterr().err
     assert not Path("unused").exists()
 
 

@@ -16,14 +16,14 @@ from amaranth.lib import stream, wiring
 from amaranth.lib.wiring import In, Out
 
 from cases import surface_batch
-from golden.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.datapath import FixedModel, build_lane, prepare_measurement, prepare_particles
 from golden.kinds import KINDS
 from golden.likelihood import Constants, Measurement
 from golden.prior import Noise
-from hdl.build import REPORT_KEYS, load_board
+from hdl.build import REPORT_KEYS, ConfigError, load_board
 from hdl.lane import Lanes, meas_layout, particle_layout
-from hdl.top import (N_KINDS, STATUS_BYTES, SUMMARY_BYTES, ParticleEngine, graph_id,
-                     make_top)
+from hdl.top import (DEFAULT_CAPACITY, N_KINDS, STATUS_BYTES, SUMMARY_BYTES, ParticleEngine,
+                     graph_id, make_top)
 from quadpf import protocol as p
 from quadpf.driver import Driver, SimTransport, pack_records
 
@@ -138,13 +138,28 @@ def test_board_top_report_fields():
     assert not set(fields) & set(REPORT_KEYS)
     json.dumps(fields, allow_nan=False)
     assert fields["lanes"] == 1 and fields["initiation_interval"] == 1
-    assert fields["particle_capacity"] == 8192
+    assert fields["particle_capacity"] == DEFAULT_CAPACITY
     assert fields["latency_cycles"] == Lanes(MODEL.graph, digits=1, deep=True).latency
-    assert fields["clock_hz"] == board.sync_hz == 100e6
-    assert fields["likelihood_evaluations_per_second"] == 100e6
-    assert fields["particles_at_100hz"] == 8192
-    assert top.divisor == round(100e6 / 115200)
+    assert fields["clock_hz"] == board.sync_hz
+    assert fields["likelihood_evaluations_per_second"] == board.sync_hz  # 1 lane, II 1
+    assert fields["particles_at_100hz"] == min(DEFAULT_CAPACITY, int(board.sync_hz / 100))
+    assert top.divisor == round(board.sync_hz / 115200)
     assert top.engine.general is False
+
+
+def test_make_top_with_a_prior(tmp_path):
+    """--prior: the board's lane is the one the driver expects for that prior's noise."""
+    from golden.demo import PRIOR
+    from quadpf.io import write_prior
+    board = load_board("ulx3s-85f")
+    path = tmp_path / "prior.json"
+    write_prior(path, PRIOR)
+    top = make_top(board, prior=path)
+    assert top.engine.graph_id == graph_id(build_lane(PRIOR.noise, general=False))
+    assert top.engine.graph_id != make_top(board).engine.graph_id
+    path.write_text('{"probe_length": [0.1, 0.2],')
+    with pytest.raises(ConfigError, match="--prior: .*prior.json"):
+        make_top(board, prior=path)
 
 
 # -- end to end ------------------------------------------------------------------------------
