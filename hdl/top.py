@@ -257,10 +257,13 @@ class ParticleEngine(wiring.Component):
         dp = self.datapath
         m.submodules.datapath = EnableInserter(self.busy)(dp) if self.freeze_idle else dp
         connect(m, flipped(self.rx), fr.i)
-        # a register between the transmitter and the byte sink (its valid and data)
-        m.d.comb += ft.o.ready.eq(~self.tx.valid | self.tx.ready)
-        with m.If(ft.o.ready):
-            m.d.sync += [self.tx.valid.eq(ft.o.valid), self.tx.payload.eq(ft.o.payload)]
+        # a register between the transmitter and the byte sink: no combinational path
+        # either way (a byte each two cycles at most; the UART takes 10 bit times)
+        m.d.comb += ft.o.ready.eq(~self.tx.valid)
+        with m.If(self.tx.valid & self.tx.ready):
+            m.d.sync += self.tx.valid.eq(0)
+        with m.If(ft.o.valid & ~self.tx.valid):
+            m.d.sync += [self.tx.valid.eq(1), self.tx.payload.eq(ft.o.payload)]
 
         # -- stores: one memory per lane --------------------------------------------
         pmem, kmem, rmem = [], [], []

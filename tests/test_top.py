@@ -353,11 +353,11 @@ def test_commands_while_busy(board):
     assert_results_equal(drv.read_results(0, n), baseline)
     assert_results_equal(run_and_read(drv, n), baseline)
     # a run of n particles takes n + latency cycles and a few (II = 1); the RUN response
-    # and the STATUS request take about 20 cycles
+    # (a byte each two cycles) and the STATUS request take about 35 cycles
     t = drv.transport
     latency = drv.status().latency
     drv.run(n, wait=False)
-    t.idle(n + latency - 30)
+    t.idle(n + latency - 50)
     assert drv.status().busy
     drv.wait()
     drv.run(n, wait=False)
