@@ -100,14 +100,17 @@ def latency(node, digits=1, deep=False):
     """Clock cycles an operation takes in the HDL (0: combinational, else its output
     is a register); dividers and square roots resolve ``digits`` result bits a stage.
     ``deep``: sums and products get a register before their round/saturate, and a
-    product wider than 18 x 18 is split into registered 18 x 18 partial products."""
+    product is split into 18 x 18 partial products, each with its own operand
+    registers and two product registers (placement: the multipliers sit in rows across
+    the die, so the nets to and from them get a cycle each)."""
     if node.op in ("input", "const") or node.op in COMBINATIONAL:
         return 0
     if node.op == "mul":
         if not deep:
             return 2  # registered product, then round/saturate
         a, b = (x.fmt.width for x in node.args)
-        return 1 + (mul_chunks(a) * mul_chunks(b) - 1).bit_length() + 1  # partials, tree, cast
+        # operands, partials, their copies, the adder tree, cast
+        return 3 + (mul_chunks(a) * mul_chunks(b) - 1).bit_length() + 1
     if node.op in ("add", "sub"):
         return 2 if deep else 1
     if node.op == "sqrt":

@@ -25,6 +25,7 @@ from golden.dataflow import Fmt, div_quotient_bits, latency, sqrt_root_bits
 from .arith import divider_stages, sqrt_stages
 
 MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
+LUT_TILE_MAX = 9      # deep: a partial product with an operand this narrow is built in logic
 
 
 def shape_of(fmt):
@@ -246,6 +247,10 @@ class _LaneBuilder:
                         self._sync(c.eq(clip))
                         clip, t = c, t + 1
                     clip = clip & self.at(n.guard, t)
+                if self.deep and t < t_out:  # a register at the operation (fan-in)
+                    c = self._reg(1, f"n{n.index}_clip_q")
+                    self._sync(c.eq(clip))
+                    clip, t = c, t + 1
                 ovf_bits.setdefault(t, []).append(clip)
         self._finish(t_out, ovf_bits)
 
@@ -324,8 +329,10 @@ class _LaneBuilder:
         return clip if n.saturates else None
 
     def _partial_products(self, a, b, name):
-        """a * b from registered 18 x 18 partial products (one MULT18X18D each): 17-bit
-        unsigned chunks from the bottom, the top one signed; returns their shifted sum."""
+        """a * b from 18 x 18 partial products (one MULT18X18D each): 17-bit unsigned
+        chunks from the bottom, the top one signed, each tile with its own operand
+        registers and two product registers (the second lets the placer bridge the
+        distance to the adder tree); returns the partials' shifted sum."""
         def chunks(x):
             out, pos = [], 0
             while len(x) - pos > 18:
@@ -336,9 +343,17 @@ class _LaneBuilder:
         terms = []
         for i, (xa, pa) in enumerate(chunks(a)):
             for j, (xb, pb) in enumerate(chunks(b)):
-                pp = Signal(signed(len(xa) + len(xb) + 1), name=f"{self.prefix}_{name}_pp{i}{j}")
-                self._sync(pp.eq(xa * xb))
-                terms.append(pp << (pa + pb))
+                tag = f"{self.prefix}_{name}_pp{i}{j}"
+                ra = Signal(xa.shape(), name=f"{tag}_a")
+                rb = Signal(xb.shape(), name=f"{tag}_b")
+                pq = Signal(signed(len(xa) + len(xb) + 1), name=f"{tag}_q")
+                self._sync(ra.eq(xa), rb.eq(xb))
+                if min(len(xa), len(xb)) <= LUT_TILE_MAX:
+                    self._sync(pq.eq(self._lut_product(ra, rb, tag)))
+                else:
+                    pp = Signal(signed(len(xa) + len(xb) + 1), name=tag)
+                    self._sync(pp.eq(ra * rb), pq.eq(pp))
+                terms.append(pq << (pa + pb))
         level = 0
         while len(terms) > 1:  # a registered adder tree, one carry chain a level
             nxt = []
@@ -352,6 +367,35 @@ class _LaneBuilder:
                 nxt.append(r)
             terms, level = nxt, level + 1
         return terms[0]
+
+    def _lut_product(self, x, y, tag):
+        """x * y in logic, for a tile with a narrow operand (at most ``LUT_TILE_MAX``
+        bits): one shifted row of the wide operand per bit of the narrow one (the top
+        row subtracted when it is signed), summed by a tree of adders with a register
+        half way (the two cycles of a multiplier tile).  No multiplier is inferred."""
+        if len(x) < len(y):
+            x, y = y, x
+        n = len(y)
+        rows = [Mux(y[k], x, 0) << k for k in range(n - 1)]
+        top = Mux(y[n - 1], x, 0) << (n - 1)
+        rows.append(-top if y.shape().signed else top)
+        width = len(x) + n + 1
+
+        def reduce(values, levels):
+            for _ in range(levels):
+                if len(values) == 1:
+                    break
+                values = [values[k] + values[k + 1] if k + 1 < len(values) else values[k]
+                          for k in range(0, len(values), 2)]
+            return values
+        levels = max(1, (n - 1).bit_length())
+        half = []
+        for k, v in enumerate(reduce(rows, (levels + 1) // 2)):
+            r = Signal(signed(width), name=f"{tag}_h{k}")
+            self._sync(r.eq(v))
+            half.append(r)
+        out, = reduce(half, levels)
+        return out
 
     def _div(self, n, num, den, fmts, name):
         """hdl.arith's divider stages, ``digits`` quotient bits a stage."""
