@@ -76,8 +76,9 @@ def divider_stages(m, sync, num, den, shift, quotient_bits, lo, hi, digits=1, na
     ``(value, ovf)`` of the last stage, saturated to [lo, hi] (``den == 0``: hi if
     ``num >= 0`` else lo, flagged), for the caller's output register."""
     nb, qb, dw = len(num) + shift, quotient_bits, len(den)
-    r, d = Signal(unsigned(nb), name=f"{name}_r"), Signal(unsigned(dw), name=f"{name}_d")
-    neg, num_neg, dz = (Signal(name=f"{name}_{k}") for k in ("neg", "nneg", "dz"))
+    r = Signal(unsigned(nb), name=f"{name}_r", reset_less=True)
+    d = Signal(unsigned(dw), name=f"{name}_d", reset_less=True)
+    neg, num_neg, dz = (Signal(name=f"{name}_{k}", reset_less=True) for k in ("neg", "nneg", "dz"))
     # |min| = 2**(width-1) fits the unsigned register of the same width
     sync(r.eq(Mux(num < 0, -num, num) << shift), d.eq(Mux(den < 0, -den, den)),
          neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
@@ -91,10 +92,10 @@ def divider_stages(m, sync, num, den, shift, quotient_bits, lo, hi, digits=1, na
             take = ~diff[-1]
             r, q = Mux(take, diff[:len(r)], r), q | (take << k)
         k = ks[-1]
-        r2 = Signal(unsigned(min(nb, dw - 1 + k)), name=f"{name}_r{k}")
-        q2 = Signal(unsigned(qb), name=f"{name}_q{k}")
-        d2 = Signal(unsigned(dw), name=f"{name}_d{k}")
-        f2 = Signal(4, name=f"{name}_flags{k}")  # neg, num_neg, dz, big
+        r2 = Signal(unsigned(min(nb, dw - 1 + k)), name=f"{name}_r{k}", reset_less=True)
+        q2 = Signal(unsigned(qb), name=f"{name}_q{k}", reset_less=True)
+        d2 = Signal(unsigned(dw), name=f"{name}_d{k}", reset_less=True)
+        f2 = Signal(4, name=f"{name}_flags{k}", reset_less=True)  # neg, num_neg, dz, big
         sync(r2.eq(r), q2.eq(q), d2.eq(d), f2.eq(Cat(neg, num_neg, dz, big_next)))
         r, q, d = r2, q2, d2
         neg, num_neg, dz, big = f2[0], f2[1], f2[2], f2[3]
@@ -118,8 +119,8 @@ def sqrt_stages(m, sync, x, root_bits, digits=1, name="sqrt"):
             take = ~diff[-1]
             rem, root = Mux(take, diff[:len(rem)], rem), root | (take << k)
         k = bits[min(stage + digits, root_bits) - 1]
-        rem2 = Signal(unsigned(width), name=f"{name}_rem{k}")
-        root2 = Signal(unsigned(root_bits), name=f"{name}_root{k}")
+        rem2 = Signal(unsigned(width), name=f"{name}_rem{k}", reset_less=True)
+        root2 = Signal(unsigned(root_bits), name=f"{name}_root{k}", reset_less=True)
         sync(root2.eq(root), rem2.eq(rem))
         rem, root = rem2, root2
     return root

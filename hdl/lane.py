@@ -138,7 +138,7 @@ class _LaneBuilder:
             self.m.d.sync += list(stmts)
 
     def _reg(self, shape, name):
-        return Signal(shape, name=f"{self.prefix}_{name}")
+        return Signal(shape, name=f"{self.prefix}_{name}", reset_less=True)
 
     # -- delays -------------------------------------------------------------------
     def _plan_taps(self, t_out):
@@ -196,7 +196,7 @@ class _LaneBuilder:
         # shared per depth in simulation, one pair per memory when deep (fan-out)
         key = (d, tag) if self.deep else d
         if key not in self._ptrs:
-            ptr = self._reg(range(d), f"ptr_{tag}")
+            ptr = Signal(range(d), name=f"{self.prefix}_ptr_{tag}")
             nxt = Signal(range(d), init=1 % d, name=f"{self.prefix}_nxt_{tag}")
             self._sync(ptr.eq(nxt), nxt.eq(Mux(nxt == d - 1, 0, nxt + 1)))
             self._ptrs[key] = ptr, nxt
@@ -273,7 +273,7 @@ class _LaneBuilder:
                 width = max(f.width + frac - f.frac for f in fmts) + 1
                 s = x + y if op == "add" else x - y
                 if self.deep:  # the sum's carry chain, then the saturation's compares
-                    r = Signal(signed(width), name=f"{self.prefix}_{name}_sum")
+                    r = Signal(signed(width), name=f"{self.prefix}_{name}_sum", reset_less=True)
                     self._sync(r.eq(s))
                     s = r
                 v, clip = _cast(m, s, Fmt(width, frac), n.fmt, f"{self.prefix}_{name}")
@@ -283,7 +283,7 @@ class _LaneBuilder:
             if self.deep:  # registered partial products and adder tree
                 p = self._partial_products(args[0], args[1], name)
             else:
-                p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod")
+                p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod", reset_less=True)
                 self._sync(p.eq(args[0] * args[1]))
             v, clip = _cast(m, p, Fmt(pw, fmts[0].frac + fmts[1].frac), n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
@@ -344,25 +344,25 @@ class _LaneBuilder:
         for i, (xa, pa) in enumerate(chunks(a)):
             for j, (xb, pb) in enumerate(chunks(b)):
                 tag = f"{self.prefix}_{name}_pp{i}{j}"
-                ra = Signal(xa.shape(), name=f"{tag}_a")
-                rb = Signal(xb.shape(), name=f"{tag}_b")
-                pq = Signal(signed(len(xa) + len(xb) + 1), name=f"{tag}_q")
+                ra = Signal(xa.shape(), name=f"{tag}_a", reset_less=True)
+                rb = Signal(xb.shape(), name=f"{tag}_b", reset_less=True)
+                pq = Signal(signed(len(xa) + len(xb) + 1), name=f"{tag}_q", reset_less=True)
                 self._sync(ra.eq(xa), rb.eq(xb))
                 if min(len(xa), len(xb)) <= LUT_TILE_MAX:
                     self._sync(pq.eq(self._lut_product(ra, rb, tag)))
                 else:
-                    pp = Signal(signed(len(xa) + len(xb) + 1), name=tag)
+                    pp = Signal(signed(len(xa) + len(xb) + 1), name=tag, reset_less=True)
                     self._sync(pp.eq(ra * rb), pq.eq(pp))
                 terms.append(pq << (pa + pb))
         level = 0
         while len(terms) > 1:  # a registered adder tree, one carry chain a level
             nxt = []
             for k in range(0, len(terms) - 1, 2):
-                r = Signal(signed(len(a) + len(b)), name=f"{self.prefix}_{name}_t{level}_{k}")
+                r = Signal(signed(len(a) + len(b)), name=f"{self.prefix}_{name}_t{level}_{k}", reset_less=True)
                 self._sync(r.eq(terms[k] + terms[k + 1]))
                 nxt.append(r)
             if len(terms) % 2:
-                r = Signal(signed(len(a) + len(b)), name=f"{self.prefix}_{name}_t{level}_x")
+                r = Signal(signed(len(a) + len(b)), name=f"{self.prefix}_{name}_t{level}_x", reset_less=True)
                 self._sync(r.eq(terms[-1]))
                 nxt.append(r)
             terms, level = nxt, level + 1
@@ -391,7 +391,7 @@ class _LaneBuilder:
         levels = max(1, (n - 1).bit_length())
         half = []
         for k, v in enumerate(reduce(rows, (levels + 1) // 2)):
-            r = Signal(signed(width), name=f"{tag}_h{k}")
+            r = Signal(signed(width), name=f"{tag}_h{k}", reset_less=True)
             self._sync(r.eq(v))
             half.append(r)
         out, = reduce(half, levels)

@@ -309,7 +309,7 @@ class ParticleEngine(wiring.Component):
         issuing = Signal()
         a_valid = Signal()
         a_pad = Signal(L)
-        i_bits = Signal(L * PW)
+        i_bits = Signal(L * PW, reset_less=True)  # data only: the reset fans out less
         m.d.comb += [advance.eq(~dp.i.valid | dp.i.ready),
                      issuing.eq(busy & (ib < beats)),
                      dp.i.payload.eq(i_bits)]
@@ -332,7 +332,7 @@ class ParticleEngine(wiring.Component):
         # -- results: datapath -> stage 1 (kind read) -> stage 2 -> stores, summaries ----
         ob = Signal(range(depth))
         s1_valid, s2_valid = Signal(), Signal()
-        s1_res, s2_res = Signal(L * RW), Signal(L * RW)
+        s1_res, s2_res = Signal(L * RW, reset_less=True), Signal(L * RW, reset_less=True)
         s1_beat, s2_beat = Signal(range(depth)), Signal(range(depth))
         s2_kind = Signal(L * kw)
         s2_ok = Signal(L)
