@@ -289,7 +289,7 @@ class ParticleEngine(wiring.Component):
         evaluations = Signal(48)
         rejected = Signal(16)
         line_errs = Signal(16)
-        meas_sr = Signal(8 * MB)
+        meas_sr = Signal(8 * MB, reset_less=True)  # data registers: no reset (fan-out)
         run_start = Signal()                  # pulse (a register): a RUN was accepted
         run_args = Signal(range(cap + 1))     # its count, taken with run_start
         last_beat = Signal(range(depth))      # beats - 1, kept for the end test
@@ -386,7 +386,7 @@ class ParticleEngine(wiring.Component):
         src = Signal(range(5))
         data_len = Signal(16)
         take_frame = Signal()
-        args = Signal(64)
+        args = Signal(64, reset_less=True)
         bad = Signal()                        # a CHECK state's verdict, for its GO state
         max_k = (self.max_payload - LOAD_HEADER_BYTES) // PB
         nrec = Signal(range(max_k + 2))
@@ -394,8 +394,8 @@ class ParticleEngine(wiring.Component):
         load_end = Signal(33)
         widx = Signal(range(cap + 1))
         bcnt = Signal(range(PB))
-        rec_buf = Signal(8 * PB)
-        rec_sr = Signal(8 * max(STATUS_BYTES, SUMMARY_KIND_BYTES, RB, 4))
+        rec_buf = Signal(8 * PB, reset_less=True)
+        rec_sr = Signal(8 * max(STATUS_BYTES, SUMMARY_KIND_BYTES, RB, 4), reset_less=True)
         rec_bytes = Signal(range(STATUS_BYTES + 1))
         byte_i = Signal(range(STATUS_BYTES + 1))
         rec_i = Signal(range(max(cap, N_KINDS + 1) + 1))
@@ -448,7 +448,7 @@ class ParticleEngine(wiring.Component):
                      for k in range(N_KINDS)]
         assert all(len(r) == 8 * SUMMARY_KIND_BYTES for r in kind_recs)
         kind_array = Array(kind_recs)
-        ksel = Signal(8 * SUMMARY_KIND_BYTES)
+        ksel = Signal(8 * SUMMARY_KIND_BYTES, reset_less=True)
         first = Signal()
         kidx = Signal(4)
         ok = P.STATUS_OK
