@@ -142,7 +142,7 @@ def test_pll_domain_reset_release():
 def test_board_files_load():
     ulx3s = hb.load_board("ulx3s-85f")
     assert ulx3s.family == "ecp5" and ulx3s.pll == "EHXPLLL"
-    assert ulx3s.oscillator == ("clk25", 0) and ulx3s.sync_hz == 100e6
+    assert ulx3s.oscillator == ("clk25", 0) and ulx3s.sync_hz == 60e6
     assert ulx3s.resources["uart"] == ("uart", 0)
     assert ulx3s.resources["leds"] == [("led", k) for k in range(8)]
     ice = hb.load_board("icebreaker")
@@ -392,7 +392,7 @@ def test_report_hook_smoke():
 
 
 @pytest.mark.parametrize("board_name, pll, constraint", [
-    ("ulx3s-85f", "EHXPLLL", 'FREQUENCY NET "clocking.sync_clk" 100000000.0 HZ;'),
+    ("ulx3s-85f", "EHXPLLL", 'FREQUENCY NET "clocking.sync_clk" 60000000.0 HZ;'),
     ("icebreaker", "SB_PLL40_PAD", "set_frequency clocking.sync_clk 24.0"),
 ])
 def test_build_files(board_name, pll, constraint):
