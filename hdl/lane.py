@@ -196,8 +196,10 @@ class _LaneBuilder:
         # shared per depth in simulation, one pair per memory when deep (fan-out)
         key = (d, tag) if self.deep else d
         if key not in self._ptrs:
-            ptr = Signal(range(d), name=f"{self.prefix}_ptr_{tag}")
-            nxt = Signal(range(d), init=1 % d, name=f"{self.prefix}_nxt_{tag}")
+            # no reset: their relation (nxt one ahead) holds from configuration on
+            ptr = Signal(range(d), name=f"{self.prefix}_ptr_{tag}", reset_less=True)
+            nxt = Signal(range(d), init=1 % d, name=f"{self.prefix}_nxt_{tag}",
+                         reset_less=True)
             self._sync(ptr.eq(nxt), nxt.eq(Mux(nxt == d - 1, 0, nxt + 1)))
             self._ptrs[key] = ptr, nxt
         ptr, nxt = self._ptrs[key]
