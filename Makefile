@@ -44,12 +44,12 @@ bench: $(STAMP)
 
 accept: $(STAMP)
 	mkdir -p $(BUILD)
-	$(BIN)/python -m golden.accept --particles 20000 --seeds 0 1 2 3 4 --out $(BUILD)/accept.json
+	$(BIN)/python -m golden.scenes.accept --particles 20000 --seeds 0 1 2 3 4 --out $(BUILD)/accept.json
 
 # Bitstream for BOARD (constraints/$(BOARD).toml) with the YoWASP tools of the venv:
 # $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.
 bitstream: $(STAMP)
-	$(BIN)/python -m hdl.build --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR))
+	$(BIN)/python -m quadpf.bitstream --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR))
 
 clean:
 	rm -rf $(VENV) $(BUILD) .pytest_cache

@@ -37,10 +37,10 @@ def bench_likelihood(n=200_000, seed=0):
     """Evaluations per second of the contact model: the demonstration prior's own kinds
     (sphere and cylinder take their closed forms) and general quadrics (the bracketed
     Newton solver), at samples of the demonstration in contact."""
-    from golden.demo import make_demo
-    from golden.filter import FilterConfig, ParticleFilter
-    from golden.kinds import KINDS, shape_terms
-    from golden.likelihood import Measurement, log_lik
+    from golden.scenes.demo import make_demo
+    from golden.model.filter import FilterConfig, ParticleFilter
+    from golden.model.kinds import KINDS, shape_terms
+    from golden.model.likelihood import Measurement, log_lik
     demo = make_demo(seed)
     pf = ParticleFilter(demo.prior, FilterConfig(particles=n), seed)
     contact = np.flatnonzero(np.array(demo.labels) != "no_contact")
@@ -58,7 +58,7 @@ def bench_likelihood(n=200_000, seed=0):
         row[:, 6:] = rng.uniform(0.02, 0.1, (m, 3))
         code = np.full(m, KINDS[kind].code)
         l, d = shape_terms(code, row)
-        from golden.frames import euler_to_R
+        from golden.model.frames import euler_to_R
         sets.append((kind + " (solver)", [code, euler_to_R(row[:, 3], row[:, 4], row[:, 5]),
                                           row[:, :3].copy(), l, d, rng.uniform(0.07, 0.17, m)]))
     out = {}
@@ -73,9 +73,9 @@ def bench_step(n=80_000, seed=0, progress=True):
     """Milliseconds per filter step over the whole demonstration; steps with and
     without a resample-move are reported apart (the paper's filter has no move)."""
     import sys
-    from golden.demo import make_demo
-    from golden.filter import FilterConfig, ParticleFilter
-    from golden.likelihood import Measurement
+    from golden.scenes.demo import make_demo
+    from golden.model.filter import FilterConfig, ParticleFilter
+    from golden.model.likelihood import Measurement
     demo = make_demo(seed)
     pf = ParticleFilter(demo.prior, FilterConfig(particles=n), seed)
     ms, moved = [], []

@@ -1,4 +1,4 @@
-"""Pipelined fixed-point building blocks, bit-exact with ``golden/fixed_arith.py``.
+"""Pipelined fixed-point building blocks, bit-exact with ``golden/fixed/fixed_arith.py``.
 
 Every component has a stream input ``i`` and a stream output ``o`` (``lib.stream``
 valid/ready, payload a ``data.StructLayout``), accepts one operand set per clock
@@ -131,7 +131,7 @@ class SatMul(wiring.Component):
 
     Stages: registered operands, registered full product (what lets Yosys map one
     MULT18X18D when both widths are <= 18), then round-half-up and saturate into the
-    output register.  Mirror: ``golden.fixed_arith.mul(a, b, shift, out_width)``.
+    output register.  Mirror: ``golden.fixed.fixed_arith.mul(a, b, shift, out_width)``.
 
     Parameters
     ----------
@@ -200,7 +200,7 @@ class PipelinedDivider(wiring.Component):
     * last stage: sign, saturation and ``den == 0`` into the output register.
 
     ``den == 0`` gives the maximum if ``num >= 0``, else the minimum, with ``ovf`` set.
-    Mirror: ``golden.fixed_arith.div(num, den, frac_bits, out_width)``.
+    Mirror: ``golden.fixed.fixed_arith.div(num, den, frac_bits, out_width)``.
 
     Parameters
     ----------
@@ -260,7 +260,7 @@ class PipelinedSqrt(wiring.Component):
 
     Digit-by-digit (restoring) square root, one stage per result bit, MSB first:
     with ``R = x - root**2``, bit ``k`` is set when ``R >= (root << (k+1)) + (1 << 2k)``.
-    Mirror: ``golden.fixed_arith.isqrt(x, width)``.
+    Mirror: ``golden.fixed.fixed_arith.isqrt(x, width)``.
 
     Parameters
     ----------

@@ -4,7 +4,7 @@
 """Bitstream build flow: any top-level design, one board, the YoWASP tools.
 
 ``build(top_factory, board, build_dir)`` loads ``constraints/<board>.toml``, makes the
-``sync`` clock domain with the board's PLL (:class:`hdl.platform.PLLDomain`), asks the
+``sync`` clock domain with the board's PLL (:class:`hdl.pll.PLLDomain`), asks the
 top-level factory for the design, lets the board's amaranth-boards platform write the
 build files, runs yosys, nextpnr (with ``--report``) and the bitstream packer, and
 writes ``<build_dir>/report.json``: device, target and achieved clock, whether timing
@@ -40,15 +40,17 @@ from pathlib import Path
 
 from amaranth.hdl import ClockDomain, Module
 
-from .platform import PLL_KINDS, PLLDomain, PLLError, pll_config
+from .pll import PLL_KINDS, PLLDomain, PLLError, pll_config
 
 __all__ = ["CONSTRAINTS_DIR", "DEFAULT_TOP", "REPORT_HOOK", "REPORT_KEYS", "BuildError",
-           "ConfigError", "ToolError", "TimingError", "Board", "load_board",
-           "parse_nextpnr_report", "timing_message", "write_report", "build", "main"]
+           "BuildConfigError", "ToolError", "TimingError", "Board", "load_board",
+           "parse_nextpnr_report", "timing_message", "write_report", "build", "make_parser",
+           "run", "main"]
 
 #: Where ``<board>.toml`` files live.
 CONSTRAINTS_DIR = Path(__file__).resolve().parent.parent / "constraints"
-#: The top built when none is named (the flow's smoke design until the real top lands).
+#: The top built when none is named: the flow's smoke design (``make bitstream`` names
+#: the particle engine's, ``hdl.top:make_top``).
 DEFAULT_TOP = "hdl.smoke:SmokeTop"
 #: Attribute or method of the top whose dict is merged into report.json.
 REPORT_HOOK = "report_fields"
@@ -92,7 +94,7 @@ class BuildError(Exception):
     """The build could not produce a usable bitstream."""
 
 
-class ConfigError(BuildError):
+class BuildConfigError(BuildError):
     """A board file is missing, unreadable or wrong (the message names the file and the
     key), or a ``module:name`` path (the top, the platform) names nothing."""
 
@@ -119,19 +121,19 @@ def _progress(message):
 
 
 def _import(path, what):
-    """The object named by ``"package.module:attr"``; :class:`ConfigError` if none."""
+    """The object named by ``"package.module:attr"``; :class:`BuildConfigError` if none."""
     module_name, sep, attr = path.partition(":")
     if not sep or not module_name or not attr:
-        raise ConfigError(f"{what} must be 'package.module:name', not {path!r}")
+        raise BuildConfigError(f"{what} must be 'package.module:name', not {path!r}")
     try:
         obj = importlib.import_module(module_name)
     except ImportError as e:
-        raise ConfigError(f"{what} {path!r}: cannot import {module_name!r}: {e}") from e
+        raise BuildConfigError(f"{what} {path!r}: cannot import {module_name!r}: {e}") from e
     for part in attr.split("."):
         try:
             obj = getattr(obj, part)
         except AttributeError:
-            raise ConfigError(f"{what} {path!r}: {module_name!r} has no {attr!r}") from None
+            raise BuildConfigError(f"{what} {path!r}: {module_name!r} has no {attr!r}") from None
     return obj
 
 
@@ -185,12 +187,12 @@ class Board:
                          pll=self.pll, por_us=self.por_us)
 
     def with_target(self, target_mhz):
-        """This board at another clock target; :class:`ConfigError` if the PLL can't."""
+        """This board at another clock target; :class:`BuildConfigError` if the PLL can't."""
         board = dataclasses.replace(self, target_mhz=float(target_mhz))
         try:
             board.pll_config
         except PLLError as e:
-            raise ConfigError(f"target {target_mhz} MHz for {self.name}: {e}") from None
+            raise BuildConfigError(f"target {target_mhz} MHz for {self.name}: {e}") from None
         return board
 
     def request(self, platform, role, *, dir="-", **kwargs):
@@ -209,17 +211,17 @@ class Board:
 def _parse_resource(text, file, key, platform):
     name, sep, number = text.partition(":")
     if not sep or not name or not number.isdigit():
-        raise ConfigError(f"{file}: {key}: expected 'name:number', not {text!r}")
+        raise BuildConfigError(f"{file}: {key}: expected 'name:number', not {text!r}")
     res = (name, int(number))
     if res not in platform.resources:
-        raise ConfigError(f"{file}: {key}: {type(platform).__name__} has no resource "
+        raise BuildConfigError(f"{file}: {key}: {type(platform).__name__} has no resource "
                           f"{text!r}")
     return res
 
 
 def load_board(board, constraints_dir=None):
     """Read and check ``<constraints_dir>/<board>.toml``; a ``board`` ending in
-    ``.toml`` is a path.  Raises :class:`ConfigError` naming the file and the key."""
+    ``.toml`` is a path.  Raises :class:`BuildConfigError` naming the file and the key."""
     if str(board).endswith(".toml"):
         file = Path(board)
     else:
@@ -227,52 +229,52 @@ def load_board(board, constraints_dir=None):
     if not file.is_file():
         known = sorted(p.stem for p in file.parent.glob("*.toml")) if file.parent.is_dir() \
             else []
-        raise ConfigError(f"{file}: no such board file"
+        raise BuildConfigError(f"{file}: no such board file"
                           + (f" (boards: {', '.join(known)})" if known else ""))
     try:
         with open(file, "rb") as f:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{file}: not valid TOML: {e}") from None
+        raise BuildConfigError(f"{file}: not valid TOML: {e}") from None
 
     for section in data:
         if section not in _SCHEMA:
-            raise ConfigError(f"{file}: unknown section [{section}] "
+            raise BuildConfigError(f"{file}: unknown section [{section}] "
                               f"(expected {', '.join(f'[{s}]' for s in _SCHEMA)})")
     values = {}
     for section, keys in _SCHEMA.items():
         table = data.get(section)
         if table is None and section not in ("toolchain", "resources"):
-            raise ConfigError(f"{file}: missing section [{section}]")
+            raise BuildConfigError(f"{file}: missing section [{section}]")
         table = table or {}
         if not isinstance(table, dict):
-            raise ConfigError(f"{file}: {section} must be a [section]")
+            raise BuildConfigError(f"{file}: {section} must be a [section]")
         if keys is None:
             continue
         for key in table:
             if key not in keys:
-                raise ConfigError(f"{file}: [{section}] unknown key {key!r} "
+                raise BuildConfigError(f"{file}: [{section}] unknown key {key!r} "
                                   f"(expected {', '.join(keys)})")
         for key, types in keys.items():
             if key not in table:
                 if (section, key) not in _OPTIONAL:
-                    raise ConfigError(f"{file}: [{section}] missing key {key!r}")
+                    raise BuildConfigError(f"{file}: [{section}] missing key {key!r}")
                 values[section, key] = _OPTIONAL[section, key]
                 continue
             value = table[key]
             if isinstance(value, bool) or not isinstance(value, types):
                 type_names = "/".join(t.__name__ for t in
                                       (types if isinstance(types, tuple) else (types,)))
-                raise ConfigError(f"{file}: [{section}] {key} must be a {type_names}, "
+                raise BuildConfigError(f"{file}: [{section}] {key} must be a {type_names}, "
                                   f"not {value!r}")
             if types is list and not all(isinstance(v, str) for v in value):
-                raise ConfigError(f"{file}: [{section}] {key} must be a list of strings")
+                raise BuildConfigError(f"{file}: [{section}] {key} must be a list of strings")
             values[section, key] = value
 
     try:
         platform_class = _import(values["board", "platform"], "platform")
-    except ConfigError as e:
-        raise ConfigError(f"{file}: [board] platform: {e}") from None
+    except BuildConfigError as e:
+        raise BuildConfigError(f"{file}: [board] platform: {e}") from None
     platform = platform_class()
 
     osc = _parse_resource(values["clock", "oscillator"], file, "[clock] oscillator",
@@ -281,18 +283,18 @@ def load_board(board, constraints_dir=None):
     osc_mhz = float(values["clock", "oscillator_mhz"])
     if clock is None or not math.isclose(clock.frequency, osc_mhz * 1e6, rel_tol=1e-9):
         have = "no clock" if clock is None else f"{clock.frequency / 1e6:g} MHz"
-        raise ConfigError(f"{file}: [clock] oscillator_mhz = {osc_mhz:g}, but "
+        raise BuildConfigError(f"{file}: [clock] oscillator_mhz = {osc_mhz:g}, but "
                           f"{platform_class.__name__} gives {osc[0]}:{osc[1]} {have}")
     pll = values["clock", "pll"]
     if pll not in PLL_KINDS:
-        raise ConfigError(f"{file}: [clock] pll must be one of {', '.join(PLL_KINDS)}, "
+        raise BuildConfigError(f"{file}: [clock] pll must be one of {', '.join(PLL_KINDS)}, "
                           f"not {pll!r}")
     family = _family(platform_class)
     if PLL_KINDS[pll] not in (None, family):
-        raise ConfigError(f"{file}: [clock] pll {pll!r} is an {PLL_KINDS[pll]} PLL, but "
+        raise BuildConfigError(f"{file}: [clock] pll {pll!r} is an {PLL_KINDS[pll]} PLL, but "
                           f"{platform_class.__name__} is an {family} board")
     if values["clock", "por_us"] < 0:
-        raise ConfigError(f"{file}: [clock] por_us must be >= 0")
+        raise BuildConfigError(f"{file}: [clock] por_us must be >= 0")
 
     resources = {}
     for role, ref in (data.get("resources") or {}).items():
@@ -302,7 +304,7 @@ def load_board(board, constraints_dir=None):
         elif isinstance(ref, list) and ref and all(isinstance(r, str) for r in ref):
             resources[role] = [_parse_resource(r, file, key, platform) for r in ref]
         else:
-            raise ConfigError(f"{file}: {key} must be 'name:number' or a list of them, "
+            raise BuildConfigError(f"{file}: {key} must be 'name:number' or a list of them, "
                               f"not {ref!r}")
 
     board = Board(
@@ -315,7 +317,7 @@ def load_board(board, constraints_dir=None):
     try:
         board.pll_config
     except PLLError as e:
-        raise ConfigError(f"{file}: [clock] target_mhz: {e}") from None
+        raise BuildConfigError(f"{file}: [clock] target_mhz: {e}") from None
     return board
 
 
@@ -325,7 +327,7 @@ def _family(platform_class):
         return "ecp5"
     if issubclass(platform_class, SiliconBluePlatform):
         return "ice40"
-    raise ConfigError(f"{platform_class.__name__}: only ECP5 and iCE40 boards are supported")
+    raise BuildConfigError(f"{platform_class.__name__}: only ECP5 and iCE40 boards are supported")
 
 
 # --- the nextpnr report ----------------------------------------------------------------
@@ -575,10 +577,11 @@ def build(top_factory, board, build_dir, target_mhz=None, *, seed=None, check_ti
         Raise :class:`TimingError` (after writing report.json) when a clock misses
         its target.
     top_options : dict, optional
-        Keyword arguments for the factory (``--prior`` gives ``{"prior": path}``).
+        Keyword arguments for the factory (``quadpf.bitstream --prior`` gives
+        ``{"noise": Noise}``).
 
     Returns the report (also written to ``<build_dir>/report.json``).  Raises
-    :class:`ConfigError`, :class:`ToolError`, :class:`TimingError`.
+    :class:`BuildConfigError`, :class:`ToolError`, :class:`TimingError`.
     """
     start = time.monotonic()
     if not isinstance(board, Board):
@@ -594,7 +597,7 @@ def build(top_factory, board, build_dir, target_mhz=None, *, seed=None, check_ti
     try:
         inspect.signature(top_factory).bind(board, **options)
     except TypeError as e:
-        raise ConfigError(f"top {top_path} does not take the options {sorted(options)}: "
+        raise BuildConfigError(f"top {top_path} does not take the options {sorted(options)}: "
                           f"{e}") from None
     build_dir = Path(build_dir)
     build_dir.mkdir(parents=True, exist_ok=True)
@@ -681,11 +684,11 @@ def write_report(build_dir, report, *, check_timing=True):
     return report
 
 
-def main(argv=None):
-    """``python -m hdl.build``: exit 0 on success, 1 when timing fails, 2 on any other
-    failure (bad board file, tool failure), with the reason on stderr."""
-    parser = argparse.ArgumentParser(prog="python -m hdl.build", description=__doc__.split(
-        "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+def make_parser(prog="python -m hdl.build"):
+    """The build's command line (``python -m hdl.build``; the application adds
+    ``--prior`` to it in ``quadpf.bitstream``)."""
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--board", default="ulx3s-85f",
                         help="board file in constraints/ (or a .toml path); default "
                              "%(default)s")
@@ -697,21 +700,28 @@ def main(argv=None):
     parser.add_argument("--target-mhz", type=float, default=None,
                         help="override the board file's clock target")
     parser.add_argument("--seed", type=int, default=None, help="nextpnr placement seed")
-    parser.add_argument("--prior", type=Path, default=None,
-                        help="prior JSON file whose noise model the lane is built for "
-                             "(passed to the top as prior=; hdl.top:make_top takes it)")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def run(args, top_options=None, prog="hdl.build"):
+    """Build from parsed ``args``: exit 0 on success, 1 when timing fails, 2 on any
+    other failure (bad board file, tool failure), with the reason on stderr."""
     out = args.out if args.out is not None else Path("build") / Path(args.board).stem
     try:
         build(args.top, args.board, out, args.target_mhz, seed=args.seed,
-              top_options={} if args.prior is None else {"prior": args.prior})
+              top_options=top_options)
     except TimingError as e:
-        print(f"hdl.build: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 1
     except BuildError as e:  # anything else is a bug, with its traceback
-        print(f"hdl.build: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     return 0
+
+
+def main(argv=None):
+    """``python -m hdl.build``: see :func:`run` for the exit codes."""
+    return run(make_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

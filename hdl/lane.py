@@ -1,8 +1,8 @@
 """The likelihood datapath in Amaranth: ``Lanes`` turns the dataflow graph of
-``golden.datapath.build_lane`` into ``lanes`` identical pipelines that accept one
+``golden.fixed.datapath.build_lane`` into ``lanes`` identical pipelines that accept one
 particle each per clock (initiation interval 1).
 
-Every graph operation becomes registered logic with the latency ``golden.dataflow``
+Every graph operation becomes registered logic with the latency ``hdl.schedule``
 assigns it (a product: a registered full product, then round/saturate; a divider or a
 square root: ``digits`` result bits per stage, the stages of ``hdl.arith``). Operations are scheduled
 as soon as their operands are ready and operands are delayed to meet: short delays in
@@ -19,10 +19,11 @@ from amaranth.lib import data, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
-from golden import formats as FX
-from golden.dataflow import Fmt, div_quotient_bits, latency, sqrt_root_bits
+from golden.fixed import formats as FX
+from golden.fixed.dataflow import Fmt, div_quotient_bits, sqrt_root_bits
 
 from .arith import divider_stages, sqrt_stages
+from .schedule import latency, schedule
 
 MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
 LUT_TILE_MAX = 9      # deep: a partial product with an operand this narrow is built in logic
@@ -48,7 +49,7 @@ def result_layout(graph):
 
 
 def _cast(m, x, a, fmt, name):
-    """(value, clipped) expressions of x (format a) cast to fmt: golden.dataflow.cast_int.
+    """(value, clipped) expressions of x (format a) cast to fmt: golden.fixed.dataflow.cast_int.
 
     The range test looks at the bits above the target width (all equal to the sign:
     in range), a tree of gates rather than two comparators' carry chains."""
@@ -94,7 +95,7 @@ class Lanes(wiring.Component):
         if missing:
             raise ValueError(f"the graph has no output {sorted(missing)}")
         self.graph, self.lanes = graph, lanes
-        self._time = graph.schedule(digits, self.deep)
+        self._time = schedule(graph, digits, self.deep)
         super().__init__({
             "i": In(stream.Signature(data.ArrayLayout(particle_layout(graph), lanes))),
             "meas": In(meas_layout(graph)),
@@ -292,7 +293,7 @@ class _LaneBuilder:
         elif op == "cast":
             v, clip = _cast(m, args[0], fmts[0], n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
-        elif op == "shr":  # the combinational ones (golden.dataflow.COMBINATIONAL)
+        elif op == "shr":  # the combinational ones (hdl.schedule.COMBINATIONAL)
             out = args[0] >> n.attrs["k"]
         elif op == "eqk":
             out = args[0] == n.attrs["k"]

@@ -19,7 +19,7 @@ Particles, the measurement and results travel as their Amaranth layouts
 *packed*: the layout's bits (field by field in declaration order, each field two's
 complement at its offset, the first field at bit 0) as one little-endian integer of
 ``ceil(size / 8)`` bytes, the pad bits at the top zero (ignored on input).  For the
-fast lane (``build_lane(general=False)``) of ``golden/formats.py`` as it stands that is
+fast lane (``build_lane(general=False)``) of ``golden/fixed/formats.py`` as it stands that is
 45 bytes per particle (359 bits: kind u4 at bit 0, R00..R22 s25.23, pe0..pe2, c, rad
 s26.22), 74 bytes per measurement (587 bits) and 8 bytes per result (ll s24.10 at bit
 0, r s26.22 at bit 24, flags u8 at bit 50); STATUS reports the sizes and a graph id,
@@ -99,8 +99,8 @@ from amaranth.lib import io, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out, connect, flipped
 
-from golden.datapath import KIND_NONE, build_lane
-from golden.prior import Noise
+from golden.fixed.datapath import KIND_NONE, build_lane
+from golden.model.prior import Noise
 from quadpf import protocol as P
 
 from .framing import FrameReceiver, FrameTransmitter, _check_int
@@ -165,8 +165,8 @@ class ParticleEngine(wiring.Component):
 
     Parameters
     ----------
-    graph : golden.dataflow.Graph
-        The lane (``golden.datapath.build_lane``).
+    graph : golden.fixed.dataflow.Graph
+        The lane (``golden.fixed.datapath.build_lane``).
     lanes : int, a power of two, 1..16
         Particles per beat; the stores are split into ``lanes`` memories (particle i
         in memory ``i % lanes`` at address ``i // lanes``), read together.
@@ -754,17 +754,10 @@ class BoardTop(wiring.Component):
         return m
 
 
-def make_top(board, prior=None):
-    """The ``hdl.build`` factory: ``BoardTop(board)`` with the defaults; with ``prior``
-    (a prior JSON file, ``hdl.build --prior``) the lane is built for that prior's noise
-    model, which the host's driver checks through the graph id."""
-    if prior is None:
+def make_top(board, noise=None):
+    """The ``hdl.build`` factory: ``BoardTop(board)`` with the defaults; with ``noise``
+    (``quadpf.bitstream --prior`` reads it from a prior file) the lane is built for that
+    noise model, which the host's driver checks through the graph id."""
+    if noise is None:
         return BoardTop(board)
-    from quadpf.io import InputError, read_prior
-
-    from .build import ConfigError
-    try:
-        noise = read_prior(prior).noise
-    except (InputError, OSError) as e:
-        raise ConfigError(f"--prior: {e}") from None
     return BoardTop(board, graph=build_lane(noise, general=False))

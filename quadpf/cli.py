@@ -4,8 +4,8 @@ import sys
 import time
 import warnings
 
-from golden.filter import ConfigError, FilterConfig, run as run_float
-from golden.resample import RESAMPLERS
+from golden.model.filter import ConfigError, FilterConfig, run as run_float
+from golden.model.resample import RESAMPLERS
 
 from .io import InputError, read_demo, read_prior, write_demo, write_prior, write_result
 
@@ -53,8 +53,8 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200):
         raise UsageError(f"--lanes must be a positive integer, not {lanes!r}")
     if name == "float":
         return None
-    from golden.datapath import GENERAL_CODES, FixedModel
-    from golden.kinds import KINDS
+    from golden.fixed.datapath import GENERAL_CODES, FixedModel
+    from golden.model.kinds import KINDS
     if name == "fixed":
         return FixedModel(prior.noise)
     if name == "board":
@@ -94,7 +94,7 @@ def _cmd_run(args):
 
 
 def _cmd_demo(args):
-    from golden.demo import make_demo
+    from golden.scenes.demo import make_demo
     demo = make_demo(args.seed)
     write_prior(args.prior_out, demo.prior)
     write_demo(args.out, demo.t, demo.p, demo.q, demo.wrench, demo.labels)

@@ -4,7 +4,7 @@ frames) and its two byte transports.
 ``Driver(transport)`` speaks the commands (``status``, ``load_particles``,
 ``set_measurement``, ``run``, ``read_results``, ``read_summary``) and serves as a
 likelihood backend of the golden filter: ``log_lik`` and ``evaluate_regs`` have the
-signatures of ``golden.datapath.FixedModel``'s and return the board's numbers (batches
+signatures of ``golden.fixed.datapath.FixedModel``'s and return the board's numbers (batches
 larger than the board's store are split; loads and reads are cut to its maximum
 payload).  ``log_lik_sum`` (the resample-move's history re-evaluation) is the host's
 bit-equal NumPy model, as in the ``rtl`` backend.
@@ -332,7 +332,7 @@ class Driver:
     transport : SerialTransport, SimTransport or alike
         ``write(bytes)``, ``read(n) -> bytes`` (fewer on a timeout), ``discard_input()``.
     noise, steps, general :
-        The lane the board was built with (``golden.datapath.build_lane``); checked
+        The lane the board was built with (``golden.fixed.datapath.build_lane``); checked
         against the board's graph id when ``check`` is true.
     cache : bool
         Remember the particle records on the board and send only those that changed.
@@ -343,9 +343,9 @@ class Driver:
 
     def __init__(self, transport, noise=None, steps=None, general=False, *, check=True,
                  cache=True, poll_limit=10000):
-        from golden.datapath import build_lane
-        from golden.formats import BISECTION_STEPS
-        from golden.prior import Noise
+        from golden.fixed.datapath import build_lane
+        from golden.fixed.formats import BISECTION_STEPS
+        from golden.model.prior import Noise
         from hdl.lane import meas_layout, particle_layout, result_layout
         from hdl.top import graph_id
         self.transport = transport
@@ -446,7 +446,7 @@ class Driver:
         self._board_records = None
 
     def load_particles(self, regs, start=0):
-        """Store particles (a dict of int arrays, ``golden.datapath.prepare_particles``'s
+        """Store particles (a dict of int arrays, ``golden.fixed.datapath.prepare_particles``'s
         registers) at ``start``..; returns the board's stored count."""
         n = _rows(regs, self.p_layout)
         if start < 0 or start + n > self.capacity:
@@ -485,7 +485,7 @@ class Driver:
         return stored
 
     def set_measurement(self, meas_regs):
-        """Set the measurement registers (``golden.datapath.prepare_measurement``)."""
+        """Set the measurement registers (``golden.fixed.datapath.prepare_measurement``)."""
         missing = [k for k in self.m_layout.members if k not in meas_regs]
         if missing:
             raise ValueError(f"measurement registers {missing} are missing")
@@ -544,9 +544,9 @@ class Driver:
         return tuple(np.concatenate([o[i] for o in outs]) for i in range(3))
 
     def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
-        """``golden.likelihood.log_lik`` through the board: (log L, flags)."""
-        from golden.datapath import prepare_measurement, prepare_particles
-        from golden.formats import FORMATS
+        """``golden.model.likelihood.log_lik`` through the board: (log L, flags)."""
+        from golden.fixed.datapath import prepare_measurement, prepare_particles
+        from golden.fixed.formats import FORMATS
         regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
         ll, _, flags = self.evaluate_regs(regs, prepare_measurement(meas, const))
         return FORMATS["ll"].real(ll), flags
@@ -554,7 +554,7 @@ class Driver:
     def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):
         """The resample-move's history sum: the host's bit-equal model (``FixedModel``)."""
         if not hasattr(self, "_host_model"):
-            from golden.datapath import FixedModel
+            from golden.fixed.datapath import FixedModel
             self._host_model = FixedModel(self.noise, self.steps, self.general)
         return self._host_model.log_lik_sum(kind, R_e, p_e, l, delta, c, batch, const)
 

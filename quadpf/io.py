@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from golden.kinds import KINDS, PARAMS
-from golden.prior import NO_CONTACT, Noise, ObjectPrior, Prior
+from golden.model.kinds import KINDS, PARAMS
+from golden.model.prior import NO_CONTACT, Noise, ObjectPrior, Prior
 
 __all__ = ["InputError", "InputWarning", "DemoData", "DEMO_COLUMNS", "QUAT_TOL",
            "read_demo", "write_demo", "read_prior", "write_prior", "write_result"]
@@ -549,7 +549,7 @@ def _parse_prior(text, path):
 
 def read_prior(path):
     """Read and check a prior JSON file (see INTERFACES.md). Returns a
-    :class:`golden.prior.Prior` whose ranges are (low, high) float tuples in the kind's
+    :class:`golden.model.prior.Prior` whose ranges are (low, high) float tuples in the kind's
     parameter order; pose parameters that are not listed are held at 0.
 
     Raises :class:`InputError` at the line and column of the offending value or key."""

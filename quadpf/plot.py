@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from golden.prior import NO_CONTACT
+from golden.model.prior import NO_CONTACT
 
 from .io import _atomic_write
 

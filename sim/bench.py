@@ -16,11 +16,11 @@ from golden.bench import _best_rate, _cpu_name
 
 
 def _sets(n, seed):
-    from golden.demo import make_demo
-    from golden.filter import FilterConfig, ParticleFilter
-    from golden.frames import euler_to_R
-    from golden.kinds import KINDS, shape_terms
-    from golden.likelihood import Measurement
+    from golden.scenes.demo import make_demo
+    from golden.model.filter import FilterConfig, ParticleFilter
+    from golden.model.frames import euler_to_R
+    from golden.model.kinds import KINDS, shape_terms
+    from golden.model.likelihood import Measurement
     demo = make_demo(seed)
     pf = ParticleFilter(demo.prior, FilterConfig(particles=n), seed)
     contact = np.flatnonzero(np.array(demo.labels) != "no_contact")
@@ -44,7 +44,7 @@ def _sets(n, seed):
 def bench_model(n=40_000, seed=0):
     """Evaluations per second of FixedModel.log_lik (host preparation included) and of
     the integer graph alone."""
-    from golden.datapath import FixedModel, prepare_measurement, prepare_particles
+    from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
     sets, meas, const, noise = _sets(n, seed)
     model = FixedModel(noise)
     out = {}
@@ -60,7 +60,7 @@ def bench_model(n=40_000, seed=0):
 
 def bench_rtl(seed=0):
     """Latency, II and simulation speed of the closed-form lane and of the full lane."""
-    from golden.datapath import FixedModel, prepare_measurement, prepare_particles
+    from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
     from sim.harness import RtlDatapath
     sets, meas, const, noise = _sets(4000, seed)
     out = {}

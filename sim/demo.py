@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from golden.datapath import FixedModel
-from golden.demo import make_demo
-from golden.filter import FilterConfig, run
+from golden.fixed.datapath import FixedModel
+from golden.scenes.demo import make_demo
+from golden.model.filter import FilterConfig, run
 from quadpf.cli import Progress
 from quadpf.io import write_result
 from quadpf.plot import plot_probabilities

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from amaranth.sim import Simulator
 
-from golden.datapath import KIND_NONE, FixedModel
+from golden.fixed.datapath import KIND_NONE, FixedModel
 from hdl.lane import Lanes, meas_layout, particle_layout, result_layout
 
 
@@ -94,7 +94,7 @@ class RtlDatapath:
         return n
 
     def run(self, particle, meas):
-        """Integer registers in (as ``golden.datapath.prepare_*`` make them); returns
+        """Integer registers in (as ``golden.fixed.datapath.prepare_*`` make them); returns
         (ll, r, flags) int arrays (N,) and the cycles the batch took."""
         if self._closed:
             raise HarnessError("the simulation is closed")

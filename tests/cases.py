@@ -3,10 +3,10 @@ measurement whose force presses along the surface normal (so the log-likelihoods
 span the range that matters), plus the edge cases."""
 import numpy as np
 
-from golden.contact import closest_point
-from golden.frames import rotvec_to_R
-from golden.kinds import KINDS, shape_terms
-from golden.likelihood import Measurement
+from golden.model.contact import closest_point
+from golden.model.frames import rotvec_to_R
+from golden.model.kinds import KINDS, shape_terms
+from golden.model.likelihood import Measurement
 
 GENERAL = [k for k in KINDS.values() if k.code > 2]
 
@@ -129,5 +129,5 @@ def edge_batch(rng, kinds, n_each=6):
 
 def saturating_measurement(meas):
     """The same tool pose with a force and moment at the edge of their formats."""
-    from golden.likelihood import Measurement as M
+    from golden.model.likelihood import Measurement as M
     return M(meas.R_m, meas.p_m, np.array([127.0, -127.0, 127.0]), np.array([120.0, -120.0, 3.0]))

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from golden.datapath import FixedModel
-from golden.demo import make_demo
-from golden.filter import FilterConfig, run
+from golden.fixed.datapath import FixedModel
+from golden.scenes.demo import make_demo
+from golden.model.filter import FilterConfig, run
 from sim.demo import param_differences
 
 

@@ -1,6 +1,6 @@
 # amaranth: UnusedElaboratable=no
 # (some tests construct a design only to check its parameters)
-"""The bitstream build flow: hdl/platform.py, hdl/build.py, constraints/, hdl/smoke.py.
+"""The bitstream build flow: hdl/pll.py, hdl/build.py, constraints/, hdl/smoke.py.
 
 Fast tests: the PLL divider search against the YoWASP PLL tools, the PLL domain's
 reset release in simulation, board files and their errors, nextpnr report parsing on
@@ -23,7 +23,7 @@ from amaranth.lib import io
 from amaranth.sim import Simulator
 
 from hdl import build as hb
-from hdl.platform import (PLLDomain, PLLError, ecp5_pll_config, ice40_pll_config,
+from hdl.pll import (PLLDomain, PLLError, ecp5_pll_config, ice40_pll_config,
                           pll_config)
 from hdl.smoke import SmokeTop
 
@@ -149,7 +149,7 @@ def test_board_files_load():
     assert ice.family == "ice40" and ice.synth_opts == ("-dsp",)
     assert ice.sync_hz == 24e6 and len(ice.resources["leds"]) == 2
     assert ulx3s.with_target(125).sync_hz == 125e6
-    with pytest.raises(hb.ConfigError, match="target 48.5 MHz for ulx3s-85f"):
+    with pytest.raises(hb.BuildConfigError, match="target 48.5 MHz for ulx3s-85f"):
         ulx3s.with_target(48.5)
 
 
@@ -182,13 +182,13 @@ _GOOD = (ROOT / "constraints" / "icebreaker.toml").read_text()
 def test_board_file_errors_name_file_and_key(tmp_path, edit, message):
     path = tmp_path / "board.toml"
     path.write_text(edit(_GOOD))
-    with pytest.raises(hb.ConfigError, match=message) as info:
+    with pytest.raises(hb.BuildConfigError, match=message) as info:
         hb.load_board(path)
     assert str(info.value).startswith(f"{path}: ")
 
 
 def test_missing_board_file_lists_boards():
-    with pytest.raises(hb.ConfigError,
+    with pytest.raises(hb.BuildConfigError,
                        match=r"nope\.toml: no such board file \(boards: icebreaker, "
                              r"ulx3s-85f"):
         hb.load_board("nope")
@@ -326,10 +326,10 @@ def test_cli_exit_codes(monkeypatch, capsys):
     assert hb.main(["--board", "icebreaker", "--top", "hdl.smoke:Nope", "--out",
                     "unused"]) == 2
     assert "top 'hdl.smoke:Nope': 'hdl.smoke' has no 'Nope'" in capsys.readouterr().err
-    # --prior goes to the factory as prior=; a factory without it is a clear error
-    assert hb.main(["--board", "icebreaker", "--top", "hdl.smoke:SmokeTop", "--prior",
-                    "p.json", "--out", "unused"]) == 2
-    assert "top hdl.smoke:SmokeTop does not take the options ['prior']" in \
+    # options go to the factory; a factory that does not take them is a clear error
+    assert hb.run(hb.make_parser().parse_args(["--board", "icebreaker", "--top",
+                  "hdl.smoke:SmokeTop", "--out", "unused"]), {"noise": None}) == 2
+    assert "top hdl.smoke:SmokeTop does not take the options ['noise']" in \
         capsys.readouterr().err
     assert not Path("unused").exists()
 

@@ -1,4 +1,4 @@
-"""``golden.contact.closest_point`` against an independent 50-digit oracle (tests/oracle.py).
+"""``golden.model.contact.closest_point`` against an independent 50-digit oracle (tests/oracle.py).
 
 Every quadric kind but the plane, a few shapes each (semi-axes 0.02 .. 0.2 m, unequal and
 nearly equal), on random points (inside and outside, within 1 mm of the surface, up to
@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from golden.kinds import KINDS, shape_terms
+from golden.model.kinds import KINDS, shape_terms
 
 try:  # tests/ is a rootdir-relative directory, not a package (pytest's prepend import)
     from oracle import multistart_distance, oracle_distance, oracle_solve
@@ -37,7 +37,7 @@ RANDOM = ("box", "near", "far", "on_surface")  # labels of the random points
 
 # Semi-axes (a, b, c); sphere and cylinder use a as the radius (b, c are ignored). Round
 # values, nearly equal pairs (1e-9 m apart), and the non-round shapes of REGRESSIONS
-# (below), on which the degenerate points of this file once made golden.contact fail.
+# (below), on which the degenerate points of this file once made golden.model.contact fail.
 SHAPES = {
     "sphere": [(0.02, 0, 0), (0.1, 0, 0), (0.2, 0, 0)],
     "cylinder": [(0.02, 0, 0), (0.1, 0, 0), (0.2, 0, 0), (0.08874716930660707, 0, 0)],
@@ -334,7 +334,7 @@ def test_oracle_against_multistart(kind):
 # ---------------------------------------------------------------------------------------
 
 def _closest_point():
-    contact = pytest.importorskip("golden.contact")
+    contact = pytest.importorskip("golden.model.contact")
     return contact.closest_point
 
 
@@ -411,7 +411,7 @@ def test_closest_point_matches_oracle(kind):
     assert not bad, f"{len(bad)} of {len(Q)} points fail, first ones: {bad[:8]}"
 
 
-# Points where golden.contact failed when these tests were written (kind, semi-axes, q).
+# Points where golden.model.contact failed when these tests were written (kind, semi-axes, q).
 REGRESSIONS = [
     # ZeroDivisionError: the bisection lands exactly on the pole of an axis where q_i = 0.
     ("cylinder", (0.08874716930660707, 0, 0), (0.0, 0.01473925198444679, -0.0)),

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from cases import edge_batch, float_distance, saturating_measurement, surface_batch
-from golden import formats as FX
-from golden.dataflow import Fmt, Graph, evaluate
-from golden.datapath import (DatapathInputError, FixedModel, build_lane, prepare_measurement,
+from golden.fixed import formats as FX
+from golden.fixed.dataflow import Fmt, Graph, evaluate
+from golden.fixed.datapath import (DatapathInputError, FixedModel, build_lane, prepare_measurement,
                              prepare_particles)
-from golden.formats import FORMATS as F
-from golden.kinds import KINDS
-from golden.likelihood import Constants, log_lik
-from golden.prior import Noise
+from golden.fixed.formats import FORMATS as F
+from golden.model.kinds import KINDS
+from golden.model.likelihood import Constants, log_lik
+from golden.model.prior import Noise
 from hdl.lane import particle_layout
 
 NOISE = Noise(distance=0.0005)
@@ -58,7 +58,7 @@ def test_closed_form_edge_cases_match_float(model):
     normal is e_z there in both models; next to them it is arbitrary)."""
     rng = np.random.default_rng(3)
     code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 300, [KINDS["sphere"], KINDS["cylinder"]])
-    from golden.likelihood import Measurement
+    from golden.model.likelihood import Measurement
     p_m = F["pos"].real(F["pos"].quantise(meas.p_m))
     meas = Measurement(meas.R_m, p_m, meas.force, meas.torque)
     c = np.zeros_like(c)  # the tip at p_m: X exact
@@ -186,7 +186,7 @@ def test_a_general_quadric_on_the_fast_lane_is_a_clear_error():
 def test_bad_measurement_is_a_clear_error():
     rng = np.random.default_rng(14)
     *_, meas = surface_batch(rng, 2, ALL)
-    from golden.likelihood import Measurement
+    from golden.model.likelihood import Measurement
     far = Measurement(meas.R_m, meas.p_m + 100.0, meas.force, meas.torque)
     with pytest.raises(DatapathInputError, match="p_m"):
         prepare_measurement(far, CONST)

@@ -1,16 +1,16 @@
 """The built-in synthetic demonstration: timing, geometry, wrench model, noise and prior.
 
-Geometry is recomputed here from the issue's numbers, independently of golden.demo.
+Geometry is recomputed here from the issue's numbers, independently of golden.scenes.demo.
 """
 from itertools import groupby
 
 import numpy as np
 import pytest
 
-from golden.demo import make_demo
-from golden.frames import euler_to_R, quat_to_R
-from golden.kinds import KINDS
-from golden.prior import Noise
+from golden.scenes.demo import make_demo
+from golden.model.frames import euler_to_R, quat_to_R
+from golden.model.kinds import KINDS
+from golden.model.prior import Noise
 
 C = 0.1025
 MU = 0.25
@@ -218,7 +218,7 @@ def test_truth_and_prior(demo):
     assert objs["drum"]["params"] == pytest.approx({"px": 0.20, "pz": 0.075, "thx": 0.02, "thz": -0.05, "r": 0.05})
     assert objs["ball"]["params"] == pytest.approx({"px": 0.17, "py": 0.16, "pz": 0.055, "r": 0.045})
     prior = demo.prior
-    # The distance sigma sized to the synthetic camera (golden/demo.py).
+    # The distance sigma sized to the synthetic camera (golden/scenes/demo.py).
     assert prior.noise == Noise(distance=0.0005)
     widths = {"table": {"pz": 0.16, "thx": 0.2, "thy": 0.2},
               "drum": {"px": 0.2, "pz": 0.2, "thx": 0.2, "thz": 0.2, "r": 0.1},

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from cases import surface_batch
-from golden.datapath import FixedModel, prepare_measurement, prepare_particles
-from golden.kinds import KINDS
-from golden.likelihood import Constants, Measurement
-from golden.prior import Noise
+from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.model.kinds import KINDS
+from golden.model.likelihood import Constants, Measurement
+from golden.model.prior import Noise
 from hdl.lane import meas_layout, particle_layout, result_layout
 from hdl.top import ParticleEngine
 from quadpf import protocol as p

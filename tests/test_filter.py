@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from golden.demo import make_demo
-from golden.filter import FilterConfig, ParticleFilter, run
-from golden.likelihood import Measurement
-from golden.score import score, segments
+from golden.scenes.demo import make_demo
+from golden.model.filter import FilterConfig, ParticleFilter, run
+from golden.model.likelihood import Measurement
+from golden.scenes.score import score, segments
 
 DEMO = make_demo(0)
 LABELS = np.array(DEMO.labels)
@@ -99,7 +99,7 @@ def test_short_demonstration_end_to_end():
 
 def test_cached_episode_likelihood_equals_a_fresh_evaluation():
     """The move's target is kept up to date step by step; it must equal the batch sum."""
-    from golden.likelihood import Batch, log_lik_sum
+    from golden.model.likelihood import Batch, log_lik_sum
     pf = ParticleFilter(DEMO.prior, FilterConfig(particles=1500), seed=7)
     a, b = _segment("table")
     checked = 0
@@ -119,7 +119,7 @@ def test_cached_episode_likelihood_equals_a_fresh_evaluation():
 
 def test_a_parameter_held_by_the_prior_stays_and_the_rest_still_moves():
     """A prior that leaves thy out holds it at 0; the move step still accepts."""
-    from golden.prior import ObjectPrior, Prior
+    from golden.model.prior import ObjectPrior, Prior
     table = DEMO.prior.objects[0]
     ranges = {p: v for p, v in table.ranges.items() if p != "thy"}
     prior = Prior(DEMO.prior.probe_length, (ObjectPrior("table", "plane", ranges),), DEMO.prior.noise)
@@ -133,8 +133,8 @@ def test_a_parameter_held_by_the_prior_stays_and_the_rest_still_moves():
 
 
 def test_too_few_particles_for_the_objects_is_a_named_error():
-    from golden.filter import ConfigError
-    from golden.prior import ObjectPrior, Prior
+    from golden.model.filter import ConfigError
+    from golden.model.prior import ObjectPrior, Prior
     balls = tuple(ObjectPrior(f"ball{i}", "sphere", DEMO.prior.objects[2].ranges) for i in range(6))
     with pytest.raises(ConfigError, match="too few"):
         ParticleFilter(Prior(DEMO.prior.probe_length, balls), FilterConfig(particles=10), seed=0)

@@ -1,6 +1,6 @@
 import numpy as np
 
-from golden.frames import R_to_quat, euler_to_R, quat_to_R, rotvec_to_R
+from golden.model.frames import R_to_quat, euler_to_R, quat_to_R, rotvec_to_R
 
 
 def _Rx(a):

@@ -1,6 +1,6 @@
 # amaranth: UnusedElaboratable=no
 # (components whose constructor rejects its parameters are never elaborated)
-"""hdl/arith.py against its exact NumPy mirror golden/fixed_arith.py, bit for bit.
+"""hdl/arith.py against its exact NumPy mirror golden/fixed/fixed_arith.py, bit for bit.
 
 Each component is simulated with a seeded random batch of operands (edge cases
 included) pushed through its input stream with random gaps on ``i.valid`` and random
@@ -19,7 +19,7 @@ from amaranth.lib import data, stream
 from amaranth.lib.wiring import In, Out
 from amaranth.sim import Simulator
 
-from golden import fixed_arith as fa
+from golden.fixed import fixed_arith as fa
 from hdl.arith import PipelinedDivider, PipelinedSqrt, SatMul
 from streams import run_bounded, stream_get, stream_put
 

@@ -5,7 +5,7 @@ import pickle
 import numpy as np
 import pytest
 
-from golden.prior import Noise, ObjectPrior, Prior
+from golden.model.prior import Noise, ObjectPrior, Prior
 from quadpf.io import (DEMO_COLUMNS, DemoData, InputError, InputWarning, read_demo,
                        read_prior, write_demo, write_prior, write_result)
 

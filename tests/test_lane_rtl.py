@@ -6,10 +6,10 @@ import pytest
 from amaranth.sim import Simulator
 
 from cases import edge_batch, saturating_measurement, surface_batch
-from golden.datapath import FixedModel, prepare_measurement, prepare_particles
-from golden.kinds import KINDS
-from golden.likelihood import Constants
-from golden.prior import Noise
+from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.model.kinds import KINDS
+from golden.model.likelihood import Constants
+from golden.model.prior import Noise
 from hdl.lane import Lanes
 from sim.harness import HarnessError, RtlDatapath
 

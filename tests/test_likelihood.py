@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from golden.frames import euler_to_R, R_to_quat
-from golden.kinds import KINDS, shape_terms
-from golden.likelihood import Constants, Measurement, log_lik, log_lik_none
-from golden.prior import Noise
+from golden.model.frames import euler_to_R, R_to_quat
+from golden.model.kinds import KINDS, shape_terms
+from golden.model.likelihood import Constants, Measurement, log_lik, log_lik_none
+from golden.model.prior import Noise
 
 C = Constants.from_noise(Noise())
 C0 = Constants.from_noise(Noise(friction=0.0))  # the paper's frictionless residue

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from golden.resample import RESAMPLERS
+from golden.model.resample import RESAMPLERS
 
 
 @pytest.mark.parametrize("name", sorted(RESAMPLERS))

@@ -16,11 +16,11 @@ from amaranth.lib import stream, wiring
 from amaranth.lib.wiring import In, Out
 
 from cases import surface_batch
-from golden.datapath import FixedModel, build_lane, prepare_measurement, prepare_particles
-from golden.kinds import KINDS
-from golden.likelihood import Constants, Measurement
-from golden.prior import Noise
-from hdl.build import REPORT_KEYS, ConfigError, load_board
+from golden.fixed.datapath import FixedModel, build_lane, prepare_measurement, prepare_particles
+from golden.model.kinds import KINDS
+from golden.model.likelihood import Constants, Measurement
+from golden.model.prior import Noise
+from hdl.build import REPORT_KEYS, BuildConfigError, load_board
 from hdl.lane import Lanes, meas_layout, particle_layout
 from hdl.top import (DEFAULT_CAPACITY, N_KINDS, STATUS_BYTES, SUMMARY_BYTES, ParticleEngine,
                      graph_id, make_top)
@@ -147,19 +147,33 @@ def test_board_top_report_fields():
     assert top.engine.general is False
 
 
-def test_make_top_with_a_prior(tmp_path):
-    """--prior: the board's lane is the one the driver expects for that prior's noise."""
-    from golden.demo import PRIOR
-    from quadpf.io import write_prior
+def test_make_top_with_a_noise_model():
+    """noise=: the board's lane is the one the driver expects for that noise model."""
+    from golden.scenes.demo import PRIOR
     board = load_board("ulx3s-85f")
-    path = tmp_path / "prior.json"
-    write_prior(path, PRIOR)
-    top = make_top(board, prior=path)
+    top = make_top(board, noise=PRIOR.noise)
     assert top.engine.graph_id == graph_id(build_lane(PRIOR.noise, general=False))
     assert top.engine.graph_id != make_top(board).engine.graph_id
+
+
+def test_bitstream_prior_option(tmp_path, capsys, monkeypatch):
+    """quadpf.bitstream --prior reads the file's noise and passes it to the factory; a
+    bad prior file is a located error and nothing is built."""
+    from golden.scenes.demo import PRIOR
+    from hdl import build as hb
+    from quadpf import bitstream
+    from quadpf.io import write_prior
+    path = tmp_path / "prior.json"
+    write_prior(path, PRIOR)
+    seen = {}
+    monkeypatch.setattr(hb, "build", lambda *a, top_options=None, **k: seen.update(top_options))
+    assert bitstream.main(["--board", "ulx3s-85f", "--top", "hdl.top:make_top", "--prior",
+                           str(path), "--out", str(tmp_path / "out")]) == 0
+    assert seen["noise"] == PRIOR.noise
     path.write_text('{"probe_length": [0.1, 0.2],')
-    with pytest.raises(ConfigError, match="--prior: .*prior.json"):
-        make_top(board, prior=path)
+    assert bitstream.main(["--prior", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "--prior: " in err and "prior.json:1:" in err and not (tmp_path / "out").exists()
 
 
 # -- end to end ------------------------------------------------------------------------------

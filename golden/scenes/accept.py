@@ -1,7 +1,7 @@
 """``make accept``: issue 2's acceptance run on the built-in demonstration.
 
 For each seed: the demonstration of that seed, the float filter with that seed, and the
-checks of golden/score.py. Prints a table, writes JSON, exits non-zero on a failure.
+checks of golden/scenes/score.py. Prints a table, writes JSON, exits non-zero on a failure.
 """
 import argparse
 import json
@@ -9,9 +9,9 @@ import os
 import sys
 import time
 
-from golden.demo import make_demo
-from golden.filter import FilterConfig, run
-from golden.score import score
+from golden.scenes.demo import make_demo
+from golden.model.filter import FilterConfig, run
+from golden.scenes.score import score
 
 
 def accept(seeds, particles, progress=True):

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .frames import R_to_quat, euler_to_R, rotvec_to_R
-from .prior import NO_CONTACT, Noise, ObjectPrior, Prior
+from ..model.frames import R_to_quat, euler_to_R, rotvec_to_R
+from ..model.prior import NO_CONTACT, Noise, ObjectPrior, Prior
 
 RATE = 100.0  # Hz
 C_TRUE = 0.1025  # m, the true probe length c

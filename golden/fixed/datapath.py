@@ -37,9 +37,9 @@ import numpy as np
 from . import formats as FX
 from .dataflow import Graph, evaluate
 from .formats import FORMATS as F
-from .kinds import KINDS, PLANE
-from .likelihood import Constants, Measurement, log_lik_none
-from .prior import Noise
+from ..model.kinds import KINDS, PLANE
+from ..model.likelihood import Constants, Measurement, log_lik_none
+from ..model.prior import Noise
 
 KIND_NONE = 15  # the datapath's code for "no contact"
 SPHERE, CYLINDER = KINDS["sphere"].code, KINDS["cylinder"].code
@@ -430,7 +430,7 @@ def flags_of(outputs, overflow):
 @dataclass
 class FixedModel:
     """The bit-accurate model as a likelihood backend of the golden filter: the same
-    call as ``golden.likelihood.log_lik`` (floats in, floats and flags out)."""
+    call as ``golden.model.likelihood.log_lik`` (floats in, floats and flags out)."""
     noise: Noise = Noise()
     steps: int = FX.BISECTION_STEPS
     general: bool = True
@@ -445,13 +445,13 @@ class FixedModel:
         return out["ll"], out["r"], flags_of(out, ovf)
 
     def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
-        """``golden.likelihood.log_lik`` through the datapath: (log L, flags)."""
+        """``golden.model.likelihood.log_lik`` through the datapath: (log L, flags)."""
         regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
         ll, _, flags = self.evaluate_regs(regs, prepare_measurement(meas, const))
         return F["ll"].real(ll), flags
 
     def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):
-        """``golden.likelihood.log_lik_sum`` (the resample-move's batch) with this model's
+        """``golden.model.likelihood.log_lik_sum`` (the resample-move's batch) with this model's
         numbers. Always the NumPy model: in the ``rtl`` backend too, the move's history
         re-evaluations are the host's (bit-equal to the datapath, by test), so the
         simulated RTL computes every measurement update and the run fits its time."""

@@ -1,5 +1,5 @@
 """The fixed-point formats of the datapath: the one table that the NumPy model
-(``golden/datapath.py``) and the HDL (``hdl/lane.py``, through the same graph) read.
+(``golden/fixed/datapath.py``) and the HDL (``hdl/lane.py``, through the same graph) read.
 
 ``Fmt(width, frac)`` is a signed two's-complement number, value = int * 2**-frac.
 Why each width (README, "Fixed-point error analysis", has the measured errors):
@@ -25,6 +25,7 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
 """
 import math
 
+from ..model.likelihood import FLAG_DEGENERATE  # noqa: F401 (bit 0 of the flags)
 from .dataflow import BOOL, Fmt
 
 FORMATS = {
@@ -86,8 +87,7 @@ PHI_LUT_STEP_LOG2 = -3  # the cone normaliser's table: phi in steps of 1/8 N
 PHI_LUT_SIZE = 512      # ... over [0, 64) N
 BISECTION_STEPS = 30   # default number of bisection steps (u to 2**-30)
 
-# Flag bits of every evaluation (the float model's FLAG_DEGENERATE is bit 0 too).
-FLAG_DEGENERATE = 1    # undefined normal (cone apex): phi = 0
+# Flag bits of every evaluation; bit 0 is the float model's FLAG_DEGENERATE.
 FLAG_OVERFLOW = 2      # some value saturated
 FLAG_FAR = 4           # a residue beyond Z_CLAMP or log L below LL_FLOOR: floored
 FLAG_UNSUPPORTED = 8   # a general quadric outside MIN_SCALE / ASPECT_MAX: floored

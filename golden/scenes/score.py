@@ -1,9 +1,9 @@
 """Scoring a result against the built-in demonstration's ground truth (issue 2's checks)."""
 import numpy as np
 
-from .contact import signed_distance
-from .kinds import COL, KINDS
-from .prior import NO_CONTACT
+from ..model.contact import signed_distance
+from ..model.kinds import COL, KINDS
+from ..model.prior import NO_CONTACT
 
 EDGE_S = 0.2  # s: steps this close to a label change are not scored
 

@@ -87,7 +87,7 @@ class FilterConfig:
 
 
 @dataclass
-class Memory:
+class ObjectMemory:
     """Gaussian summary of a touched object's posterior over (theta_active, c)."""
     mean: np.ndarray
     cov: np.ndarray
@@ -102,7 +102,7 @@ class Episode:
     meas: list
     stride: int = 1
     count: int = 0
-    snapshot: Memory = None  # the latest moments, committed when the episode ends
+    snapshot: ObjectMemory = None  # the latest moments, committed when the episode ends
 
     def add(self, meas, limit):
         """Append ``meas`` if the stride keeps it; returns KEPT, THINNED or None."""
@@ -138,7 +138,7 @@ class ParticleFilter:
     def __init__(self, prior: Prior, config: FilterConfig = FilterConfig(), seed: int = 0,
                  backend=None):
         """``backend``: the likelihood (an object with ``log_lik`` and ``log_lik_sum``
-        of ``golden.likelihood``'s signatures, e.g. ``golden.datapath.FixedModel``);
+        of ``golden.model.likelihood``'s signatures, e.g. ``golden.fixed.datapath.FixedModel``);
         None is the float model."""
         self.prior, self.config, self.backend = prior, config, backend
         self.rng = np.random.default_rng(seed)
@@ -320,7 +320,7 @@ class ParticleFilter:
                 # Between moves the weighted class is the posterior too: keep a visit
                 # without resampling from going unremembered.
                 mean, cov = self._class_moments(current, np.exp(self.logw))
-                ep.snapshot = Memory(mean, cov + np.diag(self._floor(current) ** 2))
+                ep.snapshot = ObjectMemory(mean, cov + np.diag(self._floor(current) ** 2))
             return
         self._commit()
         self.ep_ok[:] = False
@@ -351,7 +351,7 @@ class ParticleFilter:
         """After a resample-move the class is an equally weighted sample of its episode
         posterior: its moments are the episode's snapshot of the object (and c)."""
         x = self._class_x(sel, j)
-        ep.snapshot = Memory(x.mean(axis=0), np.cov(x, rowvar=False) + np.diag(self._floor(j) ** 2))
+        ep.snapshot = ObjectMemory(x.mean(axis=0), np.cov(x, rowvar=False) + np.diag(self._floor(j) ** 2))
 
     def _commit(self):
         """The probe left the episode's object: its snapshot becomes the object's memory

@@ -1,0 +1,1 @@
+"""Synthetic demonstrations and their scoring against the ground truth."""
