@@ -12,7 +12,7 @@ TOP     ?= hdl.top:make_top
 # PRIOR=file.json: build the lane for that prior's noise model (the driver checks it).
 PRIOR   ?=
 
-.PHONY: venv test test-fast sim demo bench accept clean bitstream
+.PHONY: venv test test-fast lint sim demo bench accept clean bitstream
 
 venv: $(STAMP)
 $(STAMP): pyproject.toml
@@ -21,15 +21,21 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
-test: $(STAMP)
-	$(BIN)/python -m pytest -q
+# The layers (import-linter's contract in pyproject.toml), ruff, then the whole suite on
+# every core (pytest-xdist).
+test: $(STAMP) lint
+	$(BIN)/python -m pytest -q -n auto
 
-test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+test-fast: $(STAMP) lint
+	$(BIN)/python -m pytest -q -n auto -m "not slow"
+
+lint: $(STAMP)
+	$(BIN)/lint-imports
+	$(BIN)/ruff check .
 
 # The main job: the demonstration through the cycle-accurate simulation of the datapath.
 sim: $(STAMP)
-	$(BIN)/python -m sim.demo --out $(BUILD)/sim
+	$(BIN)/python -m quadpf.simulate --out $(BUILD)/sim
 
 demo: $(STAMP)
 	mkdir -p $(BUILD)

@@ -13,7 +13,8 @@ import time
 import numpy as np
 
 
-def _cpu_name():
+def cpu_name():
+    """The processor's model name (for the figures' JSON)."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -24,7 +25,8 @@ def _cpu_name():
     return platform.processor() or platform.machine()
 
 
-def _best_rate(fn, count, repeat=5):
+def best_rate(fn, count, repeat=5):
+    """``count`` items per second of ``fn``'s best of ``repeat`` runs, and that time."""
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -37,10 +39,10 @@ def bench_likelihood(n=200_000, seed=0):
     """Evaluations per second of the contact model: the demonstration prior's own kinds
     (sphere and cylinder take their closed forms) and general quadrics (the bracketed
     Newton solver), at samples of the demonstration in contact."""
-    from golden.scenes.demo import make_demo
     from golden.model.filter import FilterConfig, ParticleFilter
     from golden.model.kinds import KINDS, shape_terms
     from golden.model.likelihood import Measurement, log_lik
+    from golden.scenes.demo import make_demo
     demo = make_demo(seed)
     pf = ParticleFilter(demo.prior, FilterConfig(particles=n), seed)
     contact = np.flatnonzero(np.array(demo.labels) != "no_contact")
@@ -65,7 +67,7 @@ def bench_likelihood(n=200_000, seed=0):
     for label, args in sets:
         log_lik(*[a[:10] for a in args], meas[0], pf.const)  # compile outside the timing
         count = args[0].size * len(meas)
-        out[label], _ = _best_rate(lambda: [log_lik(*args, m, pf.const) for m in meas], count)
+        out[label], _ = best_rate(lambda: [log_lik(*args, m, pf.const) for m in meas], count)
     return out
 
 
@@ -73,9 +75,10 @@ def bench_step(n=80_000, seed=0, progress=True):
     """Milliseconds per filter step over the whole demonstration; steps with and
     without a resample-move are reported apart (the paper's filter has no move)."""
     import sys
-    from golden.scenes.demo import make_demo
+
     from golden.model.filter import FilterConfig, ParticleFilter
     from golden.model.likelihood import Measurement
+    from golden.scenes.demo import make_demo
     demo = make_demo(seed)
     pf = ParticleFilter(demo.prior, FilterConfig(particles=n), seed)
     ms, moved = [], []
@@ -105,7 +108,7 @@ def main(argv=None):
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     lik = bench_likelihood()
     step = bench_step(args.particles)
-    report = {"machine": {"cpu": _cpu_name(),
+    report = {"machine": {"cpu": cpu_name(),
                           "python": platform.python_version(), "cores_used": 1},
               "float_likelihood_evals_per_s": lik, "float_filter_step": step}
     for k, v in lik.items():

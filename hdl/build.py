@@ -27,6 +27,7 @@ import argparse
 import dataclasses
 import importlib
 import importlib.metadata
+import importlib.resources
 import inspect
 import json
 import math
@@ -34,10 +35,10 @@ import os
 import subprocess
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import tomllib
 from amaranth.hdl import ClockDomain, Module
 
 from .pll import PLL_KINDS, PLLDomain, PLLError, pll_config
@@ -47,8 +48,17 @@ __all__ = ["CONSTRAINTS_DIR", "DEFAULT_TOP", "REPORT_HOOK", "REPORT_KEYS", "Buil
            "parse_nextpnr_report", "timing_message", "write_report", "build", "make_parser",
            "run", "main"]
 
+def _constraints_dir():
+    """The board files: the package ``hdl.boards`` (the checkout's ``constraints/``,
+    installed as package data), or that folder beside ``hdl/`` in a plain checkout."""
+    try:
+        return Path(str(importlib.resources.files("hdl.boards")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "constraints"
+
+
 #: Where ``<board>.toml`` files live.
-CONSTRAINTS_DIR = Path(__file__).resolve().parent.parent / "constraints"
+CONSTRAINTS_DIR = _constraints_dir()
 #: The top built when none is named: the flow's smoke design (``make bitstream`` names
 #: the particle engine's, ``hdl.top:make_top``).
 DEFAULT_TOP = "hdl.smoke:SmokeTop"

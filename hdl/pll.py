@@ -28,8 +28,7 @@ import math
 from dataclasses import dataclass
 from fractions import Fraction
 
-from amaranth.hdl import (ClockDomain, ClockSignal, Const, Instance, Module, ResetSignal,
-                          Signal)
+from amaranth.hdl import ClockDomain, ClockSignal, Const, Instance, Module, ResetSignal, Signal
 from amaranth.lib import io, wiring
 from amaranth.lib.cdc import ResetSynchronizer
 from amaranth.lib.wiring import Out

@@ -12,15 +12,15 @@ import time
 
 import numpy as np
 
-from golden.bench import _best_rate, _cpu_name
+from golden.bench import best_rate, cpu_name
 
 
 def _sets(n, seed):
-    from golden.scenes.demo import make_demo
     from golden.model.filter import FilterConfig, ParticleFilter
     from golden.model.frames import euler_to_R
     from golden.model.kinds import KINDS, shape_terms
     from golden.model.likelihood import Measurement
+    from golden.scenes.demo import make_demo
     demo = make_demo(seed)
     pf = ParticleFilter(demo.prior, FilterConfig(particles=n), seed)
     contact = np.flatnonzero(np.array(demo.labels) != "no_contact")
@@ -50,10 +50,10 @@ def bench_model(n=40_000, seed=0):
     out = {}
     for label, args in sets.items():
         count = args[0].size * len(meas)
-        out[label], _ = _best_rate(lambda: [model.log_lik(*args, m, const) for m in meas], count, 3)
+        out[label], _ = best_rate(lambda: [model.log_lik(*args, m, const) for m in meas], count, 3)
         regs = prepare_particles(*args)
         mregs = [prepare_measurement(m, const) for m in meas]
-        out[label + ", graph only"], _ = _best_rate(
+        out[label + ", graph only"], _ = best_rate(
             lambda: [model.evaluate_regs(regs, r) for r in mregs], count, 3)
     return out
 
@@ -96,7 +96,7 @@ def main(argv=None):
         print(f"rtl {k:22s}: latency {v['latency_cycles']} cycles, II {v['initiation_interval']}, "
               f"{v['lanes']} lane(s); simulated {v['simulated_cycles_per_s']:.0f} cycles/s "
               f"({v['simulated_evaluations_per_s']:.0f} evaluations/s)")
-    report = {"machine": {"cpu": _cpu_name(), "cores_used": 1},
+    report = {"machine": {"cpu": cpu_name(), "cores_used": 1},
               "fixed_model_evals_per_s": model, "rtl": rtl}
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:

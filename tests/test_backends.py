@@ -3,16 +3,15 @@ import numpy as np
 import pytest
 
 from golden.fixed.datapath import FixedModel
-from golden.scenes.demo import make_demo
 from golden.model.filter import FilterConfig, run
-from sim.demo import param_differences
+from golden.scenes.score import param_differences
 
 
 @pytest.mark.slow
-def test_fixed_backend_agrees_with_float_on_the_demonstration():
+def test_fixed_backend_agrees_with_float_on_the_demonstration(demo0):
     """Same seed and particle count: the same most probable object on >= 99.5% of the
     steps, parameter estimates within 0.5 mm and 5 mrad (about 1.5 minutes)."""
-    demo = make_demo(0)
+    demo = demo0
     config = FilterConfig(particles=3000)
     args = (demo.prior, demo.t, demo.p, demo.q, demo.wrench, config, 0)
     res_float = run(*args)

@@ -16,10 +16,7 @@ import pytest
 
 from golden.model.kinds import KINDS, shape_terms
 
-try:  # tests/ is a rootdir-relative directory, not a package (pytest's prepend import)
-    from oracle import multistart_distance, oracle_distance, oracle_solve
-except ImportError:  # pragma: no cover - if tests/ ever becomes a package
-    from tests.oracle import multistart_distance, oracle_distance, oracle_solve
+from oracle import multistart_distance, oracle_distance, oracle_solve  # tests/conftest.py
 
 TOL = 1e-9  # m, on r and on p_cl
 # p_cl is compared (to TOL) where the oracle's closest point is unique, every other

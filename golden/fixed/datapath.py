@@ -34,12 +34,12 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import formats as FX
-from .dataflow import Graph, evaluate
-from .formats import FORMATS as F
 from ..model.kinds import KINDS, PLANE
 from ..model.likelihood import Constants, Measurement, log_lik_none
 from ..model.prior import Noise
+from . import formats as FX
+from .dataflow import Graph, evaluate
+from .formats import FORMATS as F
 
 KIND_NONE = 15  # the datapath's code for "no contact"
 SPHERE, CYLINDER = KINDS["sphere"].code, KINDS["cylinder"].code

@@ -9,8 +9,8 @@ import os
 import sys
 import time
 
-from golden.scenes.demo import make_demo
 from golden.model.filter import FilterConfig, run
+from golden.scenes.demo import make_demo
 from golden.scenes.score import score
 
 

@@ -87,7 +87,9 @@ def _smoothstep(x):
 
 def _ease(u, e=0.12):
     """Time warp of a contact, s(0)=0, s(1)=1: speed ramps up/down smoothly over e."""
-    S = lambda x: x**3 - 0.5 * x**4  # integral of the smoothstep
+    def S(x):  # integral of the smoothstep
+        return x**3 - 0.5 * x**4
+
     F = e * S(np.clip(u / e, 0, 1)) + np.clip(u - e, 0, 1 - 2 * e) + e * (0.5 - S(np.clip((1 - u) / e, 0, 1)))
     return F / (1.0 - e)
 
@@ -171,7 +173,8 @@ def _log(R):
 
 def _phi(tau, Tc, j, dip):
     """Normal force phi along a contact (tau in s since touch-down, Tc its duration)."""
-    base = 10.0 + 3.0 * np.sin(2 * np.pi * 0.4 * tau + np.pi * j[8]) + 1.5 * np.sin(2 * np.pi * 1.1 * tau + np.pi * j[9])
+    base = (10.0 + 3.0 * np.sin(2 * np.pi * 0.4 * tau + np.pi * j[8])
+            + 1.5 * np.sin(2 * np.pi * 1.1 * tau + np.pi * j[9]))
     ramp = _smoothstep(tau / 0.1) * _smoothstep((Tc - tau) / 0.1)
     if dip is not None:  # smooth dip: 0.05 s down, 0.08 s at PHI_LOW, 0.05 s up
         w = _smoothstep((tau - dip) / 0.05) * _smoothstep((dip + 0.18 - tau) / 0.05)

@@ -6,6 +6,7 @@ from ..model.kinds import COL, KINDS
 from ..model.prior import NO_CONTACT
 
 EDGE_S = 0.2  # s: steps this close to a label change are not scored
+ANGLES = ("thx", "thy", "thz")
 
 
 def _row(params):
@@ -80,3 +81,20 @@ def score(demo, result):
     out["ok"] = ok
     out["pass"] = all(ok.values())
     return out
+
+
+def param_differences(a, b):
+    """Largest |a - b| between two results' estimates over the objects both hold:
+    (mm, mrad); infinite when ``b`` lacks an object of ``a``."""
+    mm = mrad = 0.0
+    for oa in a["objects"]:
+        ob = next((o for o in b["objects"] if o["name"] == oa["name"]), None)
+        if ob is None:
+            return float("inf"), float("inf")
+        for k, v in oa["params"].items():
+            d = abs(v - ob["params"][k]) * 1e3
+            if k in ANGLES:
+                mrad = max(mrad, d)
+            else:
+                mm = max(mm, d)
+    return mm, mrad
