@@ -1,4 +1,5 @@
-"""Pipelined fixed-point building blocks, bit-exact with ``golden/fixed/fixed_arith.py``.
+"""Pipelined fixed-point building blocks, bit-exact with the datapath's semantics,
+``golden/fixed/dataflow.py`` (each component is one dataflow operation on integer formats).
 
 Every component has a stream input ``i`` and a stream output ``o`` (``lib.stream``
 valid/ready, payload a ``data.StructLayout``), accepts one operand set per clock
@@ -9,13 +10,13 @@ Backpressure stalls the whole pipeline: a global enable ``en = ~o.valid | o.read
 clocks every stage and is the input's ``ready``.  ``o.valid`` and ``o.payload`` are
 registers, so they hold while the output is stalled, as the stream rules require.
 
-=====================  ====================================  =========================
-component              NumPy mirror                          latency
-=====================  ====================================  =========================
-``SatMul``             ``fixed_arith.mul(a, b, shift, w)``   3
-``PipelinedDivider``   ``fixed_arith.div(n, d, f, w)``       ``quotient_bits + 2``
-``PipelinedSqrt``      ``fixed_arith.isqrt(x, width)``       ``(width + 1) // 2``
-=====================  ====================================  =========================
+====================  ==============================================================  =====================
+component             NumPy mirror (``golden.fixed.dataflow``)                        latency
+====================  ==============================================================  =====================
+``SatMul``            ``mul_int(a, Fmt(wa, shift), b, Fmt(wb, 0), Fmt(w, 0))``        3
+``PipelinedDivider``  ``div_int(n, Fmt(wn, 0), d, Fmt(wd, 0), Fmt(w, f))``            ``quotient_bits + 2``
+``PipelinedSqrt``     ``sqrt_int(x, Fmt(w, 0, False), Fmt((w + 1) // 2, 0, False))``  ``(w + 1) // 2``
+====================  ==============================================================  =====================
 """
 from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
@@ -131,7 +132,7 @@ class SatMul(wiring.Component):
 
     Stages: registered operands, registered full product (what lets Yosys map one
     MULT18X18D when both widths are <= 18), then round-half-up and saturate into the
-    output register.  Mirror: ``golden.fixed.fixed_arith.mul(a, b, shift, out_width)``.
+    output register.  Mirror: ``golden.fixed.dataflow.mul_int`` (module table).
 
     Parameters
     ----------
@@ -200,7 +201,7 @@ class PipelinedDivider(wiring.Component):
     * last stage: sign, saturation and ``den == 0`` into the output register.
 
     ``den == 0`` gives the maximum if ``num >= 0``, else the minimum, with ``ovf`` set.
-    Mirror: ``golden.fixed.fixed_arith.div(num, den, frac_bits, out_width)``.
+    Mirror: ``golden.fixed.dataflow.div_int`` (module table).
 
     Parameters
     ----------
@@ -260,7 +261,7 @@ class PipelinedSqrt(wiring.Component):
 
     Digit-by-digit (restoring) square root, one stage per result bit, MSB first:
     with ``R = x - root**2``, bit ``k`` is set when ``R >= (root << (k+1)) + (1 << 2k)``.
-    Mirror: ``golden.fixed.fixed_arith.isqrt(x, width)``.
+    Mirror: ``golden.fixed.dataflow.sqrt_int`` (module table).
 
     Parameters
     ----------

@@ -1,10 +1,12 @@
 """The ``quadpf`` command line (INTERFACES.md): ``run`` and ``demo``."""
 import argparse
 import sys
-import time
 import warnings
 
-from golden.model.filter import ConfigError, FilterConfig, run as run_float
+from tqdm import tqdm
+
+from golden.model.filter import ConfigError, FilterConfig
+from golden.model.filter import run as run_float
 from golden.model.resample import RESAMPLERS
 
 from .io import InputError, read_demo, read_prior, write_demo, write_prior, write_result
@@ -16,26 +18,12 @@ class UsageError(ValueError):
     """A request the command line cannot serve (named in the message)."""
 
 
-class Progress:
-    """Progress on stderr: a rewritten line on a terminal, a line per 10% otherwise."""
-
-    def __init__(self, label, stream=None):
-        stream = sys.stderr if stream is None else stream
-        self.label, self.stream, self.t0, self.shown = label, stream, time.perf_counter(), -1
-        self.tty = stream.isatty()
-
-    def __call__(self, k, total):
-        dt = time.perf_counter() - self.t0
-        rate = k / dt if dt > 0 else 0.0
-        eta = (total - k) / rate if rate > 0 else 0.0
-        pct = 100 * k // total
-        line = f"{self.label}: step {k}/{total} ({pct}%), {rate:.0f} steps/s, eta {eta:.0f} s"
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if k == total else ""))
-        elif pct // 10 != self.shown or k == total:
-            self.shown = pct // 10
-            self.stream.write(line + "\n")
-        self.stream.flush()
+def progress(total, quiet=False, desc="quadpf"):
+    """A tqdm progress bar on stderr over ``total`` steps (``bar.update(k - bar.n)`` when
+    step k is done): off with ``quiet`` and when stderr is not a terminal (a log or a
+    pipe then gets only the run's summary line), redrawn at most every 0.5 s."""
+    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, mininterval=0.5,
+                disable=True if quiet else None, dynamic_ncols=True)
 
 
 def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200):
@@ -72,9 +60,10 @@ def _cmd_run(args):
     backend = make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd, port=args.port,
                            baud=args.baud)
     try:
-        result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
-                           progress=None if args.quiet else Progress(f"quadpf run ({args.backend})"),
-                           backend=backend)
+        with progress(len(demo.t), args.quiet, f"quadpf run ({args.backend})") as bar:
+            result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
+                               progress=None if bar.disable else lambda k, n: bar.update(k - bar.n),
+                               backend=backend)
     finally:
         if hasattr(backend, "rtl"):
             backend.rtl.close()

@@ -2,11 +2,15 @@
 the result JSON.
 
 Readers check everything and raise :class:`InputError`, which names the file, the line
-and the column of the fault (1-based; in a CSV the column is the field's index).
+and the column of the fault (1-based; in a CSV the column is the field's index). The
+prior file is checked against its published JSON Schema (``quadpf/schemas/
+prior.schema.json``, :func:`prior_schema`; jsonschema) and located with json-source-map;
+what a schema cannot express is checked here, located the same way.
 Writers check their input first, then write atomically (a temporary file in the same
 directory, then ``os.replace``), so a failed write leaves nothing behind.
 """
 import csv
+import functools
 import io
 import json
 import math
@@ -15,15 +19,20 @@ import re
 import uuid
 import warnings
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from json_source_map import calculate as calculate_source_map
+from json_source_map.errors import BaseError as SourceMapError
+from jsonschema import Draft202012Validator
 
 from golden.model.kinds import KINDS, PARAMS
 from golden.model.prior import NO_CONTACT, Noise, ObjectPrior, Prior
 
-__all__ = ["InputError", "InputWarning", "DemoData", "DEMO_COLUMNS", "QUAT_TOL",
-           "read_demo", "write_demo", "read_prior", "write_prior", "write_result"]
+__all__ = ["InputError", "InputWarning", "DemoData", "DEMO_COLUMNS", "QUAT_TOL", "PRIOR_SCHEMA",
+           "atomic_write", "read_demo", "write_demo", "prior_schema", "read_prior", "write_prior",
+           "write_result"]
 
 DEMO_COLUMNS = ("t", "px", "py", "pz", "qw", "qx", "qy", "qz", "fx", "fy", "fz", "mx", "my", "mz")
 LABEL = "label"
@@ -61,8 +70,10 @@ def _read_text(path, column_of):
                          f"not valid UTF-8 text ({e.reason})") from None
 
 
-def _atomic_write(path, data):
-    """Write ``data`` (str or bytes) to ``path`` atomically; create the parent directory."""
+def atomic_write(path, data):
+    """Write ``data`` (str or bytes) to ``path`` atomically (a temporary file in the same
+    directory, then ``os.replace``; nothing is left behind on failure) and create the
+    parent directory. Returns the path as a Path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if isinstance(data, str):
@@ -270,296 +281,345 @@ def write_demo(path, t, p, q, wrench, labels=None):
         if labels is not None:
             fields.append(labels[k])
         w.writerow(fields)
-    return _atomic_write(path, buf.getvalue())
-
-
-# --------------------------------------------------------------------------- JSON with positions
-
-class _Node:
-    """A parsed JSON value and its offset in the text. Objects hold ``{key: (key offset,
-    node)}``, arrays a list of nodes, scalars the Python value."""
-    __slots__ = ("value", "pos")
-
-    def __init__(self, value, pos):
-        self.value, self.pos = value, pos
-
-
-class _JSONFault(Exception):
-    def __init__(self, pos, message):
-        super().__init__(message)
-        self.pos, self.message = pos, message
-
-
-_WS = re.compile(r"[ \t\n\r]*")
-_JNUMBER = re.compile(r"-?(?:0|[1-9]\d*)(\.\d+)?([eE][-+]?\d+)?")
-_STRCHUNK = re.compile(r'[^"\\\x00-\x1f]*')
-_ESCAPES = {'"': '"', "\\": "\\", "/": "/", "b": "\b", "f": "\f", "n": "\n", "r": "\r", "t": "\t"}
-_HEX4 = re.compile(r"[0-9a-fA-F]{4}")
-
-
-class _Parser:
-    """Recursive descent over strict JSON (RFC 8259): no NaN/Infinity, no duplicate keys."""
-
-    def __init__(self, text):
-        self.s = text
-
-    def parse(self):
-        i = self.ws(0)
-        node, i = self.value(i)
-        i = self.ws(i)
-        if i != len(self.s):
-            raise _JSONFault(i, "extra data after the JSON value")
-        return node
-
-    def ws(self, i):
-        return _WS.match(self.s, i).end()
-
-    def value(self, i):
-        s = self.s
-        c = s[i:i + 1]
-        if c == "{":
-            return self.obj(i)
-        if c == "[":
-            return self.arr(i)
-        if c == '"':
-            v, j = self.string(i)
-            return _Node(v, i), j
-        for word, v in (("true", True), ("false", False), ("null", None)):
-            if s.startswith(word, i):
-                return _Node(v, i), i + len(word)
-        m = _JNUMBER.match(s, i)
-        if m:
-            v = float(m.group()) if m.group(1) or m.group(2) else int(m.group())
-            return _Node(v, i), m.end()
-        for word in ("NaN", "Infinity", "-Infinity"):
-            if s.startswith(word, i):
-                raise _JSONFault(i, f"{word} is not a JSON number; numbers must be finite")
-        raise _JSONFault(i, "expected a value" if c else "unexpected end of the file")
-
-    def obj(self, start):
-        out = {}
-        i = self.ws(start + 1)
-        if self.s.startswith("}", i):
-            return _Node(out, start), i + 1
-        while True:
-            if not self.s.startswith('"', i):
-                raise _JSONFault(i, "expected a key in double quotes")
-            key, j = self.string(i)
-            if key in out:
-                raise _JSONFault(i, f"duplicate key {key!r}")
-            j = self.ws(j)
-            if not self.s.startswith(":", j):
-                raise _JSONFault(j, "expected ':' after the key")
-            node, j = self.value(self.ws(j + 1))
-            out[key] = (i, node)
-            j = self.ws(j)
-            c = self.s[j:j + 1]
-            if c == "}":
-                return _Node(out, start), j + 1
-            if c != ",":
-                raise _JSONFault(j, "expected ',' or '}'")
-            i = self.ws(j + 1)
-
-    def arr(self, start):
-        out = []
-        i = self.ws(start + 1)
-        if self.s.startswith("]", i):
-            return _Node(out, start), i + 1
-        while True:
-            node, i = self.value(i)
-            out.append(node)
-            i = self.ws(i)
-            c = self.s[i:i + 1]
-            if c == "]":
-                return _Node(out, start), i + 1
-            if c != ",":
-                raise _JSONFault(i, "expected ',' or ']'")
-            i = self.ws(i + 1)
-
-    def string(self, start):
-        s, i, parts = self.s, start + 1, []
-        while True:
-            j = _STRCHUNK.match(s, i).end()
-            parts.append(s[i:j])
-            c = s[j:j + 1]
-            if c == '"':
-                return "".join(parts), j + 1
-            if c != "\\":
-                raise _JSONFault(j, "unterminated string" if not c else
-                                 "control character in a string")
-            e = s[j + 1:j + 2]
-            if e in _ESCAPES:
-                parts.append(_ESCAPES[e])
-                i = j + 2
-            elif e == "u" and _HEX4.fullmatch(s, j + 2, j + 6):
-                cp = int(s[j + 2:j + 6], 16)
-                i = j + 6
-                if 0xD800 <= cp < 0xDC00 and s.startswith("\\u", i) and _HEX4.fullmatch(s, i + 2, i + 6):
-                    lo = int(s[i + 2:i + 6], 16)
-                    if 0xDC00 <= lo < 0xE000:
-                        cp = 0x10000 + ((cp - 0xD800) << 10) + (lo - 0xDC00)
-                        i += 6
-                parts.append(chr(cp))
-            else:
-                raise _JSONFault(j, "invalid escape in a string")
-
-
-def _line_col(text, pos):
-    return text.count("\n", 0, pos) + 1, pos - text.rfind("\n", 0, pos)
+    return atomic_write(path, buf.getvalue())
 
 
 # --------------------------------------------------------------------------- prior
 
+PRIOR_SCHEMA = "schemas/prior.schema.json"  # in the package: quadpf/schemas/prior.schema.json
 _NOISE_KEYS = tuple(Noise.__dataclass_fields__)
 _TOP_KEYS = ("probe_length", "noise", "objects")
-_NOISE_MAY_BE_ZERO = ("friction",)  # 0: the paper's frictionless residue
-_TYPE = {dict: "an object", list: "an array", str: "a string", bool: "a boolean",
-         type(None): "null", int: "a number", float: "a number"}
+_OBJECT_KEYS = ("name", "kind")
+_SHAPE = ("r", "a", "b", "c")
 
 
-def _shape_params(kind):
-    return tuple(p for p in kind.params if p in ("r", "a", "b", "c"))
+def prior_schema():
+    """The prior file's JSON Schema (draft 2020-12) as shipped in the package
+    (``quadpf/schemas/prior.schema.json``), a fresh dict. Beyond it, :func:`read_prior`
+    checks what a schema cannot say (see the schema's description)."""
+    text = resources.files(__package__).joinpath(PRIOR_SCHEMA).read_text(encoding="utf-8")
+    return json.loads(text)
 
 
-def _is_number(v):
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+@functools.lru_cache(maxsize=None)
+def _prior_validator():
+    return Draft202012Validator(prior_schema())
 
 
-def _parse_prior(text, path):
-    def fail(pos, message):
-        raise InputError(path, *_line_col(text, pos), message)
+class _BadNumber:
+    """A number that no float holds (NaN, Infinity, a literal beyond the double range),
+    kept in its place by the decoder so that the fault can be located."""
+    __slots__ = ("text", "why")
 
-    def what(node):
-        return _TYPE.get(type(node.value), type(node.value).__name__)
+    def __init__(self, text, why):
+        self.text = text if len(text) <= 24 else f"{text[:10]}...{text[-10:]}"
+        self.why = why
 
-    def pair(node, name, positive=False):
-        """A [low, high] range of finite numbers -> (low, high) floats."""
-        v = node.value
-        if not isinstance(v, list) or len(v) != 2:
-            n = f"{len(v)} element{'s' * (len(v) != 1)}" if isinstance(v, list) else what(node)
-            fail(node.pos, f"{name} must be a list [low, high] of 2 numbers, got {n}")
-        lo_hi = []
-        for e in v:
-            if not _is_number(e.value):
-                fail(e.pos, f"{name}: expected a number, got {what(e)}")
-            x = float(e.value)
-            if not math.isfinite(x):
-                fail(e.pos, f"{name}: {e.value!r} is not a finite number")
-            lo_hi.append(x)
-        lo, hi = lo_hi
-        if lo > hi:
-            fail(node.pos, f"{name}: low {lo!r} is greater than high {hi!r}")
-        if positive and not hi > 0:
-            fail(v[1].pos, f"{name}: high must be > 0, got {hi!r}")
-        return lo, hi
 
+class _Object(dict):
+    """A decoded JSON object that remembers its repeated keys (``json`` keeps the last)."""
+    __slots__ = ("repeated",)
+
+
+def _object(pairs):
+    obj = _Object()
+    obj.repeated = []
+    for k, v in pairs:
+        if k in obj and k not in obj.repeated:
+            obj.repeated.append(k)
+        obj[k] = v
+    return obj
+
+
+def _float(text):
+    x = float(text)
+    return x if math.isfinite(x) else _BadNumber(text, "is not a finite number (beyond the "
+                                                       "range of a double)")
+
+
+def _integer(text):
     try:
-        root = _Parser(text).parse()
-    except _JSONFault as e:
-        fail(e.pos, e.message)
-    except RecursionError:
-        fail(0, "JSON nested too deeply")
-    if not isinstance(root.value, dict):
-        fail(root.pos, f"the prior must be a JSON object, got {what(root)}")
-    top = root.value
-    for key, (kpos, _) in top.items():
-        if key not in _TOP_KEYS:
-            fail(kpos, f"unknown key {key!r}; the prior holds {', '.join(_TOP_KEYS)}")
-    for key in ("probe_length", "objects"):
-        if key not in top:
-            fail(root.pos, f"missing key {key!r}")
-
-    probe_length = pair(top["probe_length"][1], "probe_length", positive=True)
-
-    noise = Noise()
-    if "noise" in top:
-        node = top["noise"][1]
-        if not isinstance(node.value, dict):
-            fail(node.pos, f"noise must be an object, got {what(node)}")
-        vals = {}
-        for key, (kpos, v) in node.value.items():
-            if key not in _NOISE_KEYS:
-                fail(kpos, f"unknown noise key {key!r}; known: {', '.join(_NOISE_KEYS)}")
-            if not _is_number(v.value):
-                fail(v.pos, f"noise {key!r}: expected a number, got {what(v)}")
-            x = float(v.value)
-            if key in _NOISE_MAY_BE_ZERO:
-                if not (math.isfinite(x) and x >= 0):
-                    fail(v.pos, f"noise {key!r}: must be a finite number >= 0, got {v.value!r}")
-            elif not (math.isfinite(x) and x > 0):
-                fail(v.pos, f"noise {key!r}: must be a positive finite number, got {v.value!r}")
-            vals[key] = x
-        noise = Noise(**vals)
-
-    onode = top["objects"][1]
-    if not isinstance(onode.value, list):
-        fail(onode.pos, f"objects must be a list, got {what(onode)}")
-    if not onode.value:
-        fail(onode.pos, "objects is empty; list at least one object")
-    objects, seen = [], {}
-    for k, node in enumerate(onode.value, 1):
-        if not isinstance(node.value, dict):
-            fail(node.pos, f"object {k} must be a JSON object, got {what(node)}")
-        entry = node.value
-        if "name" not in entry:
-            fail(node.pos, f"object {k} has no \"name\"")
-        nn = entry["name"][1]
-        name = nn.value
-        if not isinstance(name, str):
-            fail(nn.pos, f"object {k}: name must be a string, got {what(nn)}")
-        if not name.strip():
-            fail(nn.pos, f"object {k}: empty name")
-        if name != name.strip():
-            fail(nn.pos, f"object {k}: name {name!r} begins or ends with whitespace")
-        if name == NO_CONTACT:
-            fail(nn.pos, f"object {k}: the name {NO_CONTACT!r} is reserved")
-        if name in seen:
-            fail(nn.pos, f"duplicate name {name!r} (also object {seen[name][0]}, line "
-                         f"{_line_col(text, seen[name][1])[0]})")
-        seen[name] = (k, nn.pos)
-        label = f"object {name!r}"
-        if "kind" not in entry:
-            fail(node.pos, f"{label} has no \"kind\"; known kinds: {', '.join(KINDS)}")
-        kn = entry["kind"][1]
-        if not isinstance(kn.value, str):
-            fail(kn.pos, f"{label}: kind must be a string, got {what(kn)}")
-        if kn.value not in KINDS:
-            fail(kn.pos, f"{label}: unknown kind {kn.value!r}; known kinds: {', '.join(KINDS)}")
-        kind = KINDS[kn.value]
-        shape = _shape_params(kind)
-        given = {}
-        for key, (kpos, v) in entry.items():
-            if key in ("name", "kind"):
-                continue
-            if key not in kind.params:
-                if key in PARAMS or key == "r":
-                    fail(kpos, f"{label}: parameter {key!r} does not matter for a {kind.name}; "
-                               f"its parameters are {', '.join(kind.params)}")
-                fail(kpos, f"{label}: unknown key {key!r}; allowed: name, kind, "
-                           f"{', '.join(kind.params)}")
-            given[key] = pair(v, f"{label}: {key}", positive=key in shape)
-        for p in shape:
-            if p not in given:
-                fail(node.pos, f"{label} ({kind.name}) lacks the shape parameter {p!r}: it has "
-                               f"no sensible default")
-        ranges = {p: given[p] for p in kind.params if p in given}
-        objects.append(ObjectPrior(name=name, kind=kind.name, ranges=ranges))
-    return Prior(probe_length=probe_length, objects=tuple(objects), noise=noise)
+        v = int(text)
+        float(v)
+    except (ValueError, OverflowError):  # too many digits for int() or for a float
+        return _BadNumber(text, "is not a finite number (beyond the range of a double)")
+    return v
 
 
-def read_prior(path):
-    """Read and check a prior JSON file (see INTERFACES.md). Returns a
-    :class:`golden.model.prior.Prior` whose ranges are (low, high) float tuples in the kind's
-    parameter order; pose parameters that are not listed are held at 0.
+def _constant(text):
+    return _BadNumber(text, "is not a JSON number; numbers must be finite")
 
-    Raises :class:`InputError` at the line and column of the offending value or key."""
-    text = _read_text(path, lambda before: len(before.decode("utf-8", "replace")) + 1)
+
+def _decode(text, path):
+    """The JSON value of ``text``; syntax errors as the json module words and locates them."""
     try:
-        json.loads(text)  # syntax errors with the json module's own words and positions
+        return json.loads(text, object_pairs_hook=_object, parse_float=_float,
+                          parse_int=_integer, parse_constant=_constant)
     except json.JSONDecodeError as e:
         raise InputError(path, e.lineno, e.colno, f"invalid JSON: {e.msg}") from None
     except RecursionError:
         raise InputError(path, 1, 1, "JSON nested too deeply") from None
+
+
+class _Positions:
+    """1-based (line, column) of the values and keys of a JSON text by their path (a
+    tuple of keys and indices), from json-source-map's map of JSON pointers; computed on
+    the first use, that is only when there is a fault to report. A path the map lacks
+    (a key written with escapes) falls back to the nearest enclosing value."""
+
+    def __init__(self, text, path):
+        self.text, self.path, self._map = text, path, None
+
+    def __call__(self, where, key=False):
+        if self._map is None:
+            try:
+                self._map = calculate_source_map(self.text)
+            except (ValueError, RecursionError, SourceMapError):
+                self._map = {}
+        where = tuple(where)
+        while True:
+            entry = self._map.get("".join(f"/{p}" for p in where))
+            if entry is not None:
+                loc = entry.key_start if key and entry.key_start is not None else entry.value_start
+                return loc.line + 1, loc.column + 1
+            if not where:
+                return 1, 1
+            where, key = where[:-1], False
+
+    def fail(self, where, message, key=False):
+        """Raise the InputError of ``message`` at the value (or key) at ``where``."""
+        raise InputError(self.path, *self(where, key), message)
+
+
+def _what(v):
+    """A JSON value's type, as the messages name it."""
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, (int, float)):
+        return "a number"
+    return ("a string" if isinstance(v, str) else "an object" if isinstance(v, dict) else
+            "an array" if isinstance(v, list) else "null" if v is None else type(v).__name__)
+
+
+def _valid_name(name):
+    return isinstance(name, str) and bool(name) and name == name.strip() and name != NO_CONTACT
+
+
+def _object_label(obj, i):
+    """``object 'name'`` once the object has a valid name, else ``object k`` (1-based)."""
+    name = obj.get("name") if isinstance(obj, dict) else None
+    return f"object {name!r}" if _valid_name(name) else f"object {i + 1}"
+
+
+def _is_range(where):
+    """Whether the value at ``where`` is meant to be a [low, high] range."""
+    return where == ("probe_length",) or (len(where) == 3 and where[0] == "objects"
+                                          and isinstance(where[1], int)
+                                          and where[2] not in _OBJECT_KEYS)
+
+
+def _label(doc, where):
+    """What the messages call the value at ``where``: ``probe_length``, ``noise 'force'``,
+    ``object 'drum': r``, ... (a range's elements are named after the range)."""
+    if not where:
+        return "the prior"
+    if where[0] == "noise" and len(where) > 1:
+        return f"noise {where[1]!r}"
+    if where[0] == "objects" and len(where) > 1 and isinstance(where[1], int):
+        label = _object_label(doc["objects"][where[1]], where[1])
+        return label if len(where) == 2 else f"{label}: {where[2]}"
+    return where[0] if isinstance(where[0], str) else "the prior"
+
+
+def _schema_fault(err, doc):
+    """(path, at the key?, message) of a jsonschema error, in the reader's words."""
+    where, kw, v = tuple(err.absolute_path), err.validator, err.instance
+    name, parent = _label(doc, where), where[:-1]
+    obj = where[:1] == ("objects",) and len(where) >= 2  # in an object of the list
+    if kw == "type":
+        if not where:
+            return where, False, f"the prior must be a JSON object, got {_what(v)}"
+        if _is_range(where):
+            return where, False, f"{name} must be a list [low, high] of 2 numbers, got {_what(v)}"
+        if _is_range(parent) or where[0] == "noise" and len(where) == 2:
+            return where, False, f"{name}: expected a number, got {_what(v)}"
+        if obj and len(where) == 2:
+            return where, False, f"object {where[1] + 1} must be a JSON object, got {_what(v)}"
+        if obj and where[2] == "name":
+            return where, False, f"object {where[1] + 1}: name must be a string, got {_what(v)}"
+        if obj and where[2] == "kind":
+            return where, False, f"{_label(doc, where[:2])}: kind must be a string, got {_what(v)}"
+        kinds = err.validator_value if isinstance(err.validator_value, list) else [err.validator_value]
+        expected = " or ".join({"object": "an object", "array": "a list"}.get(t, f"a {t}")
+                               for t in kinds)
+        return where, False, f"{name} must be {expected}, got {_what(v)}"
+    if kw in ("minItems", "maxItems") and _is_range(where):
+        return where, False, (f"{name} must be a list [low, high] of 2 numbers, got {len(v)} "
+                              f"element{'s' * (len(v) != 1)}")
+    if kw == "minItems" and where == ("objects",):
+        return where, False, "objects is empty; list at least one object"
+    if kw == "exclusiveMinimum" and _is_range(parent):
+        return where, False, f"{name}: high must be > 0, got {v!r}"
+    if kw == "exclusiveMinimum" and where[:1] == ("noise",):
+        return where, False, f"{name}: must be a positive finite number, got {v!r}"
+    if kw == "minimum" and where[:1] == ("noise",):
+        return where, False, f"{name}: must be a finite number >= 0, got {v!r}"
+    if kw == "required":
+        key = next(k for k in err.validator_value if k not in v)
+        if not where:
+            return where, False, f"missing key {key!r}"
+        if obj and key == "name":
+            return where, False, f'object {where[1] + 1} has no "name"'
+        if obj and key == "kind":
+            return where, False, f'{name} has no "kind"; known kinds: {", ".join(KINDS)}'
+        return where, False, f"{name} lacks the key {key!r}"
+    if kw == "additionalProperties":
+        key = next(k for k in v if k not in err.schema.get("properties", {}))
+        at = where + (key,)
+        if not where:
+            return at, True, f"unknown key {key!r}; the prior holds {', '.join(_TOP_KEYS)}"
+        if where == ("noise",):
+            return at, True, f"unknown noise key {key!r}; known: {', '.join(_NOISE_KEYS)}"
+        if obj:
+            kind = KINDS.get(v.get("kind")) if isinstance(v.get("kind"), str) else None
+            params = kind.params if kind else PARAMS[:6] + _SHAPE
+            return at, True, f"{name}: unknown key {key!r}; allowed: {', '.join(_OBJECT_KEYS + params)}"
+    if obj and where[2:] == ("name",):
+        k = where[1] + 1
+        if kw == "pattern":
+            return where, False, (f"object {k}: empty name" if not v.strip() else
+                                  f"object {k}: name {v!r} begins or ends with whitespace")
+        if kw == "not":
+            return where, False, f"object {k}: the name {NO_CONTACT!r} is reserved"
+    if kw == "enum" and obj and where[2:] == ("kind",):
+        return where, False, (f"{_label(doc, where[:2])}: unknown kind {v!r}; known kinds: "
+                              f"{', '.join(KINDS)}")
+    return where, False, f"{name}: {err.message}"  # a rule of the schema without words here
+
+
+_FIRST = {"type": 0, "required": 1}  # of two faults of one value, the one reported (rank)
+
+
+def _document_order(doc, where):
+    """A sort key that puts a value before its contents and the contents in file order."""
+    order, v = [], doc
+    for p in where:
+        order.append(list(v).index(p) if isinstance(v, dict) else p)
+        v = v[p]
+    return tuple(order)
+
+
+def _check_decoded(doc, at):
+    """The faults json.loads lets through: repeated keys and non-finite numbers, the
+    first in file order."""
+    stack = [((), doc)]
+    while stack:
+        where, v = stack.pop()
+        if isinstance(v, _BadNumber):
+            at.fail(where, f"{_label(doc, where)}: {v.text} {v.why}")
+        if isinstance(v, dict):
+            if v.repeated:
+                inside = f" in {_label(doc, where)}" if where else ""
+                at.fail(where + (v.repeated[0],), f"duplicate key {v.repeated[0]!r}{inside}",
+                        key=True)
+            children = list(v.items())
+        elif isinstance(v, list):
+            children = list(enumerate(v))
+        else:
+            continue
+        stack.extend((where + (k,), c) for k, c in reversed(children))
+
+
+def _get(doc, where):
+    for p in where:
+        doc = doc[p]
+    return doc
+
+
+def _is_pair(v):
+    return isinstance(v, list) and len(v) == 2 and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+
+
+def _beyond_schema(doc, at):
+    """The faults a schema cannot express, as (sort key, path, at the key?, message),
+    judged on every value that is well-formed enough (so they can be reported in file
+    order beside the schema's): low > high, a parameter that does not matter for the
+    object's kind, a duplicate name, a shape parameter left out (sorted after the
+    object's members, located at the object)."""
+    def fault(where, key, message, rank, after=()):
+        return (_document_order(doc, where) + after, rank), where, key, message
+
+    if not isinstance(doc, dict):
+        return
+    objects = doc.get("objects") if isinstance(doc.get("objects"), list) else []
+    ranges = [("probe_length",)] + [("objects", i, key) for i, obj in enumerate(objects)
+                                    if isinstance(obj, dict) for key in obj if key not in _OBJECT_KEYS]
+    for where in ranges:
+        v = _get(doc, where) if where[0] in doc else None
+        if _is_pair(v) and float(v[0]) > float(v[1]):
+            yield fault(where, False, f"{_label(doc, where)}: low {float(v[0])!r} is greater "
+                                      f"than high {float(v[1])!r}", 2)
+    seen = {}
+    for i, obj in enumerate(objects):
+        if not isinstance(obj, dict):
+            continue
+        name, label = obj.get("name"), _object_label(obj, i)
+        if _valid_name(name):
+            if name in seen:
+                k = seen[name]
+                yield fault(("objects", i, "name"), False, f"duplicate name {name!r} (also object "
+                            f"{k + 1}, line {at(('objects', k, 'name'))[0]})", 2)
+            else:
+                seen[name] = i
+        kind = KINDS.get(obj.get("kind")) if isinstance(obj.get("kind"), str) else None
+        if kind is None:
+            continue
+        for key in obj:
+            if (key in PARAMS or key in _SHAPE) and key not in kind.params:
+                yield fault(("objects", i, key), True, f"{label}: parameter {key!r} does not matter "
+                            f"for a {kind.name}; its parameters are {', '.join(kind.params)}", -1)
+        for p in kind.params:
+            if p in _SHAPE and p not in obj:
+                yield fault(("objects", i), False, f"{label} ({kind.name}) lacks the shape "
+                            f"parameter {p!r}: it has no sensible default", 1, (len(obj),))
+
+
+def _parse_prior(text, path):
+    doc = _decode(text, path)
+    at = _Positions(text, path)
+    _check_decoded(doc, at)
+    faults = [((_document_order(doc, e.absolute_path), _FIRST.get(e.validator, 2)), *_schema_fault(e, doc))
+              for e in _prior_validator().iter_errors(doc)]
+    faults += _beyond_schema(doc, at)
+    if faults:  # the first in file order, a value's own fault before its contents'
+        _, where, key, message = min(faults, key=lambda f: f[0])
+        at.fail(where, message, key=key)
+
+    def pair(v):
+        return float(v[0]), float(v[1])
+
+    objects = []
+    for entry in doc["objects"]:
+        kind = KINDS[entry["kind"]]
+        objects.append(ObjectPrior(name=entry["name"], kind=kind.name,
+                                   ranges={p: pair(entry[p]) for p in kind.params if p in entry}))
+    return Prior(probe_length=pair(doc["probe_length"]), objects=tuple(objects),
+                 noise=Noise(**{k: float(x) for k, x in doc.get("noise", {}).items()}))
+
+
+def read_prior(path):
+    """Read and check a prior JSON file (INTERFACES.md; its JSON Schema is
+    :func:`prior_schema`). Returns a :class:`golden.model.prior.Prior` whose ranges are
+    (low, high) float tuples in the kind's parameter order; pose parameters that are not
+    listed are held at 0.
+
+    Raises :class:`InputError` at the line and column of the offending value or key: a
+    JSON syntax error, a repeated key or a number that is not finite, then the first fault
+    against the schema (a value before its contents, the contents in file order), then
+    the checks beyond the schema (low > high, a parameter that does not matter for its
+    kind, a duplicate name, a shape parameter left out)."""
+    text = _read_text(path, lambda before: len(before.decode("utf-8", "replace")) + 1)
     return _parse_prior(text, path)
 
 
@@ -571,7 +631,7 @@ def write_prior(path, prior):
         _parse_prior(text, path)
     except InputError as e:
         raise ValueError(f"not a valid prior: {e.message}") from None
-    return _atomic_write(path, text)
+    return atomic_write(path, text)
 
 
 # --------------------------------------------------------------------------- result
@@ -625,4 +685,4 @@ def write_result(path, result):
     NaN or infinity anywhere is a ValueError and nothing is written. Returns the path."""
     if not isinstance(result, dict):
         raise TypeError("the result must be a dict")
-    return _atomic_write(path, _dumps(_plain(result, "")) + "\n")
+    return atomic_write(path, _dumps(_plain(result, "")) + "\n")

@@ -10,7 +10,7 @@ import numpy as np
 
 from golden.model.prior import NO_CONTACT
 
-from .io import _atomic_write
+from .io import atomic_write
 
 __all__ = ["plot_probabilities", "name_colours"]
 
@@ -127,4 +127,4 @@ def plot_probabilities(result, path, labels=None, title=None):
 
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
-    return _atomic_write(Path(path), buf.getvalue())
+    return atomic_write(Path(path), buf.getvalue())

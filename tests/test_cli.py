@@ -1,5 +1,6 @@
 """The quadpf command line: demo, run, plot, bad input and exit codes."""
 import json
+import sys
 
 import pytest
 
@@ -19,7 +20,8 @@ def demo_files(tmp_path_factory):
     return short, prior
 
 
-def test_run_writes_the_result_and_the_plot(demo_files, tmp_path, capsys):
+def test_run_writes_the_result_and_the_plot(demo_files, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # progress is drawn on a terminal
     csv, prior = demo_files
     out, fig = tmp_path / "r.json", tmp_path / "f.png"
     assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--particles", "1500",
@@ -32,7 +34,25 @@ def test_run_writes_the_result_and_the_plot(demo_files, tmp_path, capsys):
     assert set(res["objects"][0]["params"]) == {"pz", "thx", "thy"}
     assert res["backend"] == "float" and res["particles"] == 1500 and res["seed"] == 1
     assert fig.stat().st_size > 10_000
-    assert "step 400/400" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "quadpf run (float): 100%" in err and "400/400" in err and "step/s" in err
+
+
+def test_progress_only_on_a_terminal_and_not_with_quiet(demo_files, tmp_path, capsys, monkeypatch):
+    csv, prior = demo_files
+    short = tmp_path / "s.csv"
+    short.write_text("\n".join(csv.read_text().splitlines()[:121]) + "\n")
+    args = ["run", str(short), "--prior", str(prior), "--out", str(tmp_path / "r.json"),
+            "--particles", "200"]
+    assert main(args) == 0  # stderr is not a terminal here: a log gets the summary only
+    err = capsys.readouterr().err
+    assert "120/120" not in err and "\r" not in err
+    assert err.startswith("quadpf: 120 steps; objects touched:") and err.count("\n") == 1
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    assert main(args) == 0
+    assert "120/120" in capsys.readouterr().err
+    assert main(args + ["--quiet"]) == 0
+    assert capsys.readouterr().err == ""
 
 
 def test_same_seed_gives_a_byte_identical_file(demo_files, tmp_path):

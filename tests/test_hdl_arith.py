@@ -1,12 +1,15 @@
 # amaranth: UnusedElaboratable=no
 # (components whose constructor rejects its parameters are never elaborated)
-"""hdl/arith.py against its exact NumPy mirror golden/fixed/fixed_arith.py, bit for bit.
+"""hdl/arith.py against its exact NumPy mirror, the datapath's own semantics
+(golden/fixed/dataflow.py: ``mul_int``, ``div_int``, ``sqrt_int``, ``cast_int``), bit for bit.
 
 Each component is simulated with a seeded random batch of operands (edge cases
 included) pushed through its input stream with random gaps on ``i.valid`` and random
-stalls on ``o.ready``; outputs are collected in order and compared with the mirror.
+stalls on ``o.ready``
+outputs are collected in order and compared with the mirror.
 A separate stall-free, back-to-back run checks ``latency`` and II = 1.  The mirror
-itself is checked against Python's arbitrary-precision integers.
+itself is checked against Python's arbitrary-precision integers, and against the
+graph evaluator's one-operation graphs.
 """
 import math
 import random
@@ -18,11 +21,11 @@ from amaranth.hdl import signed, unsigned
 from amaranth.lib import data, stream
 from amaranth.lib.wiring import In, Out
 from amaranth.sim import Simulator
-
-from golden.fixed import fixed_arith as fa
-from hdl.arith import PipelinedDivider, PipelinedSqrt, SatMul
 from streams import run_bounded, stream_get, stream_put
 
+from golden.fixed import dataflow as df
+from golden.fixed.dataflow import Fmt
+from hdl.arith import PipelinedDivider, PipelinedSqrt, SatMul
 
 # --- stream helpers ------------------------------------------------------------------
 
@@ -120,19 +123,46 @@ def converted(dut):
     return dut
 
 
+# --- the mirror: each component is one dataflow operation on integer formats -----------
+
+def signed_range(width):
+    return Fmt(width, 0).lo, Fmt(width, 0).hi
+
+
+def mirror_mul(a, b, aw, bw, shift, ow):
+    """``SatMul(aw, bw, shift, ow)``: the dataflow's mul of (aw, shift) by (bw, 0) at (ow, 0)."""
+    return df.mul_int(a, Fmt(aw, shift), b, Fmt(bw, 0), Fmt(ow, 0))
+
+
+def mirror_div(num, den, nw, dw, frac, ow):
+    """``PipelinedDivider(nw, dw, frac, ow)``: the dataflow's div of (nw, 0) by (dw, 0) at (ow, frac)."""
+    return df.div_int(num, Fmt(nw, 0), den, Fmt(dw, 0), Fmt(ow, frac))
+
+
+def sqrt_fmts(width):
+    return Fmt(width, 0, signed=False), Fmt((width + 1) // 2, 0, signed=False)
+
+
+def mirror_sqrt(x, width):
+    """``PipelinedSqrt(width)``: the dataflow's sqrt of unsigned (width, 0) at ((width+1)//2, 0)."""
+    root, clipped = df.sqrt_int(x, *sqrt_fmts(width))
+    assert not clipped.any()  # the root always fits
+    return root
+
+
 def signed_edges(width):
-    lo, hi = fa.signed_range(width)
+    lo, hi = signed_range(width)
     return [0, 1, -1, 2, -2, hi, lo, hi - 1, lo + 1]
 
 
 def rand_signed(rng, width, n):
-    lo, hi = fa.signed_range(width)
+    lo, hi = signed_range(width)
     return rng.integers(lo, hi + 1, n, dtype=np.int64)
 
 
 def boundary_targets(out_width):
     """Results on and next to the saturation limits of a signed ``out_width`` output."""
-    lo, hi = fa.signed_range(out_width)
+    lo, hi = signed_range(out_width)
     return [hi - 1, hi, hi + 1, lo - 1, lo, lo + 1]
 
 
@@ -151,16 +181,18 @@ def mul_operands(aw, bw, shift, ow, seed, n_random=300):
     a = [x for x in ea for _ in eb] + list(rand_signed(rng, aw, n_random))
     b = [y for _ in ea for y in eb] + list(rand_signed(rng, bw, n_random))
     # small operands too, where the rounding bit matters
-    a += list(rng.integers(-8, 9, 30)); b += list(rand_signed(rng, bw, 30))
+    a += list(rng.integers(-8, 9, 30))
+    b += list(rand_signed(rng, bw, 30))
     # products that round onto and next to the saturation limits
-    (alo, ahi), (blo, bhi) = fa.signed_range(aw), fa.signed_range(bw)
+    (alo, ahi), (blo, bhi) = signed_range(aw), signed_range(bw)
     for t in boundary_targets(ow):
         for x in [ahi, alo, *(int(v) for v in rand_signed(rng, aw, 4))]:
             if x == 0:
                 continue
             for y in (((t << shift) // x) + dy for dy in (-1, 0, 1)):
                 if blo <= y <= bhi:
-                    a.append(x); b.append(y)
+                    a.append(x)
+                    b.append(y)
     return np.array(a, dtype=np.int64), np.array(b, dtype=np.int64)
 
 
@@ -168,7 +200,7 @@ def mul_operands(aw, bw, shift, ow, seed, n_random=300):
 def test_satmul_random_stream(aw, bw, shift, ow):
     dut = SatMul(aw, bw, shift, ow)
     a, b = mul_operands(aw, bw, shift, ow, seed=aw * 100 + shift)
-    value, ovf = fa.mul(a, b, shift, ow)
+    value, ovf = mirror_mul(a, b, aw, bw, shift, ow)
     if ow < aw + bw - shift:
         assert ovf.any() and not ovf.all()  # the batch exercises saturation
     inputs = [{"a": int(x), "b": int(y)} for x, y in zip(a, b)]
@@ -179,7 +211,7 @@ def test_satmul_random_stream(aw, bw, shift, ow):
 def test_satmul_exhaustive_small():
     dut = SatMul(5, 4, 2, 5)
     a, b = (g.ravel() for g in np.meshgrid(np.arange(-16, 16), np.arange(-8, 8)))
-    value, ovf = fa.mul(a, b, 2, 5)
+    value, ovf = mirror_mul(a, b, 5, 4, 2, 5)
     inputs = [{"a": int(x), "b": int(y)} for x, y in zip(a, b)]
     assert run_random(dut, inputs, ("value", "ovf"), seed=5) == _expected(value, ovf)
 
@@ -189,7 +221,7 @@ def test_satmul_latency():
     assert dut.latency == 3
     a, b = mul_operands(18, 18, 15, 18, seed=1, n_random=10)
     inputs = [{"a": int(x), "b": int(y)} for x, y in zip(a[:40], b[:40])]
-    check_latency_and_ii(dut, inputs, ("value", "ovf"), _expected(*fa.mul(a[:40], b[:40], 15, 18)))
+    check_latency_and_ii(dut, inputs, ("value", "ovf"), _expected(*mirror_mul(a[:40], b[:40], 18, 18, 15, 18)))
     check_single_latency(SatMul(18, 18, 15, 18), {"a": 3, "b": -5})
 
 
@@ -226,14 +258,15 @@ def div_operands(nw, dw, frac, ow, seed, n_random=300):
     den = [y for _ in en for y in ed] + list(rand_signed(rng, dw, n_random // 2)) \
         + list(rng.integers(-40, 41, n_random - n_random // 2))  # small: saturation, 0
     # quotients on and next to the saturation limits
-    (nlo, nhi), (dlo, dhi) = fa.signed_range(nw), fa.signed_range(dw)
+    (nlo, nhi), (dlo, dhi) = signed_range(nw), signed_range(dw)
     for t in boundary_targets(ow):
         for y in [1, -1, dhi, dlo, *(int(v) for v in rand_signed(rng, dw, 4))]:
             if y == 0:
                 continue
             for x in (((t * y) >> frac) + dx for dx in (-1, 0, 1)):
                 if nlo <= x <= nhi:
-                    num.append(x); den.append(y)
+                    num.append(x)
+                    den.append(y)
     return np.array(num, dtype=np.int64), np.array(den, dtype=np.int64)
 
 
@@ -241,7 +274,7 @@ def div_operands(nw, dw, frac, ow, seed, n_random=300):
 def test_divider_random_stream(nw, dw, frac, ow):
     dut = PipelinedDivider(nw, dw, frac, ow)
     num, den = div_operands(nw, dw, frac, ow, seed=nw + frac)
-    value, ovf = fa.div(num, den, frac, ow)
+    value, ovf = mirror_div(num, den, nw, dw, frac, ow)
     assert (den == 0).any() and ovf.any() and not ovf.all()
     inputs = [{"num": int(x), "den": int(y)} for x, y in zip(num, den)]
     outputs = run_random(dut, inputs, ("value", "ovf"), seed=nw)
@@ -251,9 +284,9 @@ def test_divider_random_stream(nw, dw, frac, ow):
 @pytest.mark.parametrize("nw,dw,frac,ow", [(6, 4, 3, 5), (5, 4, 2, 8)])
 def test_divider_exhaustive_small(nw, dw, frac, ow):
     dut = PipelinedDivider(nw, dw, frac, ow)
-    (nlo, nhi), (dlo, dhi) = fa.signed_range(nw), fa.signed_range(dw)
+    (nlo, nhi), (dlo, dhi) = signed_range(nw), signed_range(dw)
     num, den = (g.ravel() for g in np.meshgrid(np.arange(nlo, nhi + 1), np.arange(dlo, dhi + 1)))
-    value, ovf = fa.div(num, den, frac, ow)
+    value, ovf = mirror_div(num, den, nw, dw, frac, ow)
     inputs = [{"num": int(x), "den": int(y)} for x, y in zip(num, den)]
     assert run_random(dut, inputs, ("value", "ovf"), seed=nw) == _expected(value, ovf)
 
@@ -261,11 +294,12 @@ def test_divider_exhaustive_small(nw, dw, frac, ow):
 def test_divider_latency():
     dut = PipelinedDivider(16, 12, 8, 16)
     assert dut.quotient_bits == 16 and dut.latency == 18
+    assert dut.quotient_bits == df.quotient_bits(Fmt(16, 0), Fmt(12, 0), Fmt(16, 8))
     assert converted(PipelinedDivider(10, 8, 4, 16)).latency == 14 + 2
     num, den = div_operands(16, 12, 8, 16, seed=2, n_random=10)
     num, den = num[-30:], den[-30:]
     inputs = [{"num": int(x), "den": int(y)} for x, y in zip(num, den)]
-    check_latency_and_ii(dut, inputs, ("value", "ovf"), _expected(*fa.div(num, den, 8, 16)))
+    check_latency_and_ii(dut, inputs, ("value", "ovf"), _expected(*mirror_div(num, den, 16, 12, 8, 16)))
     check_single_latency(PipelinedDivider(16, 12, 8, 16), {"num": 100, "den": -7})
 
 
@@ -302,17 +336,17 @@ def sqrt_operands(width, seed, n_random=300):
 def test_sqrt_random_stream(width):
     dut = PipelinedSqrt(width)
     x = sqrt_operands(width, seed=width)
-    expected = [{"root": int(r)} for r in fa.isqrt(x, width)]
+    expected = [{"root": int(r)} for r in mirror_sqrt(x, width)]
     outputs = run_random(dut, [{"x": int(v)} for v in x], ("root",), seed=width)
     assert outputs == expected
 
 
 def test_sqrt_latency():
     dut = PipelinedSqrt(17)
-    assert dut.latency == 9
+    assert dut.latency == 9 and dut.root_width == df.root_bits(*sqrt_fmts(17))
     x = sqrt_operands(17, seed=3, n_random=10)[:40]
     check_latency_and_ii(dut, [{"x": int(v)} for v in x], ("root",),
-                         [{"root": int(r)} for r in fa.isqrt(x, 17)])
+                         [{"root": int(r)} for r in mirror_sqrt(x, 17)])
     check_single_latency(PipelinedSqrt(17), {"x": 1000})
     check_single_latency(PipelinedSqrt(1), {"x": 1})
 
@@ -335,7 +369,7 @@ def test_sqrt_signature():
         PipelinedSqrt(True)
 
 
-# --- the NumPy mirror against Python integers ----------------------------------------
+# --- the mirror (the dataflow's semantics) against Python integers ------------------
 
 def _py_round_shift(x, s):
     return x if s == 0 else (x + (1 << (s - 1))) >> s  # Python >> is floor
@@ -352,29 +386,41 @@ def _big_ints(rng, n, bits):
 
 
 def test_golden_saturate():
+    """A cast between integer formats saturates (and flags) exactly."""
     rng = np.random.default_rng(10)
     x = _big_ints(rng, 500, 62)
     x = np.concatenate([x, [np.iinfo(np.int64).max, np.iinfo(np.int64).min]])
     for w in (1, 2, 8, 18, 33, 63, 64):
-        v, f = fa.saturate(x, w)
+        v, f = df.cast_int(x, Fmt(64, 0), Fmt(w, 0))
         assert v.dtype == np.int64 and f.dtype == bool
         assert [(int(a), bool(b)) for a, b in zip(v, f)] == [_py_sat(int(a), w) for a in x]
 
 
 def test_golden_round_shift():
+    """A cast that drops fraction bits rounds half up, and cannot overflow int64."""
     rng = np.random.default_rng(11)
     x = np.concatenate([_big_ints(rng, 500, 62), [np.iinfo(np.int64).max, np.iinfo(np.int64).min]])
     for s in (0, 1, 2, 7, 15, 31, 62):
-        assert [int(v) for v in fa.round_shift(x, s)] == [_py_round_shift(int(a), s) for a in x]
+        v, f = df.cast_int(x, Fmt(64, s), Fmt(64, 0))
+        assert not f.any()
+        assert [int(r) for r in v] == [_py_round_shift(int(a), s) for a in x]
     # half up, not half away from zero
-    assert list(fa.round_shift(np.array([-3, -2, -1, 1, 2, 3]), 1)) == [-1, -1, 0, 1, 1, 2]
+    v, _ = df.cast_int(np.array([-3, -2, -1, 1, 2, 3]), Fmt(8, 1), Fmt(8, 0))
+    assert list(v) == [-1, -1, 0, 1, 1, 2]
 
 
 def test_golden_mul():
     rng = np.random.default_rng(12)
     a, b = _big_ints(rng, 400, 30), _big_ints(rng, 400, 30)[::-1].copy()
     for s, w in ((0, 64), (15, 18), (30, 32), (3, 8)):
-        v, f = fa.mul(a, b, s, w)
+        v, f = df.mul_int(a, Fmt(31, s), b, Fmt(31, 0), Fmt(w, 0))
+        exp = [_py_sat(_py_round_shift(int(x) * int(y), s), w) for x, y in zip(a, b)]
+        assert [(int(p), bool(q)) for p, q in zip(v, f)] == exp
+    # products beyond int64 are computed with Python integers, exactly
+    a, b = _big_ints(rng, 200, 40), _big_ints(rng, 200, 40)[::-1].copy()
+    for s, w in ((0, 64), (20, 64), (50, 40)):
+        v, f = df.mul_int(a, Fmt(41, s), b, Fmt(41, 0), Fmt(w, 0))
+        assert v.dtype == np.int64
         exp = [_py_sat(_py_round_shift(int(x) * int(y), s), w) for x, y in zip(a, b)]
         assert [(int(p), bool(q)) for p, q in zip(v, f)] == exp
 
@@ -394,12 +440,15 @@ def test_golden_div():
     den = np.concatenate([_big_ints(rng, 200, 20), rng.integers(-5, 6, num.size - 207)])
     den = rng.permutation(den)
     assert (den == 0).any()
-    for frac, w in ((0, 64), (16, 24), (30, 40), (8, 8)):
-        v, f = fa.div(num, den, frac, w)
+    for frac, w in ((0, 64), (16, 24), (30, 40), (8, 8), (50, 64)):  # 50: beyond int64
+        v, f = df.div_int(num, Fmt(21, 0), den, Fmt(21, 0), Fmt(w, frac))
         exp = [_py_div(int(n), int(d), frac, w) for n, d in zip(num, den)]
         assert [(int(p), bool(q)) for p, q in zip(v, f)] == exp
-    assert fa.div(-7, 2, 0, 8)[0] == -3  # truncation toward zero
-    assert fa.div(0, 0, 4, 8)[0] == 127 and fa.div(-1, 0, 4, 8)[0] == -128
+    i8 = Fmt(8, 0)
+    assert df.div_int(-7, i8, 2, i8, i8)[0] == -3  # truncation toward zero
+    assert df.div_int(0, i8, 0, i8, Fmt(8, 4))[0] == 127 and df.div_int(-1, i8, 0, i8, Fmt(8, 4))[0] == -128
+    # the fractions of the operands count: (a * 2**-fa) / (b * 2**-fb) at fo
+    assert df.div_int(3 << 4, Fmt(12, 4), 2 << 2, Fmt(8, 2), Fmt(16, 8))[0] == int(1.5 * 2**8)
 
 
 def test_golden_isqrt():
@@ -410,29 +459,59 @@ def test_golden_isqrt():
         x = np.concatenate([rng.integers(0, top, 300, dtype=np.int64, endpoint=True),
                             r * r, np.maximum(r * r - 1, 0), np.minimum(r * r + 1, top),
                             [0, top, top - 1 if top else 0]]).astype(np.int64)
-        assert [int(v) for v in fa.isqrt(x, w)] == [math.isqrt(int(a)) for a in x]
+        assert [int(v) for v in mirror_sqrt(x, w)] == [math.isqrt(int(a)) for a in x]
+    # beyond int64 (Python integers), a negative input counts as 0, and the fractions
+    big = np.array([(1 << 80) - 1, 1 << 80, 3 ** 50], dtype=object)
+    assert list(df.isqrt_exact(big)) == [math.isqrt(int(v)) for v in big]
+    assert list(df.sqrt_int(np.array([-5, 0, 4]), Fmt(8, 0), Fmt(4, 0, signed=False))[0]) == [0, 0, 2]
+    assert df.sqrt_int(np.array([2 << 8]), Fmt(16, 8), Fmt(16, 8))[0][0] == math.isqrt(2 << 16)
+
+
+@pytest.mark.parametrize("op,fmts", [
+    ("mul", (Fmt(18, 15), Fmt(18, 0), Fmt(18, 0))),
+    ("mul", (Fmt(12, 4), Fmt(12, 0), Fmt(14, 0))),
+    ("div", (Fmt(16, 0), Fmt(12, 0), Fmt(16, 8))),
+    ("div", (Fmt(10, 0), Fmt(8, 0), Fmt(16, 4))),
+    ("sqrt", (Fmt(17, 0, signed=False), Fmt(9, 0, signed=False))),
+])
+def test_mirror_is_the_graph_evaluator(op, fmts):
+    """A one-operation graph evaluated by the datapath's evaluator gives the mirror's
+    values and flags (its overflow is the operation's clip bit)."""
+    rng = np.random.default_rng(15)
+    g = df.Graph()
+    ins = [g.input(f"x{i}", f) for i, f in enumerate(fmts[:-1])]
+    node = getattr(g, op)(*ins, fmts[-1], name=op)
+    g.output("y", node)
+    xs = [np.concatenate([rng.integers(f.lo, f.hi + 1, 500), [f.lo, f.hi, 0]]) for f in fmts[:-1]]
+    if op == "div":
+        xs[1][:60] = 0
+    out, ovf = df.evaluate(g, {f"x{i}": x for i, x in enumerate(xs)}, {})
+    mirror = {"mul": df.mul_int, "div": df.div_int, "sqrt": df.sqrt_int}[op]
+    v, clipped = mirror(*(z for pair in zip(xs, fmts[:-1]) for z in pair), fmts[-1])
+    assert np.array_equal(out["y"], v) and np.array_equal(ovf, clipped)
+    if op != "sqrt":
+        assert clipped.any() and not clipped.all()
 
 
 @pytest.mark.parametrize("call,exc,match", [
-    (lambda: fa.saturate(np.array([1.0]), 8), TypeError, "integers"),
-    (lambda: fa.saturate(np.array([True]), 8), TypeError, "integers"),
-    (lambda: fa.saturate([1], 0), ValueError, "width"),
-    (lambda: fa.saturate([1], 8.0), TypeError, "width"),
-    (lambda: fa.saturate(np.array([2**64 - 1], dtype=np.uint64), 8), ValueError, "int64"),
-    (lambda: fa.round_shift([1], -1), ValueError, "shift"),
-    (lambda: fa.round_shift([1], 63), ValueError, "shift"),
-    (lambda: fa.round_shift(["1"], 1), TypeError, "integers"),
-    (lambda: fa.mul([1 << 40], [1 << 30], 0, 64), ValueError, "overflow"),
-    (lambda: fa.mul([1.5], [1], 0, 8), TypeError, "integers"),
-    (lambda: fa.mul([1], [1], 0, 65), ValueError, "width"),
-    (lambda: fa.div([1 << 40], [1], 30, 64), ValueError, "overflow"),
-    (lambda: fa.div([1], [1 << 62], 0, 64), ValueError, "den"),
-    (lambda: fa.div([1], [1], True, 8), TypeError, "frac_bits"),
-    (lambda: fa.isqrt([-1], 8), ValueError, r"\[0, 2\*\*8\)"),
-    (lambda: fa.isqrt([256], 8), ValueError, r"\[0, 2\*\*8\)"),
-    (lambda: fa.isqrt([1], 63), ValueError, "width"),
-    (lambda: fa.isqrt(np.array([1.0]), 8), TypeError, "integers"),
+    (lambda: Fmt(0, 0), ValueError, "width"),
+    (lambda: Fmt(257, 0), ValueError, "width"),
+    (lambda: df.div_int([1], Fmt(8, 4), [1], Fmt(8, 0), Fmt(8, 2)), ValueError, "fraction"),
+    (lambda: df.sqrt_int([1], Fmt(8, 5), Fmt(8, 2)), ValueError, "frac"),
+    (lambda: df.Graph().div(df.Graph().input("a", Fmt(8, 4)), df.Graph().input("b", Fmt(8, 0)),
+                            Fmt(8, 2)), ValueError, "fraction"),
+    (lambda: df.Graph().sqrt(df.Graph().input("a", Fmt(8, 5)), Fmt(8, 2)), ValueError, "frac"),
 ])
-def test_golden_input_errors(call, exc, match):
+def test_golden_format_errors(call, exc, match):
+    """Formats are checked when an operation is built (the evaluator never sees a bad one)."""
     with pytest.raises(exc, match=match):
         call()
+
+
+def test_golden_input_outside_its_format_is_an_error():
+    g = df.Graph()
+    g.output("y", g.sqrt(g.input("x", Fmt(8, 0, signed=False)), Fmt(4, 0, signed=False)))
+    with pytest.raises(ValueError, match="outside u8.0"):
+        df.evaluate(g, {"x": np.array([1, 256])}, {})
+    with pytest.raises(ValueError, match="outside u8.0"):
+        df.evaluate(g, {"x": np.array([-1])}, {})

@@ -1,13 +1,28 @@
 import json
 import math
 import pickle
+from importlib import resources
 
 import numpy as np
 import pytest
+from jsonschema import Draft202012Validator
 
+from golden.model.kinds import KINDS, PARAMS
 from golden.model.prior import Noise, ObjectPrior, Prior
-from quadpf.io import (DEMO_COLUMNS, DemoData, InputError, InputWarning, read_demo,
-                       read_prior, write_demo, write_prior, write_result)
+from quadpf.io import (
+    DEMO_COLUMNS,
+    PRIOR_SCHEMA,
+    DemoData,
+    InputError,
+    InputWarning,
+    atomic_write,
+    prior_schema,
+    read_demo,
+    read_prior,
+    write_demo,
+    write_prior,
+    write_result,
+)
 
 HEADER = ",".join(DEMO_COLUMNS)
 ROW0 = "0.0,0.1,0.2,0.3,1,0,0,0,0.5,0,-1,0,0,0.01"
@@ -292,6 +307,31 @@ def test_prior_crlf_positions(tmp_path):
      "noise 'force': must be a positive finite number"),
     ('{"probe_length": [0, 1], "noise": {"torque": "1"}, "objects": []}', '"1"', 0,
      "noise 'torque': expected a number, got a string"),
+    ('{"probe_length": [0, 1], "noise": {"friction": -0.1}, "objects": []}', "-0.1", 0,
+     "noise 'friction': must be a finite number >= 0, got -0.1"),
+    # numbers that no float holds, repeated keys, anywhere
+    ('{"probe_length": [0, 1e400], "objects": []}', "1e400", 0,
+     "probe_length: 1e400 is not a finite number"),
+    ('{"probe_length": [0, 1], "objects": [{"name": "a", "kind": "plane", "pz": [0, -Infinity]}]}',
+     "-Infinity", 0, "object 'a': pz: -Infinity is not a JSON number"),
+    ('{"probe_length": [0, 1], "objects": [{"name": "a", "kind": "plane", "pz": [0, 1],\n'
+     '  "pz": [0, 2]}]}', '"pz"', 1, "duplicate key 'pz' in object 'a'"),
+    # the first fault in file order; a value's own fault before its contents'
+    ('{"probe_length": [0, 1], "objects": [{"name": "a", "kind": "plane", "pz": [0, 1, 3]},\n'
+     ' {"name": 3}]}', "[0, 1, 3]", 0, "'a': pz must be a list .* got 3 elements"),
+    ('{"probe_length": [0, 1], "objects": [{"name": "b", "kind": "sphere", "px": [2, 1]}]}',
+     "[2, 1]", 0, "'b': px: low 2.0 is greater than high 1.0"),
+    ('{"probe_length": [0, 1], "objects": [{"name": "a", "kind": "plane", "pz": [[1], 2]}]}',
+     "[1]", 0, "'a': pz: expected a number, got an array"),
+    ('{"probe_length": [0, 1], "objects": [{"name": "a", "kind": "plane", "pz": {"lo": 1}}]}',
+     '{"lo"', 0, "'a': pz must be a list .* got an object"),
+    ('{"probe_length": [0, 1], "objects": [{"name": "a", "kind": "cube", "colour": 1}]}',
+     '"colour"', 0, "unknown key 'colour'; allowed: name, kind, px, py, pz, thx, thy, thz, r, a, b, c"),
+    ('{"probe_length": [0, 1], "objects": [{"name": "", "kind": "plane"}]}', '""', 0,
+     "object 1: empty name"),
+    # a key written with escapes is located at its object
+    ('{"probe_length": [0, 1], "objects": [{"name": "a", "kind": "plane", "\\u0070x": [0, 1]}]}',
+     '{"name"', 0, "parameter 'px' does not matter for a plane"),
 ])
 def test_prior_errors(tmp_path, text, needle, nth, match):
     e = _prior_err(tmp_path, text, match)
@@ -317,6 +357,54 @@ def test_prior_parser_full_grammar(tmp_path):
     pr = read_prior(_prior(tmp_path, text.replace("[2, 1]", "[1, 2]")))
     assert pr.objects[0].name == 'a"\\/\b\f\n\r\t\u00e9\U0001F600'
     assert pr.objects[0].ranges == {"pz": (-5.0, 2.5)}
+
+
+def test_prior_number_beyond_any_float_is_named(tmp_path):
+    text = '{"probe_length": [0, ' + "9" * 5000 + '], "objects": []}'
+    e = _prior_err(tmp_path, text, r"probe_length: 9999999999\.\.\.9999999999 is not a finite number")
+    assert str(e).startswith(f"{tmp_path / 'prior.json'}:1:")
+
+
+def test_prior_schema_is_published_and_agrees_with_the_tables(tmp_path):
+    schema = prior_schema()
+    Draft202012Validator.check_schema(schema)
+    assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+    assert resources.files("quadpf").joinpath(PRIOR_SCHEMA).is_file()
+    assert prior_schema() == schema and prior_schema() is not schema  # a fresh copy
+    props = schema["$defs"]["object"]["properties"]
+    assert props["kind"]["enum"] == list(KINDS)
+    assert set(props) == {"name", "kind", "r", *PARAMS}
+    noise = schema["properties"]["noise"]["properties"]
+    assert list(noise) == list(Noise.__dataclass_fields__)
+    assert {k: v["default"] for k, v in noise.items()} == vars(Noise())
+    # the contract's example and what write_prior writes are valid; read_prior agrees
+    validator = Draft202012Validator(schema)
+    assert not list(validator.iter_errors(json.loads(PRIOR)))
+    f = write_prior(tmp_path / "p.json", read_prior(_prior(tmp_path, PRIOR)))
+    assert not list(validator.iter_errors(json.loads(f.read_text())))
+    # the schema alone rejects what it can express
+    for bad in ('{"probe_length": [0, 1], "objects": [{"name": "no_contact", "kind": "plane"}]}',
+                '{"probe_length": [0, 1], "objects": [{"name": "a ", "kind": "plane"}]}',
+                '{"probe_length": [0, 0], "objects": [{"name": "a", "kind": "plane"}]}',
+                '{"probe_length": [0, 1], "noise": {"force": 0}, "objects": [{"name": "a", "kind": "plane"}]}'):
+        assert list(validator.iter_errors(json.loads(bad))), bad
+
+
+def test_prior_friction_may_be_zero(tmp_path):
+    pr = read_prior(_prior(tmp_path, '{"probe_length": [0, 1], "noise": {"friction": 0},'
+                                     ' "objects": [{"name": "a", "kind": "plane"}]}'))
+    assert pr.noise.friction == 0.0 and type(pr.noise.friction) is float
+
+
+def test_atomic_write(tmp_path):
+    f = atomic_write(tmp_path / "a" / "b.txt", "h\u00e9")
+    assert f == tmp_path / "a" / "b.txt" and f.read_bytes() == "h\u00e9".encode()
+    atomic_write(str(f), b"\x00\x01")
+    assert f.read_bytes() == b"\x00\x01"
+    assert [p.name for p in f.parent.iterdir()] == ["b.txt"]
+    with pytest.raises(TypeError):
+        atomic_write(f, 3)
+    assert f.read_bytes() == b"\x00\x01" and [p.name for p in f.parent.iterdir()] == ["b.txt"]
 
 
 # --------------------------------------------------------------------- result

@@ -19,6 +19,14 @@ The operations and their exact semantics (the HDL implements the same ones):
 ``lut``            a table indexed by the input rounded to a power-of-two step
 =================  ==================================================================
 
+``cast_int``, ``mul_int``, ``div_int`` and ``sqrt_int`` are these semantics as functions
+of integer arrays and their formats; the evaluator uses them, and so do the tests of
+``hdl/arith.py``'s standalone components, whose mirror they are (``SatMul``: ``mul_int``
+of formats (wa, shift) and (wb, 0) to (w, 0); ``PipelinedDivider``: ``div_int`` of (wn, 0)
+and (wd, 0) to (w, frac); ``PipelinedSqrt``: ``sqrt_int`` of unsigned (w, 0) to
+unsigned ((w + 1) // 2, 0)). Values that could exceed 62 bits are computed with Python
+integers, so nothing overflows.
+
 Saturation is the only way a value leaves its range: every ``cast`` records a bit,
 and ``Graph.overflow`` ORs the bits of the operations whose guard is true (a guard is
 the condition under which an operation's result is used, e.g. "this particle is a
@@ -97,18 +105,25 @@ def _shift_bits(a_fmt, out_fmt):
     return 2 * out_fmt.frac - a_fmt.frac
 
 
-def sqrt_root_bits(node):
-    """Bits of floor(sqrt(a << s)) for the sqrt's non-negative input."""
-    a = node.args[0].fmt
-    s = _shift_bits(a, node.fmt)
+def root_bits(a, fmt):
+    """Bits of floor(sqrt(x << s)) for a non-negative x of format a, the root at fmt."""
+    s = _shift_bits(a, fmt)
     width = a.width - (1 if a.signed else 0) + max(s, 0)
     return (width + 1) // 2
 
 
+def quotient_bits(a, b, fmt):
+    """Magnitude bits of the quotient of formats a / b at fmt that a saturated result uses."""
+    return min(a.width + fmt.frac - a.frac + b.frac, fmt.width)
+
+
+def sqrt_root_bits(node):
+    """Bits of floor(sqrt(a << s)) for the sqrt's non-negative input."""
+    return root_bits(node.args[0].fmt, node.fmt)
+
+
 def div_quotient_bits(node):
-    a, b = node.args[0].fmt, node.args[1].fmt
-    s = node.fmt.frac - a.frac + b.frac
-    return min(a.width + s, node.fmt.width)
+    return quotient_bits(node.args[0].fmt, node.args[1].fmt, node.fmt)
 
 
 class Graph:
@@ -282,6 +297,43 @@ def isqrt_exact(x):
     return np.array([math.isqrt(int(v)) for v in x.ravel()], dtype=object).reshape(x.shape)
 
 
+def mul_int(x, a, y, b, fmt):
+    """(value, clipped): the exact product of x (format a) and y (format b), whose
+    fraction is a.frac + b.frac, cast to fmt (``mul``)."""
+    bits = a.width + b.width
+    x, y = _int(np.asarray(x), bits), _int(np.asarray(y), bits)
+    return cast_int(x * y, Fmt(bits, a.frac + b.frac), fmt)
+
+
+def div_int(x, a, y, b, fmt):
+    """(value, clipped): the quotient of x (format a) by y (format b) at fmt (``div``),
+    trunc(x * 2**(fmt.frac - a.frac + b.frac) / y) saturated to fmt; y == 0 gives fmt's
+    maximum where x >= 0, its minimum elsewhere, and is flagged."""
+    s = fmt.frac - a.frac + b.frac
+    if s < 0:
+        raise ValueError(f"div: output fraction too small for {a}/{b} -> {fmt}")
+    bits = a.width + s
+    num, den = np.broadcast_arrays(_int(np.asarray(x), bits), _int(np.asarray(y), bits))
+    num = num << s
+    dz = den == 0
+    mag = np.abs(num) // np.where(dz, 1, np.abs(den))
+    q = np.where((num < 0) != (den < 0), -mag, mag)
+    v, clipped = cast_int(q, Fmt(bits + 1, fmt.frac), fmt)
+    v = np.where(dz, np.where(np.asarray(x) >= 0, fmt.hi, fmt.lo), v).astype(np.int64)
+    return v, clipped | dz
+
+
+def sqrt_int(x, a, fmt):
+    """(value, clipped): floor(sqrt(x)) of x (format a; x < 0 counts as 0) at fmt
+    (``sqrt``: the root of x * 2**(2 fmt.frac - a.frac), which needs 2 fmt.frac >= a.frac)."""
+    s = _shift_bits(a, fmt)
+    if s < 0:
+        raise ValueError(f"sqrt: need 2*frac_out >= frac_in ({a} -> {fmt})")
+    x = _int(np.maximum(np.asarray(x), 0), a.width + s) << s
+    r = isqrt_exact(x)
+    return cast_int(r, Fmt(root_bits(a, fmt) + 1, fmt.frac), fmt)
+
+
 def _eval_node(n, vals):
     a = [vals[x.index] for x in n.args]
     f = [x.fmt for x in n.args]
@@ -292,29 +344,15 @@ def _eval_node(n, vals):
         x, y = _int(_align(a[0], f[0], frac), bits), _int(_align(a[1], f[1], frac), bits)
         return cast_int(x + y if op == "add" else x - y, Fmt(bits, frac), n.fmt)
     if op == "mul":
-        bits = f[0].width + f[1].width
-        return cast_int(_int(a[0], bits) * _int(a[1], bits), Fmt(bits, f[0].frac + f[1].frac), n.fmt)
+        return mul_int(a[0], f[0], a[1], f[1], n.fmt)
     if op == "cast":
         return cast_int(a[0], f[0], n.fmt)
     if op == "shr":
         return a[0] >> n.attrs["k"], None
     if op == "div":
-        s = n.fmt.frac - f[0].frac + f[1].frac
-        bits = f[0].width + s
-        num, den = np.broadcast_arrays(_int(a[0], bits), _int(a[1], bits))
-        num = num << s
-        dz = den == 0
-        mag = np.abs(num) // np.where(dz, 1, np.abs(den))
-        q = np.where((num < 0) != (den < 0), -mag, mag)
-        v, clipped = cast_int(q, Fmt(bits + 1, n.fmt.frac), n.fmt)
-        v = np.where(dz, np.where(a[0] >= 0, n.fmt.hi, n.fmt.lo), v).astype(np.int64)
-        return v, clipped | dz
+        return div_int(a[0], f[0], a[1], f[1], n.fmt)
     if op == "sqrt":
-        s = _shift_bits(f[0], n.fmt)
-        x = np.maximum(a[0], 0)
-        x = _int(x, f[0].width + s) << s
-        r = isqrt_exact(x)
-        return cast_int(r, Fmt(sqrt_root_bits(n) + 1, n.fmt.frac), n.fmt)
+        return sqrt_int(a[0], f[0], n.fmt)
     if op == "mux":
         return np.where(a[0].astype(bool), a[1], a[2]).astype(np.int64), None
     if op == "lt":
