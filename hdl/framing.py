@@ -1,4 +1,4 @@
-"""The board's side of the host link framing (format: ``quadpf/protocol.py``).
+"""The board's side of the host link framing (format: ``hdl/wire.py``).
 
 ``0xA5 | cmd u8 | len u16 LE | payload | crc u16 LE``, CRC-16/CCITT-FALSE over cmd, len
 and payload.  All three components handle one byte per cycle at most, far above any
@@ -17,56 +17,25 @@ Typical use at the top level::
     # accept fr.frame and send the response through ft.header and ft.payload;
     # on fr.error.valid: send the error response (cmd 0xFF, payload [code]).
 """
-from amaranth.hdl import Cat, Const, Module, Mux, Signal
-from amaranth.lib import data, stream, wiring
+from amaranth.hdl import Cat, Module, Mux, Signal
+from amaranth.lib import stream, wiring
+from amaranth.lib.crc import catalog as crc_catalog
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
-from quadpf.protocol import (MAX_PAYLOAD, STATUS_BAD_CRC, STATUS_BAD_LENGTH,
-                             STATUS_TRUNCATED, SYNC)
+from .util import check_int, saturating_increment
+from .wire import MAX_PAYLOAD, SYNC, FrameHeader, Status
 
-__all__ = ["FRAME_HEADER", "crc16_next", "CRC16", "FrameReceiver", "FrameTransmitter"]
+__all__ = ["FRAME_HEADER", "CRC16", "FrameReceiver", "FrameTransmitter"]
 
-FRAME_HEADER = data.StructLayout({"cmd": 8, "len": 16})
-"""The payload of ``FrameReceiver.frame`` and ``FrameTransmitter.header``."""
-
-
-def _check_int(name, value, lo, hi=None):
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an integer, not {value!r}")
-    if value < lo or (hi is not None and value > hi):
-        bound = f"at least {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ValueError(f"{name} must be {bound}, not {value}")
-
-
-def _crc16_terms():
-    """For each bit of the next CRC, the mask of the inputs it is the XOR of (bits 0-15:
-    the CRC register, 16-23: the byte), from 8 symbolic shift-and-xor steps, MSB first."""
-    reg = [1 << j for j in range(16)]
-    for k in reversed(range(8)):
-        feedback = reg[15] ^ (1 << (16 + k))
-        reg = [(reg[j - 1] if j else 0) ^ (feedback if (0x1021 >> j) & 1 else 0)
-               for j in range(16)]
-    return reg
-
-
-_CRC16_TERMS = _crc16_terms()
-
-
-def crc16_next(crc, byte):
-    """Amaranth expression: the CRC-16/CCITT-FALSE register ``crc`` (16 bits) after
-    ``byte`` (8 bits).  One XOR of at most 7 inputs per output bit (the unrolled
-    shift-and-xor steps would make an expression tree exponential in size)."""
-    inputs = Cat(crc, byte)
-    bits = []
-    for mask in _CRC16_TERMS:
-        sel = [inputs[j] for j in range(24) if (mask >> j) & 1]
-        bits.append(Cat(*sel).xor())
-    return Cat(*bits)
+FRAME_HEADER = FrameHeader
+"""The payload of ``FrameReceiver.frame`` and ``FrameTransmitter.header``
+(``hdl.wire.FrameHeader``)."""
 
 
 class CRC16(wiring.Component):
-    """A CRC-16/CCITT-FALSE register updated by one byte per cycle.
+    """The frame CRC (CRC-16/CCITT-FALSE) updated by one byte per cycle:
+    ``amaranth.lib.crc``'s ``Processor`` for ``catalog.CRC16_CCITT_FALSE``.
 
     ``crc`` is the CRC of the bytes fed since the last clear (0xFFFF after it).  On a
     clock edge: ``en`` feeds ``data``; ``clear`` restarts at 0xFFFF; both together start
@@ -89,17 +58,10 @@ class CRC16(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        start = Mux(self.clear, Const(0xFFFF, 16), self.crc)
-        with m.If(self.en):
-            m.d.sync += self.crc.eq(crc16_next(start, self.data))
-        with m.Elif(self.clear):
-            m.d.sync += self.crc.eq(0xFFFF)
+        m.submodules.processor = proc = crc_catalog.CRC16_CCITT_FALSE(data_width=8).create()
+        m.d.comb += [proc.data.eq(self.data), proc.valid.eq(self.en),
+                     proc.start.eq(self.clear), self.crc.eq(proc.crc)]
         return m
-
-
-def _saturating_increment(m, counter):
-    with m.If(counter != (1 << len(counter)) - 1):
-        m.d.sync += counter.eq(counter + 1)
 
 
 class FrameReceiver(wiring.Component):
@@ -149,9 +111,9 @@ class FrameReceiver(wiring.Component):
     """
 
     def __init__(self, max_payload, timeout, *, counter_width=16):
-        _check_int("max_payload", max_payload, 1, MAX_PAYLOAD)
-        _check_int("timeout", timeout, 1)
-        _check_int("counter_width", counter_width, 1, 32)
+        check_int("max_payload", max_payload, 1, MAX_PAYLOAD)
+        check_int("timeout", timeout, 1)
+        check_int("counter_width", counter_width, 1, 32)
         self.max_payload, self.timeout = max_payload, timeout
         super().__init__({
             "i": In(stream.Signature(8)),
@@ -191,7 +153,7 @@ class FrameReceiver(wiring.Component):
             """Emit ``code`` on ``error`` if that is free; count it in any case."""
             with m.If(~self.error.valid | self.error.ready):
                 m.d.sync += [self.error.valid.eq(1), self.error.payload.eq(code)]
-            _saturating_increment(m, self.errors)
+            saturating_increment(m, self.errors)
 
         with m.If(self.error.valid & self.error.ready):
             m.d.sync += self.error.valid.eq(0)
@@ -215,7 +177,7 @@ class FrameReceiver(wiring.Component):
                         m.d.sync += stmts
                         m.next = next_state
                     with m.Elif(timed_out):
-                        fault(STATUS_TRUNCATED)
+                        fault(Status.TRUNCATED)
                         m.next = "HUNT"
 
             in_frame("CMD", "LEN0", [cmd.eq(byte)])
@@ -227,14 +189,14 @@ class FrameReceiver(wiring.Component):
                     m.d.comb += crc.en.eq(1)
                     m.d.sync += [length[8:].eq(byte), index.eq(0)]
                     with m.If(full > self.max_payload):
-                        fault(STATUS_BAD_LENGTH)
+                        fault(Status.BAD_LENGTH)
                         m.next = "SKIP"
                     with m.Elif(full == 0):
                         m.next = "CRC0"
                     with m.Else():
                         m.next = "PAYLOAD"
                 with m.Elif(timed_out):
-                    fault(STATUS_TRUNCATED)
+                    fault(Status.TRUNCATED)
                     m.next = "HUNT"
 
             with m.State("PAYLOAD"):
@@ -244,7 +206,7 @@ class FrameReceiver(wiring.Component):
                     with m.If(index + 1 == length):
                         m.next = "CRC0"
                 with m.Elif(timed_out):
-                    fault(STATUS_TRUNCATED)
+                    fault(Status.TRUNCATED)
                     m.next = "HUNT"
 
             with m.State("CRC0"):
@@ -252,7 +214,7 @@ class FrameReceiver(wiring.Component):
                     m.d.sync += crc_lo.eq(byte)
                     m.next = "CRC1"
                 with m.Elif(timed_out):
-                    fault(STATUS_TRUNCATED)
+                    fault(Status.TRUNCATED)
                     m.next = "HUNT"
 
             with m.State("CRC1"):
@@ -261,10 +223,10 @@ class FrameReceiver(wiring.Component):
                         m.d.sync += self.frame.valid.eq(1)
                         m.next = "PENDING"
                     with m.Else():
-                        fault(STATUS_BAD_CRC)
+                        fault(Status.BAD_CRC)
                         m.next = "HUNT"
                 with m.Elif(timed_out):
-                    fault(STATUS_TRUNCATED)
+                    fault(Status.TRUNCATED)
                     m.next = "HUNT"
 
             with m.State("SKIP"):
@@ -273,7 +235,7 @@ class FrameReceiver(wiring.Component):
 
             with m.State("PENDING"):
                 with m.If(take):
-                    _saturating_increment(m, self.dropped)
+                    saturating_increment(m, self.dropped)
                 with m.If(self.frame.ready):
                     m.d.sync += self.frame.valid.eq(0)
                     m.next = "HUNT"
@@ -305,7 +267,7 @@ class FrameTransmitter(wiring.Component):
     """
 
     def __init__(self, max_payload=MAX_PAYLOAD):
-        _check_int("max_payload", max_payload, 0, MAX_PAYLOAD)
+        check_int("max_payload", max_payload, 0, MAX_PAYLOAD)
         self.max_payload = max_payload
         super().__init__({
             "header": In(stream.Signature(FRAME_HEADER)),

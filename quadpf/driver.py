@@ -1,5 +1,5 @@
-"""The host's driver of the board (``hdl/top.py``'s protocol over ``quadpf/protocol.py``
-frames) and its two byte transports.
+"""The host's driver of the board (the commands of ``hdl/wire.py`` over
+``quadpf/protocol.py`` frames) and its serial transport.
 
 ``Driver(transport)`` speaks the commands (``status``, ``load_particles``,
 ``set_measurement``, ``run``, ``read_results``, ``read_summary``) and serves as a
@@ -9,24 +9,26 @@ larger than the board's store are split; loads and reads are cut to its maximum
 payload).  ``log_lik_sum`` (the resample-move's history re-evaluation) is the host's
 bit-equal NumPy model, as in the ``rtl`` backend.
 
-Transports: ``SerialTransport(port, baud)`` over pyserial; ``SimTransport(engine)``
-runs ``hdl.top.ParticleEngine`` in Amaranth's simulator, the request bytes fed straight
-into its ``rx`` stream (or, with ``uart_divisor``, through a UART pair and the
-engine's UART, ``hdl.top.SerialEngine``).
+Transports: ``SerialTransport(port, baud)`` over pyserial; any object with its
+``write``/``read``/``discard_input``/``settle`` will do (the simulated board is
+``sim.transport.SimTransport``).  Records are packed and unpacked through the layouts of
+``hdl.wire`` (``pack_records``, ``unpack_records``, re-exported here).
 
 Errors: the board's non-OK answers raise :class:`BoardError` (naming the command and
 the status); a silent, garbled or unexpected response raises :class:`LinkError`.  Both
 are ``OSError`` subclasses (:class:`DriverError`).
 """
-from collections import deque
 from typing import NamedTuple
 
 import numpy as np
 
+from hdl import wire as W
+from hdl.wire import pack_record, pack_records, unpack_record, unpack_records
+
 from . import protocol as P
 
 __all__ = ["DriverError", "LinkError", "BoardError", "Status", "Summary", "pack_records",
-           "unpack_records", "SerialTransport", "SimTransport", "Driver"]
+           "unpack_records", "SerialTransport", "Driver"]
 
 
 class DriverError(OSError):
@@ -45,59 +47,6 @@ class BoardError(DriverError):
         name = P.CMD_NAMES.get(cmd, f"command {cmd:#04x}")
         sname = P.STATUS_NAMES.get(status, f"status {status}")
         super().__init__(f"{name}: the board answered {sname}" + (f" ({detail})" if detail else ""))
-
-
-# -- records ------------------------------------------------------------------------------
-def _fields(layout):
-    return [(name, f.offset, f.width, f.shape.signed) for name, f in layout]
-
-
-def pack_records(layout, columns, n=None):
-    """Records of ``layout`` (an Amaranth ``StructLayout``) packed as the board expects:
-    the layout's bits as a little-endian integer of ``ceil(size / 8)`` bytes each.
-
-    ``columns`` maps every field to an integer array (n,) or a Python int (one
-    record); values must fit the field (signed fields two's complement)."""
-    nbytes = -(-layout.size // 8)
-    cols = {}
-    for name, _, width, signed in _fields(layout):
-        if name not in columns:
-            raise ValueError(f"record field {name!r} is missing")
-        v = np.atleast_1d(np.asarray(columns[name]))
-        if not np.issubdtype(v.dtype, np.integer):
-            raise ValueError(f"record field {name!r} must be integers, not {v.dtype}")
-        lo, hi = (-(1 << (width - 1)), (1 << (width - 1)) - 1) if signed else (0, (1 << width) - 1)
-        if v.size and (v.min() < lo or v.max() > hi):
-            raise ValueError(f"record field {name!r} has values outside [{lo}, {hi}] "
-                             f"({'s' if signed else 'u'}{width})")
-        cols[name] = v.astype(np.int64)
-    sizes = {v.shape for v in cols.values()}
-    if len(sizes) != 1 or len(next(iter(sizes))) != 1:
-        raise ValueError(f"record fields must be 1-D arrays of one length, not {sorted(sizes)}")
-    rows = next(iter(sizes))[0]
-    if n is not None and rows != n:
-        raise ValueError(f"expected {n} records, got {rows}")
-    bits = np.zeros((rows, nbytes * 8), dtype=np.uint8)
-    for name, offset, width, _ in _fields(layout):
-        u = cols[name] & ((1 << width) - 1)
-        bits[:, offset:offset + width] = (u[:, None] >> np.arange(width)) & 1
-    return np.packbits(bits, axis=1, bitorder="little").tobytes()
-
-
-def unpack_records(layout, data, n):
-    """The inverse of :func:`pack_records`: a dict of int64 arrays (n,)."""
-    nbytes = -(-layout.size // 8)
-    if len(data) != n * nbytes:
-        raise ValueError(f"{len(data)} bytes are not {n} records of {nbytes} bytes")
-    raw = np.frombuffer(bytes(data), dtype=np.uint8).reshape(n, nbytes)
-    bits = np.unpackbits(raw, axis=1, bitorder="little").astype(np.int64)
-    out = {}
-    for name, offset, width, signed in _fields(layout):
-        v = (bits[:, offset:offset + width] << np.arange(width)).sum(axis=1)
-        if signed:
-            v = np.where(v >= 1 << (width - 1), v - (1 << width), v)
-        out[name] = v.astype(np.int64)
-    return out
 
 
 # -- responses ------------------------------------------------------------------------------
@@ -123,12 +72,11 @@ class Status(NamedTuple):
 
     @classmethod
     def parse(cls, data):
-        if len(data) != 40:
-            raise LinkError(f"STATUS: {len(data)} data bytes, expected 40")
-        u = lambda a, b: int.from_bytes(data[a:b], "little")  # noqa: E731
-        return cls(data[0], data[1], data[2], data[3], data[4], data[5], u(6, 8), u(8, 12),
-                   u(12, 16), u(16, 18), bool(data[18]), u(20, 24), u(24, 32), u(32, 34),
-                   u(34, 36), u(36, 38), u(38, 40))
+        if len(data) != W.STATUS_BYTES:
+            raise LinkError(f"STATUS: {len(data)} data bytes, expected {W.STATUS_BYTES}")
+        rec = unpack_record(W.StatusLayout, data)
+        del rec["reserved"]
+        return cls(**dict(rec, busy=bool(rec["busy"])))
 
 
 class Summary(NamedTuple):
@@ -141,12 +89,12 @@ class Summary(NamedTuple):
 
     @classmethod
     def parse(cls, data):
-        if len(data) != 12 + 16 * 24:
-            raise LinkError(f"READ_SUMMARY: {len(data)} data bytes, expected {12 + 16 * 24}")
-        recs = np.frombuffer(bytes(data[12:]), dtype="<u4").reshape(16, 6).astype(np.int64)
-        max_ll = np.where(recs[:, 0] >= 1 << 31, recs[:, 0] - (1 << 32), recs[:, 0])
-        return cls(int.from_bytes(data[0:4], "little"), int.from_bytes(data[4:12], "little"),
-                   max_ll, recs[:, 1].copy(), recs[:, 2:6].copy())
+        if len(data) != W.SUMMARY_BYTES:
+            raise LinkError(f"READ_SUMMARY: {len(data)} data bytes, expected {W.SUMMARY_BYTES}")
+        head = unpack_record(W.SummaryHeaderLayout, data[:W.SUMMARY_HEADER_BYTES])
+        kinds = unpack_records(W.SummaryKindLayout, data[W.SUMMARY_HEADER_BYTES:], W.N_KINDS)
+        return cls(head["run_count"], head["evaluations"], kinds["max_ll"], kinds["count"],
+                   kinds["flag_count"])
 
 
 # -- transports -----------------------------------------------------------------------------
@@ -195,141 +143,13 @@ class SerialTransport:
         self._ser.close()
 
 
-def _host_uart(engine, divisor):
-    """Simulation only: the host's UART pair around ``hdl.top.SerialEngine``, so the
-    testbench still sees byte streams (``rx`` to the board, ``tx`` from it)."""
-    from amaranth.hdl import Module
-    from amaranth.lib import stream, wiring
-    from amaranth.lib.wiring import In, Out, connect, flipped
-
-    from hdl.top import SerialEngine
-    from hdl.uart import UARTRx, UARTTx
-
-    class HostUart(wiring.Component):
-        rx: In(stream.Signature(8))
-        tx: Out(stream.Signature(8))
-
-        def elaborate(self, platform):
-            m = Module()
-            m.submodules.host_tx = htx = UARTTx(divisor)
-            m.submodules.host_rx = hrx = UARTRx(divisor)
-            m.submodules.board = board = SerialEngine(engine, divisor)
-            connect(m, flipped(self.rx), htx.i)
-            connect(m, hrx.o, flipped(self.tx))
-            m.d.comb += [board.rx_pin.eq(htx.tx), hrx.rx.eq(board.tx_pin)]
-            return m
-    return HostUart()
-
-
-class SimTransport:
-    """``hdl.top.ParticleEngine`` in Amaranth's simulator behind a byte transport.
-
-    Written bytes go into the engine's ``rx`` stream (one per cycle, as it is always
-    ready) or, with ``uart_divisor``, through a UART at that many cycles per bit;
-    ``read(n)`` runs the clock until ``n`` response bytes are in or ``idle_cycles``
-    cycles have passed without one.  ``cycles`` counts the simulated clock cycles,
-    ``sent`` and ``received`` the bytes.
-    """
-
-    def __init__(self, engine, *, uart_divisor=None, idle_cycles=None, turnaround=2,
-                 vcd=None):
-        from amaranth.sim import Simulator
-        self.engine = engine
-        self.dut = engine if uart_divisor is None else _host_uart(engine, uart_divisor)
-        byte_cycles = 1 if uart_divisor is None else 10 * uart_divisor
-        if idle_cycles is None:
-            idle_cycles = 4 * engine.timeout + 64 * byte_cycles + 4 * engine.latency + 1000
-        self.idle_cycles, self.turnaround = idle_cycles, turnaround
-        self.name = "simulated engine" + (f" (UART, divisor {uart_divisor})" if uart_divisor
-                                          else "")
-        self._out, self._in = deque(), deque()
-        self._quiet = 0          # cycles to hold the line idle before sending
-        self.cycles = self.sent = self.received = 0
-        self._rx_payload = self.dut.rx.payload
-        self._tx_payload = self.dut.tx.payload
-        sim = Simulator(self.dut)
-        sim.add_clock(1e-8)
-        sim.add_testbench(self._bench)
-        self.sim = sim
-        self._vcd = None
-        if vcd:
-            self._vcd = sim.write_vcd(str(vcd))
-            self._vcd.__enter__()
-
-    async def _bench(self, ctx):
-        dut = self.dut
-        ctx.set(dut.tx.ready, 1)
-        valid = False
-        while True:
-            want = bool(self._out) and self._quiet == 0
-            if want != valid:
-                ctx.set(dut.rx.valid, want)
-                valid = want
-            if want:
-                ctx.set(self._rx_payload, self._out[0])
-            sent = want and ctx.get(dut.rx.ready)
-            got = ctx.get(dut.tx.valid)
-            if got:
-                self._in.append(ctx.get(self._tx_payload))
-            await ctx.tick()
-            self.cycles += 1
-            if self._quiet:
-                self._quiet -= 1
-            if sent:
-                self._out.popleft()
-                self.sent += 1
-            if got:
-                self.received += 1
-
-    def _step(self):
-        start = self.cycles
-        while self.cycles == start:
-            self.sim.advance()
-
-    def write(self, data):
-        if not self._out:
-            self._quiet = self.turnaround
-        self._out.extend(bytes(data))
-
-    def read(self, n):
-        idle = 0
-        while len(self._in) < n and idle < self.idle_cycles:
-            before = len(self._in)
-            self._step()
-            idle = 0 if len(self._in) > before else idle + 1
-        k = min(n, len(self._in))
-        return bytes(self._in.popleft() for _ in range(k))
-
-    def idle(self, cycles):
-        """Run ``cycles`` clock cycles (sending what is queued)."""
-        for _ in range(cycles):
-            self._step()
-
-    def settle(self):
-        """Send what is queued, then stay quiet until the engine's receiver has timed
-        out (after an over-long frame, whose end it skips to)."""
-        for _ in range(len(self._out) * self.idle_cycles):
-            if not self._out:
-                break
-            self._step()
-        self.idle(2 * self.engine.timeout + 16)
-
-    def discard_input(self):
-        self._in.clear()
-
-    def close(self):
-        if self._vcd is not None:
-            self._vcd.__exit__(None, None, None)
-            self._vcd = None
-
-
 # -- the driver -------------------------------------------------------------------------------
 class Driver:
     """The board's commands and a likelihood backend on top of them.
 
     Parameters
     ----------
-    transport : SerialTransport, SimTransport or alike
+    transport : SerialTransport, sim.transport.SimTransport or alike
         ``write(bytes)``, ``read(n) -> bytes`` (fewer on a timeout), ``discard_input()``.
     noise, steps, general :
         The lane the board was built with (``golden.fixed.datapath.build_lane``); checked
@@ -346,25 +166,23 @@ class Driver:
         from golden.fixed.datapath import build_lane
         from golden.fixed.formats import BISECTION_STEPS
         from golden.model.prior import Noise
-        from hdl.lane import meas_layout, particle_layout, result_layout
-        from hdl.top import graph_id
         self.transport = transport
         self.noise = noise if noise is not None else Noise()
         self.steps = steps if steps is not None else BISECTION_STEPS
         self.general = bool(general)
         self.graph = build_lane(self.noise, self.steps, self.general)
-        self.p_layout = particle_layout(self.graph)
-        self.m_layout = meas_layout(self.graph)
-        self.r_layout = result_layout(self.graph)
-        self.particle_bytes = -(-self.p_layout.size // 8)
-        self.meas_bytes = -(-self.m_layout.size // 8)
-        self.result_bytes = -(-self.r_layout.size // 8)
+        self.p_layout = W.particle_layout(self.graph)
+        self.m_layout = W.meas_layout(self.graph)
+        self.r_layout = W.result_layout(self.graph)
+        self.particle_bytes = W.record_bytes(self.p_layout)
+        self.meas_bytes = W.record_bytes(self.m_layout)
+        self.result_bytes = W.record_bytes(self.r_layout)
         self.poll_limit = poll_limit
         self.cache = cache
         self.frames = 0  # requests sent
         st = self.status()
         if check:
-            mine = graph_id(self.graph)
+            mine = W.graph_id(self.graph)
             sizes = (self.particle_bytes, self.meas_bytes, self.result_bytes)
             theirs = (st.particle_bytes, st.meas_bytes, st.result_bytes)
             if st.graph_id != mine or sizes != theirs:
@@ -374,7 +192,7 @@ class Driver:
                     f"({mine:#010x}, {sizes}; general={self.general}): build the board "
                     f"and the driver from the same lane")
         self.capacity, self.lanes, self.max_payload = st.capacity, st.lanes, st.max_payload
-        self.max_load = (self.max_payload - 4) // self.particle_bytes
+        self.max_load = (self.max_payload - W.LOAD_HEADER_BYTES) // self.particle_bytes
         self.max_read = (self.max_payload - 1) // self.result_bytes
         if self.max_load < 1 or self.max_read < 1:
             raise LinkError(f"the board's max_payload ({self.max_payload}) is too small")
@@ -475,9 +293,9 @@ class Driver:
             j = i
             while j < n and j - i < self.max_load and changed[j]:
                 j += 1
-            payload = (start + i).to_bytes(4, "little") + data[i * pb:j * pb]
-            stored = int.from_bytes(self.call(P.CMD_LOAD_PARTICLES, payload, expect=4),
-                                    "little")
+            payload = pack_record(W.LoadHeaderLayout, {"start": start + i}) + data[i * pb:j * pb]
+            stored = unpack_record(W.CountLayout, self.call(
+                P.CMD_LOAD_PARTICLES, payload, expect=W.record_bytes(W.CountLayout)))["stored"]
             if self.cache:
                 self._board_records[start + i:start + j] = recs[i:j]
                 self._board_known[start + i:start + j] = True
@@ -494,7 +312,7 @@ class Driver:
 
     def run(self, count, wait=True):
         """Evaluate particles 0..count-1; with ``wait``, poll STATUS until done."""
-        self.call(P.CMD_RUN, int(count).to_bytes(4, "little"), expect=0)
+        self.call(P.CMD_RUN, pack_record(W.RunArgsLayout, {"count": int(count)}), expect=0)
         if wait:
             return self.wait()
 
@@ -513,8 +331,8 @@ class Driver:
         parts = []
         for s in range(start, start + count, self.max_read):
             k = min(self.max_read, start + count - s)
-            data = self.call(P.CMD_READ_RESULTS, s.to_bytes(4, "little") + k.to_bytes(4, "little"),
-                             expect=k * self.result_bytes)
+            args = pack_record(W.ReadArgsLayout, {"start": s, "count": k})
+            data = self.call(P.CMD_READ_RESULTS, args, expect=k * self.result_bytes)
             parts.append(data)
         out = unpack_records(self.r_layout, b"".join(parts), count)
         return out["ll"], out["r"], out["flags"].astype(np.uint8)

@@ -1,7 +1,8 @@
 """Host link protocol: the frame format, its CRC and the command and status codes.
 
-This module is the host-side codec (pure Python); the board's side is ``hdl/framing.py``
-(``FrameReceiver``, ``FrameTransmitter``) over ``hdl/uart.py`` (8N1).
+This module is the host-side codec (pure Python) of the wire format that ``hdl/wire.py``
+defines (the constants and codes come from there); the board's side is
+``hdl/framing.py`` (``FrameReceiver``, ``FrameTransmitter``) over ``hdl/uart.py`` (8N1).
 
 Frame
 -----
@@ -14,7 +15,8 @@ Every message, in both directions, is one frame::
   most its configured maximum payload.
 * ``crc`` is CRC-16/CCITT-FALSE (polynomial 0x1021, init 0xFFFF, MSB first, not
   reflected, xorout 0) over ``cmd``, the two ``len`` bytes and the payload, sent low
-  byte first.  Check value: ``crc16(b"123456789") == 0x29B1``.
+  byte first (``binascii.crc_hqx(data, 0xFFFF)``).  Check value:
+  ``crc16(b"123456789") == 0x29B1``.
 
 Requests and responses
 ----------------------
@@ -24,31 +26,10 @@ Request commands are 0x00..0x7E.  A response is a frame whose ``cmd`` is the req
 data.  A frame the board could not parse is answered with ``cmd = 0xFF`` and the
 one-byte payload ``[status]``.
 
-======  ===============  =========================================================
-status  name             meaning
-======  ===============  =========================================================
-0       ``OK``           done; the command's data follows the status byte
-1       ``BAD_CRC``      the CRC did not match
-2       ``BAD_LENGTH``   ``len`` above the board's maximum payload, or wrong for
-                         the command
-3       ``TRUNCATED``    the line went idle (inter-byte timeout) inside a frame
-4       ``UNKNOWN_CMD``  no such command
-5       ``BAD_ARGUMENT`` the payload's values are out of range
-6       ``BUSY``         the board cannot take this command now
-======  ===============  =========================================================
+The codes are ``hdl.wire.Status`` and ``hdl.wire.Command`` (here as ints:
+``STATUS_OK``, ``CMD_STATUS``, ..., with ``STATUS_NAMES`` and ``CMD_NAMES``).
 
-======  ===================  =================
-cmd     name                 constant
-======  ===================  =================
-0x01    STATUS               ``CMD_STATUS``
-0x02    LOAD_PARTICLES       ``CMD_LOAD_PARTICLES``
-0x03    SET_MEASUREMENT      ``CMD_SET_MEASUREMENT``
-0x04    RUN                  ``CMD_RUN``
-0x05    READ_RESULTS         ``CMD_READ_RESULTS``
-0x06    READ_SUMMARY         ``CMD_READ_SUMMARY``
-======  ===================  =================
-
-The payload layout of each command is defined by the board's top level.
+The payload layout of each command is defined in ``hdl/wire.py``.
 
 How the board receives
 ----------------------
@@ -61,7 +42,10 @@ How the board receives
 * From a good frame until it has executed it, the board ignores (and counts) incoming
   bytes: that is why the host waits for each response.
 """
+import binascii
 from typing import NamedTuple
+
+from hdl.wire import ERROR_CMD, MAX_PAYLOAD, OVERHEAD, RESPONSE_FLAG, SYNC, Command, Status
 
 __all__ = [
     "SYNC", "RESPONSE_FLAG", "ERROR_CMD", "MAX_PAYLOAD", "OVERHEAD",
@@ -73,36 +57,22 @@ __all__ = [
     "encode_response", "parse_response",
 ]
 
-SYNC = 0xA5
-RESPONSE_FLAG = 0x80
-ERROR_CMD = 0xFF          # response to a frame that could not be parsed
-MAX_PAYLOAD = 0xFFFF      # the most a u16 len can say
-OVERHEAD = 6              # sync, cmd, len (2), crc (2)
+CMD_STATUS = Command.STATUS.value
+CMD_LOAD_PARTICLES = Command.LOAD_PARTICLES.value
+CMD_SET_MEASUREMENT = Command.SET_MEASUREMENT.value
+CMD_RUN = Command.RUN.value
+CMD_READ_RESULTS = Command.READ_RESULTS.value
+CMD_READ_SUMMARY = Command.READ_SUMMARY.value
+CMD_NAMES = {c.value: c.name for c in Command}
 
-CMD_STATUS = 0x01
-CMD_LOAD_PARTICLES = 0x02
-CMD_SET_MEASUREMENT = 0x03
-CMD_RUN = 0x04
-CMD_READ_RESULTS = 0x05
-CMD_READ_SUMMARY = 0x06
-CMD_NAMES = {
-    CMD_STATUS: "STATUS", CMD_LOAD_PARTICLES: "LOAD_PARTICLES",
-    CMD_SET_MEASUREMENT: "SET_MEASUREMENT", CMD_RUN: "RUN",
-    CMD_READ_RESULTS: "READ_RESULTS", CMD_READ_SUMMARY: "READ_SUMMARY",
-}
-
-STATUS_OK = 0
-STATUS_BAD_CRC = 1
-STATUS_BAD_LENGTH = 2
-STATUS_TRUNCATED = 3
-STATUS_UNKNOWN_CMD = 4
-STATUS_BAD_ARGUMENT = 5
-STATUS_BUSY = 6
-STATUS_NAMES = {
-    STATUS_OK: "OK", STATUS_BAD_CRC: "BAD_CRC", STATUS_BAD_LENGTH: "BAD_LENGTH",
-    STATUS_TRUNCATED: "TRUNCATED", STATUS_UNKNOWN_CMD: "UNKNOWN_CMD",
-    STATUS_BAD_ARGUMENT: "BAD_ARGUMENT", STATUS_BUSY: "BUSY",
-}
+STATUS_OK = Status.OK.value
+STATUS_BAD_CRC = Status.BAD_CRC.value
+STATUS_BAD_LENGTH = Status.BAD_LENGTH.value
+STATUS_TRUNCATED = Status.TRUNCATED.value
+STATUS_UNKNOWN_CMD = Status.UNKNOWN_CMD.value
+STATUS_BAD_ARGUMENT = Status.BAD_ARGUMENT.value
+STATUS_BUSY = Status.BUSY.value
+STATUS_NAMES = {s.value: s.name for s in Status}
 
 
 class ProtocolError(ValueError):
@@ -122,19 +92,6 @@ class Frame(NamedTuple):
     """One decoded frame; unpacks as ``cmd, payload``."""
     cmd: int
     payload: bytes
-
-
-def _table():
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021 if crc & 0x8000 else crc << 1) & 0xFFFF
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC_TABLE = _table()
 
 
 def _as_bytes(data, name):
@@ -161,9 +118,7 @@ def crc16(data, crc=0xFFFF):
     """CRC-16/CCITT-FALSE of ``data``; pass a previous result as ``crc`` to continue."""
     data = _as_bytes(data, "data")
     _check_byte("crc", crc, 0xFFFF)
-    for byte in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[(crc >> 8) ^ byte]
-    return crc
+    return binascii.crc_hqx(data, crc)
 
 
 def encode_frame(cmd, payload=b""):

@@ -12,7 +12,8 @@ import numpy as np
 from amaranth.sim import Simulator
 
 from golden.fixed.datapath import KIND_NONE, FixedModel
-from hdl.lane import Lanes, meas_layout, particle_layout, result_layout
+from hdl.lane import Lanes
+from hdl.wire import meas_layout, pack_words, particle_layout, result_layout, unpack_words
 
 
 class HarnessError(ValueError):
@@ -108,13 +109,11 @@ class RtlDatapath:
             for k in cols:
                 fill = KIND_NONE if k == "kind" else 0
                 cols[k] = np.concatenate([cols[k], np.full(pad, fill, np.int64)])
-        # payloads packed into integers (setting a View field by field is slow)
-        packed = np.zeros(beats * self.lanes, dtype=object)
-        for k, fld in self._p_layout:
-            v = cols[k].astype(object) & ((1 << fld.width) - 1)
-            packed |= v << fld.offset
+        # payloads packed into integers through the wire codec (setting a View field by
+        # field is slow): a beat is its lanes' records side by side, lane 0 at bit 0
+        packed = pack_words(self._p_layout, cols)
         width = self._p_layout.size
-        payloads = [sum(int(packed[b * self.lanes + j]) << (j * width) for j in range(self.lanes))
+        payloads = [sum(packed[b * self.lanes + j] << (j * width) for j in range(self.lanes))
                     for b in range(beats)]
         job = _Job(payloads, self._m_layout.const({k: int(meas[k]) for k in self._m_layout.members}))
         self._job = job
@@ -127,12 +126,7 @@ class RtlDatapath:
                                    f"after {self.cycles - start} cycles")
         self._job = None
         words = [(w >> (j * self._r_width)) & self._r_mask for w in job.results for j in range(self.lanes)]
-        out = {}
-        for k, fld in self._r_layout:
-            v = np.array([(x >> fld.offset) & ((1 << fld.width) - 1) for x in words[:n]], dtype=np.int64)
-            if fld.shape.signed:
-                v = np.where(v >= 1 << (fld.width - 1), v - (1 << fld.width), v)
-            out[k] = v
+        out = unpack_words(self._r_layout, words[:n])
         ll, rr, fl = out["ll"], out["r"], out["flags"].astype(np.uint8)
         self.evaluations += n
         return ll, rr, fl, self.cycles - start

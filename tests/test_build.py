@@ -23,8 +23,7 @@ from amaranth.lib import io
 from amaranth.sim import Simulator
 
 from hdl import build as hb
-from hdl.pll import (PLLDomain, PLLError, ecp5_pll_config, ice40_pll_config,
-                          pll_config)
+from hdl.pll import PLLDomain, PLLError, ecp5_pll_config, ice40_pll_config, pll_config
 from hdl.smoke import SmokeTop
 
 BIN = Path(sys.executable).parent

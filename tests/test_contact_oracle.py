@@ -13,10 +13,9 @@ import math
 
 import numpy as np
 import pytest
+from oracle import multistart_distance, oracle_distance, oracle_solve  # tests/conftest.py
 
 from golden.model.kinds import KINDS, shape_terms
-
-from oracle import multistart_distance, oracle_distance, oracle_solve  # tests/conftest.py
 
 TOL = 1e-9  # m, on r and on p_cl
 # p_cl is compared (to TOL) where the oracle's closest point is unique, every other

@@ -2,12 +2,11 @@
 flags, saturation and input checks."""
 import numpy as np
 import pytest
-
 from cases import edge_batch, float_distance, saturating_measurement, surface_batch
+
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, Graph, evaluate
-from golden.fixed.datapath import (DatapathInputError, FixedModel, build_lane, prepare_measurement,
-                             prepare_particles)
+from golden.fixed.datapath import DatapathInputError, FixedModel, build_lane, prepare_measurement, prepare_particles
 from golden.fixed.formats import FORMATS as F
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, log_lik

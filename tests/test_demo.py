@@ -7,10 +7,10 @@ from itertools import groupby
 import numpy as np
 import pytest
 
-from golden.scenes.demo import make_demo
 from golden.model.frames import euler_to_R, quat_to_R
 from golden.model.kinds import KINDS
 from golden.model.prior import Noise
+from golden.scenes.demo import make_demo
 
 C = 0.1025
 MU = 0.25

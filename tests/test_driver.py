@@ -1,20 +1,20 @@
 # amaranth: UnusedElaboratable=no
-"""quadpf/driver.py: record packing, the likelihood backend over the simulated board
+"""quadpf/driver.py: the likelihood backend over the simulated board (sim.transport)
 (batches larger than the store, payload-sized loads and reads, the particle cache),
 the UART path, and its errors."""
 import numpy as np
 import pytest
-
 from cases import surface_batch
+
 from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, Measurement
 from golden.model.prior import Noise
-from hdl.lane import meas_layout, particle_layout, result_layout
 from hdl.top import ParticleEngine
+from hdl.wire import pack_records
 from quadpf import protocol as p
-from quadpf.driver import (BoardError, Driver, DriverError, LinkError, SerialTransport,
-                           SimTransport, pack_records, unpack_records)
+from quadpf.driver import BoardError, Driver, DriverError, LinkError, SerialTransport
+from sim.transport import SimTransport
 
 NOISE = Noise(distance=0.0005)
 CONST = Constants.from_noise(NOISE)
@@ -34,43 +34,7 @@ def sim_driver(capacity=32, max_payload=128, lanes=1, **kw):
     return Driver(SimTransport(engine), noise=NOISE, **kw)
 
 
-# -- records ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("layout_of", [particle_layout, meas_layout, result_layout])
-def test_packing_is_the_amaranth_layout(layout_of):
-    layout = layout_of(MODEL.graph)
-    rng = np.random.default_rng(0)
-    n = 50
-    cols = {}
-    for name, f in layout:
-        lo, hi = (-(1 << (f.width - 1)), (1 << (f.width - 1)) - 1) if f.shape.signed \
-            else (0, (1 << f.width) - 1)
-        v = rng.integers(lo, hi, n, endpoint=True)
-        v[:2] = lo, hi  # the extremes
-        cols[name] = v
-    data = pack_records(layout, cols, n)
-    nbytes = -(-layout.size // 8)
-    assert len(data) == n * nbytes
-    for i in range(n):
-        const = layout.const({k: int(v[i]) for k, v in cols.items()}).as_value().value
-        assert data[i * nbytes:(i + 1) * nbytes] == const.to_bytes(nbytes, "little")
-    back = unpack_records(layout, data, n)
-    assert all(np.array_equal(back[k], cols[k]) for k in cols)
-
-
-def test_packing_rejects_bad_columns():
-    layout = particle_layout(MODEL.graph)
-    (code, *geo), _ = geometry(0, 4)
-    regs = prepare_particles(code, *geo, general=False)
-    with pytest.raises(ValueError, match="'rad' is missing"):
-        pack_records(layout, {k: v for k, v in regs.items() if k != "rad"})
-    with pytest.raises(ValueError, match="'kind' has values outside"):
-        pack_records(layout, dict(regs, kind=regs["kind"] + 16))
-    with pytest.raises(ValueError, match="integers"):
-        pack_records(layout, dict(regs, c=regs["c"] * 1.0))
-    with pytest.raises(ValueError, match="one length"):
-        pack_records(layout, dict(regs, c=regs["c"][:3]))
-    with pytest.raises(ValueError, match="not 3 records"):
-        unpack_records(layout, b"\x00" * 100, 3)
+# -- records: the codec is hdl.wire's (tests/test_wire.py) ----------------------------------
 
 
 # -- the backend ------------------------------------------------------------------------------

@@ -4,9 +4,9 @@ import json
 import numpy as np
 import pytest
 
-from golden.scenes.demo import make_demo
 from golden.model.filter import FilterConfig, ParticleFilter, run
 from golden.model.likelihood import Measurement
+from golden.scenes.demo import make_demo
 from golden.scenes.score import score, segments
 
 DEMO = make_demo(0)

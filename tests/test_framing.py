@@ -18,11 +18,11 @@ from amaranth.hdl import Module, Value
 from amaranth.lib import stream, wiring
 from amaranth.lib.wiring import In, Out
 from amaranth.sim import Simulator
+from streams import run_bounded, stream_get, stream_put
 
 from hdl.framing import CRC16, FRAME_HEADER, FrameReceiver, FrameTransmitter
 from hdl.uart import UARTRx, UARTTx
 from quadpf import protocol as p
-from streams import run_bounded, stream_get, stream_put
 
 MAXP, TIMEOUT = 16, 24
 BAD_CRC, BAD_LENGTH, TRUNCATED = p.STATUS_BAD_CRC, p.STATUS_BAD_LENGTH, p.STATUS_TRUNCATED

@@ -4,8 +4,8 @@ with random stalls on the output's ready; its latency and interface checks."""
 import numpy as np
 import pytest
 from amaranth.sim import Simulator
-
 from cases import edge_batch, saturating_measurement, surface_batch
+
 from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from golden.model.frames import euler_to_R, R_to_quat
+from golden.model.frames import R_to_quat, euler_to_R
 from golden.model.kinds import KINDS, shape_terms
 from golden.model.likelihood import Constants, Measurement, log_lik, log_lik_none
 from golden.model.prior import Noise

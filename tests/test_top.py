@@ -14,18 +14,19 @@ import numpy as np
 import pytest
 from amaranth.lib import stream, wiring
 from amaranth.lib.wiring import In, Out
-
 from cases import surface_batch
+
 from golden.fixed.datapath import FixedModel, build_lane, prepare_measurement, prepare_particles
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, Measurement
 from golden.model.prior import Noise
-from hdl.build import REPORT_KEYS, BuildConfigError, load_board
+from hdl.build import REPORT_KEYS, load_board
 from hdl.lane import Lanes, meas_layout, particle_layout
-from hdl.top import (DEFAULT_CAPACITY, N_KINDS, STATUS_BYTES, SUMMARY_BYTES, ParticleEngine,
-                     graph_id, make_top)
+from hdl.top import DEFAULT_CAPACITY, N_KINDS, STATUS_BYTES, SUMMARY_BYTES, ParticleEngine, graph_id, make_top
+from hdl.wire import pack_records
 from quadpf import protocol as p
-from quadpf.driver import Driver, SimTransport, pack_records
+from quadpf.driver import Driver
+from sim.transport import SimTransport
 
 NOISE = Noise(distance=0.0005)
 CONST = Constants.from_noise(NOISE)

@@ -11,10 +11,9 @@ from amaranth.hdl import Module
 from amaranth.lib import stream
 from amaranth.lib.wiring import In, Out
 from amaranth.sim import Simulator
-
-from hdl.uart import UARTRx, UARTTx, uart_divisor
 from streams import run_bounded, stream_get, stream_put
 
+from hdl.uart import UARTRx, UARTTx, uart_divisor
 
 # --- helpers ---------------------------------------------------------------------------
 
