@@ -16,6 +16,19 @@ from hdl.lane import Lanes
 from hdl.wire import meas_layout, pack_words, particle_layout, result_layout, unpack_words
 
 
+def start_simulator(dut, testbench, vcd=None):
+    """Amaranth's simulator of ``dut`` at a 100 MHz clock with ``testbench``, writing
+    ``vcd`` when given: ``(sim, writer)``; close the writer with ``writer.__exit__``."""
+    sim = Simulator(dut)
+    sim.add_clock(1e-8)
+    sim.add_testbench(testbench)
+    writer = None
+    if vcd:
+        writer = sim.write_vcd(str(vcd))
+        writer.__enter__()
+    return sim, writer
+
+
 class HarnessError(ValueError):
     """Input the harness cannot run (names what is wrong)."""
 
@@ -40,14 +53,7 @@ class RtlDatapath:
         self._closed = self._bench_done = False
         self.cycles = 0  # simulated clock cycles so far
         self.evaluations = 0
-        sim = Simulator(self.dut)
-        sim.add_clock(1e-8)
-        sim.add_testbench(self._bench)
-        self.sim = sim
-        self._vcd = None
-        if vcd:
-            self._vcd = sim.write_vcd(str(vcd))
-            self._vcd.__enter__()
+        self.sim, self._vcd = start_simulator(self.dut, self._bench, vcd)
 
     @property
     def latency(self):

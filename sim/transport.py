@@ -12,10 +12,11 @@ from collections import deque
 from amaranth.hdl import Module
 from amaranth.lib import stream, wiring
 from amaranth.lib.wiring import In, Out, connect, flipped
-from amaranth.sim import Simulator
 
 from hdl.top import SerialEngine
 from hdl.uart import UARTRx, UARTTx
+
+from .harness import start_simulator
 
 __all__ = ["HostUart", "SimTransport"]
 
@@ -66,14 +67,7 @@ class SimTransport:
         self.cycles = self.sent = self.received = 0
         self._rx_payload = self.dut.rx.payload
         self._tx_payload = self.dut.tx.payload
-        sim = Simulator(self.dut)
-        sim.add_clock(1e-8)
-        sim.add_testbench(self._bench)
-        self.sim = sim
-        self._vcd = None
-        if vcd:
-            self._vcd = sim.write_vcd(str(vcd))
-            self._vcd.__enter__()
+        self.sim, self._vcd = start_simulator(self.dut, self._bench, vcd)
 
     async def _bench(self, ctx):
         dut = self.dut

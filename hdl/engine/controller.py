@@ -1,4 +1,6 @@
 """The command controller: requests in, checks, loads, runs, responses out."""
+from contextlib import contextmanager
+
 from amaranth.hdl import Cat, Module, Mux, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
@@ -163,6 +165,18 @@ class Controller(wiring.Component):
                 m.d.sync += [resp.first.eq(0), resp.records.eq(records)]
             m.next = "RESPOND"
 
+        @contextmanager
+        def checked(len_ok, idle=True):
+            """The checks a request meets first: its length (BAD_LENGTH), then, where it
+            needs the engine idle, no run in progress (BUSY); the body runs when both pass."""
+            with m.If(~len_ok):
+                respond(Status.BAD_LENGTH)
+            if idle:
+                with m.Elif(busy):
+                    respond(Status.BUSY)
+            with m.Else():
+                yield
+
         full_rec = Cat(rec_buf[8:], byte)
         m.d.comb += [self.wr_index.eq(widx), self.wr_data.eq(full_rec[:self.p_layout.size])]
 
@@ -195,46 +209,22 @@ class Controller(wiring.Component):
                 m.d.sync += resp.cmd.eq(Mux(cmd < 0x7F, cmd | RESPONSE_FLAG, ERROR_CMD))
                 with m.Switch(cmd):
                     with m.Case(Command.STATUS):
-                        with m.If(~len_is.empty):
-                            respond(Status.BAD_LENGTH)
-                        with m.Else():
+                        with checked(len_is.empty, idle=False):
                             respond(ok, Source.STATUS, STATUS_BYTES)
                     with m.Case(Command.LOAD_PARTICLES):
-                        with m.If(~len_is.load):
-                            respond(Status.BAD_LENGTH)
-                        with m.Else():
+                        with checked(len_is.load, idle=False):  # BUSY is checked after the count
                             m.d.sync += [rem.eq(length - LOAD_HEADER_BYTES), nrec.eq(0)]
                             m.next = "LOAD_COUNT"
-                    with m.Case(Command.SET_MEASUREMENT):
-                        with m.If(~len_is.measurement):
-                            respond(Status.BAD_LENGTH)
-                        with m.Elif(busy):
-                            respond(Status.BUSY)
-                        with m.Else():
-                            start_read(0, MB)
-                            m.next = "MEAS_READ"
-                    with m.Case(Command.RUN):
-                        with m.If(~len_is.run_args):
-                            respond(Status.BAD_LENGTH)
-                        with m.Elif(busy):
-                            respond(Status.BUSY)
-                        with m.Else():
-                            start_read(0, RUN_ARGS_BYTES)
-                            m.next = "RUN_ARGS"
-                    with m.Case(Command.READ_RESULTS):
-                        with m.If(~len_is.read_args):
-                            respond(Status.BAD_LENGTH)
-                        with m.Elif(busy):
-                            respond(Status.BUSY)
-                        with m.Else():
-                            start_read(0, READ_ARGS_BYTES)
-                            m.next = "READ_ARGS"
+                    for cmd_, len_ok, nbytes, state in (  # read the payload's bytes, then act
+                            (Command.SET_MEASUREMENT, len_is.measurement, MB, "MEAS_READ"),
+                            (Command.RUN, len_is.run_args, RUN_ARGS_BYTES, "RUN_ARGS"),
+                            (Command.READ_RESULTS, len_is.read_args, READ_ARGS_BYTES, "READ_ARGS")):
+                        with m.Case(cmd_):
+                            with checked(len_ok):
+                                start_read(0, nbytes)
+                                m.next = state
                     with m.Case(Command.READ_SUMMARY):
-                        with m.If(~len_is.empty):
-                            respond(Status.BAD_LENGTH)
-                        with m.Elif(busy):
-                            respond(Status.BUSY)
-                        with m.Else():
+                        with checked(len_is.empty):
                             respond(ok, Source.SUMMARY, SUMMARY_BYTES, N_KINDS + 1)
                     with m.Default():
                         respond(Status.UNKNOWN_CMD)
