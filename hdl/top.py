@@ -41,8 +41,6 @@ from .uart import UARTRx, UARTTx, uart_divisor
 from .util import check_int, saturating_increment
 from .wire import (
     FEATURE_GENERAL,
-    LOAD_HEADER_BYTES,
-    MAX_PAYLOAD,
     N_FLAGS,
     N_KINDS,
     STATUS_BYTES,
@@ -110,17 +108,17 @@ class ParticleEngine(wiring.Component):
         self.graph, self.lanes, self.capacity = graph, lanes, capacity
         self.p_layout, self.m_layout = particle_layout(graph), meas_layout(graph)
         self.r_layout = result_layout(graph)
-        self.particle_bytes = record_bytes(self.p_layout)
-        self.meas_bytes = record_bytes(self.m_layout)
-        self.result_bytes = record_bytes(self.r_layout)
-        need = max(LOAD_HEADER_BYTES + self.particle_bytes, self.meas_bytes,
-                   1 + self.result_bytes)
-        check_int("max_payload", max_payload, need, MAX_PAYLOAD)
-        check_int("timeout", timeout, 1)
         if "kind" not in self.p_layout.members:
             raise ValueError("the graph has no particle input 'kind'")
+        # the controller checks max_payload against the records and the arguments
+        self.controller = Controller(self.p_layout, self.m_layout, self.r_layout, capacity,
+                                     max_payload)
+        check_int("timeout", timeout, 1)
+        self.particle_bytes = self.controller.particle_bytes
+        self.meas_bytes = self.controller.meas_bytes
+        self.result_bytes = self.controller.result_bytes
         self.max_payload, self.timeout = max_payload, timeout
-        self.max_read = (max_payload - 1) // self.result_bytes
+        self.max_read = self.controller.max_read
         self.max_response = max(max_payload, 1 + SUMMARY_BYTES, 1 + STATUS_BYTES)
         self.general = "invS" in graph.inputs
         self.graph_id = graph_id(graph)
@@ -141,11 +139,11 @@ class ParticleEngine(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         L, cap = self.lanes, self.capacity
-        pl, ml, rl = self.p_layout, self.m_layout, self.r_layout
+        pl, rl = self.p_layout, self.r_layout
         kw = pl["kind"].width
 
         m.submodules.receiver = fr = FrameReceiver(self.max_payload, self.timeout)
-        m.submodules.controller = ctrl = Controller(pl, ml, rl, cap, self.max_payload)
+        m.submodules.controller = ctrl = self.controller
         m.submodules.store = store = ParticleStore(pl, L, cap)
         m.submodules.sequencer = seq = Sequencer(pl, L, cap)
         dp = self.datapath
