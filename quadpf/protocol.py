@@ -57,14 +57,23 @@ __all__ = [
     "encode_response", "parse_response",
 ]
 
-# The codes under their host names (the values are hdl.wire's enums, in their order).
-(CMD_STATUS, CMD_LOAD_PARTICLES, CMD_SET_MEASUREMENT, CMD_RUN, CMD_READ_RESULTS,
- CMD_READ_SUMMARY) = (c.value for c in Command)
-(STATUS_OK, STATUS_BAD_CRC, STATUS_BAD_LENGTH, STATUS_TRUNCATED, STATUS_UNKNOWN_CMD,
- STATUS_BAD_ARGUMENT, STATUS_BUSY) = (s.value for s in Status)
+# The codes under their host names (the values are hdl.wire's enums).
+CMD_STATUS = Command.STATUS.value
+CMD_LOAD_PARTICLES = Command.LOAD_PARTICLES.value
+CMD_SET_MEASUREMENT = Command.SET_MEASUREMENT.value
+CMD_RUN = Command.RUN.value
+CMD_READ_RESULTS = Command.READ_RESULTS.value
+CMD_READ_SUMMARY = Command.READ_SUMMARY.value
 CMD_NAMES = {c.value: c.name for c in Command}
+
+STATUS_OK = Status.OK.value
+STATUS_BAD_CRC = Status.BAD_CRC.value
+STATUS_BAD_LENGTH = Status.BAD_LENGTH.value
+STATUS_TRUNCATED = Status.TRUNCATED.value
+STATUS_UNKNOWN_CMD = Status.UNKNOWN_CMD.value
+STATUS_BAD_ARGUMENT = Status.BAD_ARGUMENT.value
+STATUS_BUSY = Status.BUSY.value
 STATUS_NAMES = {s.value: s.name for s in Status}
-assert CMD_NAMES[CMD_READ_SUMMARY] == "READ_SUMMARY" and STATUS_NAMES[STATUS_BUSY] == "BUSY"
 
 
 class ProtocolError(ValueError):
