@@ -10,6 +10,7 @@ from pathlib import Path
 
 from sim.demo import compare_backends
 
+from .cli import progress
 from .io import atomic_write, write_result
 from .plot import plot_probabilities
 
@@ -32,8 +33,16 @@ def main(argv=None):
 
     print(f"sim: demonstration seed {args.seed}, {args.steps} steps at most, "
           f"{args.particles} particles", file=sys.stderr)
+    bars = {}
+
+    def step(name, k, total):  # a bar per backend (quadpf.cli's), closed at its last step
+        bar = bars.get(name) or bars.setdefault(name, progress(total, args.quiet, f"sim ({name})"))
+        bar.update(k - bar.n)
+        if k == total:
+            bar.close()
+
     demo, results, s = compare_backends(args.particles, args.seed, args.steps, args.lanes,
-                                        args.stall, args.vcd, progress=not args.quiet)
+                                        args.stall, args.vcd, progress=step)
     K = s["steps"]
     for name, result in results.items():
         write_result(out / f"result_{name}.json", result)

@@ -9,7 +9,6 @@ history re-evaluations use the bit-accurate model, which equals the RTL bit for 
 import time
 
 import numpy as np
-from tqdm import tqdm
 
 from golden.fixed.datapath import FixedModel
 from golden.model.filter import FilterConfig, run
@@ -26,8 +25,9 @@ def _strip(result):
 
 
 def compare_backends(particles=100, seed=0, steps=1940, lanes=1, stall=0.0, vcd=None,
-                     progress=True):
-    """Run the demonstration's first ``steps`` steps through the three backends.
+                     progress=None):
+    """Run the demonstration's first ``steps`` steps through the three backends;
+    ``progress(backend, k, steps)`` is called now and then (``golden.model.filter.run``'s).
 
     Returns ``(demo, results, summary)``: the demonstration, the result dict of each
     backend, and the figures (agreement, accuracy, cycles, wall time)."""
@@ -41,10 +41,8 @@ def compare_backends(particles=100, seed=0, steps=1940, lanes=1, stall=0.0, vcd=
     try:
         for name in BACKENDS:
             t0 = time.perf_counter()
-            with tqdm(total=K, desc=f"sim ({name})", unit="step", disable=not progress or None,
-                      leave=False) as bar:
-                results[name] = run(*data, progress=lambda k, n: bar.update(k - bar.n),
-                                    backend=models[name])
+            results[name] = run(*data, backend=models[name], progress=None if progress is None
+                                else lambda k, n, name=name: progress(name, k, n))
             seconds[name] = time.perf_counter() - t0
     finally:
         rtl.rtl.close()
