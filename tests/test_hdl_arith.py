@@ -5,8 +5,7 @@
 
 Each component is simulated with a seeded random batch of operands (edge cases
 included) pushed through its input stream with random gaps on ``i.valid`` and random
-stalls on ``o.ready``
-outputs are collected in order and compared with the mirror.
+stalls on ``o.ready``; outputs are collected in order and compared with the mirror.
 A separate stall-free, back-to-back run checks ``latency`` and II = 1.  The mirror
 itself is checked against Python's arbitrary-precision integers, and against the
 graph evaluator's one-operation graphs.
