@@ -42,7 +42,8 @@ def test_residue_equals_weighted_least_squares():
         e = W * phi - w_tip
         assert phi * scale == pytest.approx(m.force[2])
         expect = C0.log_norm_contact - 0.5 * e @ K @ e + C0.log_p_phi - np.log(2 * np.pi * 3.0**2)
-        assert ll[0] == pytest.approx(expect, rel=1e-12)
+        correction = C0.k_c * PROBE**2  # the force noise's share of the tip moment
+        assert ll[0] == pytest.approx(expect + correction, rel=1e-12)
 
 
 def test_friction_cone_is_free_inside_and_gaussian_outside():
@@ -58,7 +59,8 @@ def test_friction_cone_is_free_inside_and_gaussian_outside():
 
 def test_tip_friction_does_not_bias_the_probe_length():
     """A tangential (friction) force at the tip leaves no moment residue for the true
-    probe length, so the wrench alone prefers the true c."""
+    probe length, so the wrench alone prefers the true c (on noise-free data: without the
+    noise correction, which is exact in expectation over noisy data)."""
     R = euler_to_R(np.pi + 0.4, 0.1, 0.0)
     F = np.array([2.5, 0.0, 10.0])
     M = np.cross(PROBE * R[:, 2], F)
@@ -70,7 +72,7 @@ def test_tip_friction_does_not_bias_the_probe_length():
     # The table through the tip for every c, so that only the wrench term differs.
     pe = np.column_stack([np.zeros(n), np.zeros(n), (meas.p_m + cs[:, None] * R[:, 2])[:, 2]])
     ll, _ = log_lik(np.repeat(kind, n), np.repeat(np.eye(3)[None], n, 0), pe, np.zeros((n, 3)),
-                    np.zeros(n), cs, meas, C)
+                    np.zeros(n), cs, meas, Constants(**{**C.__dict__, "k_c": 0.0}))
     assert cs[np.argmax(ll)] == pytest.approx(PROBE)
 
 
@@ -118,3 +120,46 @@ def test_no_contact_wins_below_the_documented_force():
         ll, _ = log_lik(*_table_particle(), m, C)
         return ll[0] - log_lik_none(m, C)
     assert margin(1.5) < 0 < margin(1.9)
+
+
+def _small_tilt_contacts(n, c_true, rng):
+    """n plane contacts with tilts within 15 degrees, 5-15 N, friction 0.15, the sensor's
+    noise (0.3 N, 0.02 Nm per axis) on the wrench in the tool frame."""
+    out = []
+    for _ in range(n):
+        tilt, az = np.radians(15) * np.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
+        R = euler_to_R(np.pi + tilt * np.cos(az), tilt * np.sin(az), rng.uniform(-np.pi, np.pi))
+        tip = np.r_[rng.uniform(-0.1, 0.1, 2), 0.0]
+        phi, beta = rng.uniform(5, 15), rng.uniform(0, 2 * np.pi)
+        F = phi * np.array([0.15 * np.cos(beta), 0.15 * np.sin(beta), 1.0])
+        M = np.cross(c_true * R[:, 2], F)
+        w = np.concatenate([R.T @ F, R.T @ M]) + rng.normal(size=6) * np.r_[[0.3] * 3, [0.02] * 3]
+        out.append(Measurement.from_sample(tip - c_true * R[:, 2], R_to_quat(R), w))
+    return out
+
+
+def _argmax_c(meas, const, cs=(0.08, 0.10, 0.12)):
+    """The probe length that maximises the summed log-likelihood of a known table (the
+    distance made uninformative): the sum is quadratic in c, so three values fix it."""
+    tot = []
+    for c in cs:
+        kind, R_e, p_e, l, delta, _ = _table_particle()
+        tot.append(sum(log_lik(kind, R_e, p_e, l, delta, np.array([c]), m, const)[0][0] for m in meas))
+    a, b, _ = np.polyfit(cs, tot, 2)
+    return -b / (2 * a), 1 / np.sqrt(-2 * a)  # the optimum and its Laplace std
+
+
+def test_tip_moment_probe_length_is_unbiased_at_small_tilts():
+    """Errors in variables: the tip moment m - c (z x f) holds the noisy force as exact,
+    which pulls c short at small tilts (the force noise's share c (z x n_f) dilutes the
+    regression); the corrected score (likelihood.py) removes it. The uncorrected residue
+    is checked to be off, so the test can fail."""
+    rng = np.random.default_rng(7)
+    c_true = 0.1
+    meas = _small_tilt_contacts(3000, c_true, rng)
+    noise = Noise(force=1.0, torque=0.05, distance=0.1, friction=0.15)
+    const = Constants.from_noise(noise)
+    c_hat, std = _argmax_c(meas, const)
+    c_naive, _ = _argmax_c(meas, Constants(**{**const.__dict__, "k_c": 0.0}))
+    assert abs(c_hat - c_true) < 3 * std, (c_hat, std)
+    assert c_true - c_naive > 4 * std, (c_naive, std)

@@ -23,7 +23,7 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
      case); r = sigma S |q' - p'|, n_e = l' p';
   3. n = R_e n_e, phi = n.f / |n| (eq. 6 about the contact point), |f_t| =
      sqrt(|f|^2 - phi^2), the moment about the tip t = m - c u;
-  4. log L = log_norm - (r/s_d)^2/2 - |t/s_M|^2/2 - ((|f_t| - mu phi)_+/s_F)^2/2
+  4. log L = log_norm - (r/s_d)^2/2 - (|t/s_M|^2 - 2 (c s_n/s_M)^2)/2 - ((|f_t| - mu phi)_+/s_F)^2/2
      - (pull tails of phi)^2/2 - log pi((mu phi)^2 + sqrt(2 pi) mu phi s_F + 2 s_F^2)
      (the last from a table over phi), floored at LL_FLOOR.
   The no-contact kind returns the measurement's no-contact value.
@@ -179,7 +179,10 @@ def _build_lane(noise, steps, general):
         zs.append(z_p)
         fars.append(far_p)
         z2 = F["zscore2"]
-        half_sq = g.sum([g.mul(z, z, z2, f"zz{k}") for k, z in enumerate(zs)], z2, "chi2")
+        chi2 = g.sum([g.mul(z, z, z2, f"zz{k}") for k, z in enumerate(zs)], z2, "chi2_sum")
+        # the tip moment's corrected score: less (c sqrt(2) s_n / s_M)^2, the force noise's share
+        z_c = g.mul(c, m["corr_c"], F["zscore"], "z_c")
+        half_sq = g.sub(chi2, g.mul(z_c, z_c, z2, "zz_c"), z2, "chi2")
         half_sq = g.shr(half_sq, 1, "half_chi2")
         lut = g.lut(phi, _phi_table(noise), ll, 0.0, FX.PHI_LUT_STEP_LOG2, "cone_norm")
         ll_c = g.sub(g.sub(m["log_norm"], g.cast(half_sq, ll), ll), lut, ll, "ll_contact")
@@ -413,9 +416,11 @@ def prepare_measurement(meas, const: Constants):
 
 
 def inv_sigmas(const):
-    """The noise constants 1/sigma the datapath scales its residues by."""
+    """The noise constants the datapath scales its residues by: 1/sigma, and sqrt(2) s_n/s_M
+    for the tip moment's correction (golden.model.likelihood)."""
     return {"inv_sd": math.sqrt(const.k_d), "inv_sm": math.sqrt(const.k_m),
-            "inv_sf": math.sqrt(const.k_f), "inv_sphi": 1.0 / const.s_phi}
+            "inv_sf": math.sqrt(const.k_f), "inv_sphi": 1.0 / const.s_phi,
+            "corr_c": math.sqrt(2.0 * const.k_c)}
 
 
 def flags_of(outputs, overflow):

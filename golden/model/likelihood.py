@@ -12,8 +12,18 @@ the 6-vector wrench), so a contact hypothesis and no contact compare on equal te
     unilateral constraint): a pull is no contact, a vanishing force earns no bonus;
   - f_t: a soft Coulomb cone, uniform inside |f_t| <= mu phi, Gaussian of width s_F
     outside (mu = 0 gives a frictionless residue, N(0, s_F^2) in 2-D, about the tip);
-  - m - a x f: N(0, s_M^2) in 3-D.
-  So e^T K e of the paper becomes (|f_t| - mu phi)_+^2 / s_F^2 + |m - a x f|^2 / s_M^2.
+  - m - a x f: N(0, s_M^2) in 3-D, with the force noise's share taken out. The tip
+    moment t = m - c (z x f) holds the measured force as if it were exact: with f = f0 +
+    n_f, t = n_m - c (z x n_f), whose covariance is s_M^2 I + c^2 s_n^2 (I - z z^T)
+    (s_n the force sensor's own sigma, ``unloaded_force``). Weighting by it is not enough:
+    as a proper density (its log-determinant included) it has the least-squares fit's
+    errors-in-variables bias (c short by s_n^2 / |z x f0|^2 per unit, about 3% at 10 N
+    and 10 degrees of tilt), and without the determinant (Deming) it is unbiased only if
+    s_M is the sensor's own sigma, not a model sigma. So the residue is Nakamura's
+    corrected score, |t|^2 / s_M^2 - 2 c^2 s_n^2 / s_M^2: its expectation over the
+    noise is the noise-free residue's, and its optimum in c is unbiased for any s_M.
+  So e^T K e of the paper becomes (|f_t| - mu phi)_+^2 / s_F^2 + (|m - a x f|^2 - 2 c^2
+  s_n^2) / s_M^2.
   Both departures from a frictionless residue about the tool origin remove biases that
   sliding friction causes on the built-in demonstration: about the tool origin, the
   friction's moment c |f_t| pulls the probe length c short (about 3 mm); and a residue
@@ -73,6 +83,7 @@ class Constants:
     log_p_phi: float
     mu: float
     s_f: float
+    k_c: float  # k_m s_n^2, s_n the force sensor's own sigma: the tip moment's correction
 
     @property
     def log_ideal_contact(self):
@@ -93,11 +104,11 @@ class Constants:
         width = noise.max_force + noise.pull_force * math.sqrt(2.0 * math.pi)  # uniform + tails
         return cls(1 / sf**2, 1 / sm**2, 1 / sd**2, 1 / s0f**2, 1 / s0m**2, noise.pull_force,
                    noise.max_force, log_norm_contact, log_norm_none, -math.log(width),
-                   noise.friction, sf)
+                   noise.friction, sf, s0f**2 / sm**2)
 
     def as_array(self):
         return np.array([self.k_f, self.k_m, self.k_d, self.s_phi, self.f_max,
-                         self.log_norm_contact, self.log_p_phi, self.mu, self.s_f])
+                         self.log_norm_contact, self.log_p_phi, self.mu, self.s_f, self.k_c])
 
 
 def log_lik_none(meas: Measurement, const: Constants):
@@ -132,7 +143,7 @@ def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
     """One particle, one measurement: contact point, object frame, closest point,
     residue, log L (and a flag)."""
     k_f, k_m, k_d, s_phi, f_max, log_norm, log_p_phi = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
-    mu, s_f = k[7], k[8]
+    mu, s_f, k_c = k[7], k[8], k[9]
     z0, z1, z2 = R_m[0, 2], R_m[1, 2], R_m[2, 2]
     # 1-2: X = p_m + c R_m[:, 2];  q = R_e^T (X - p_e)
     d0 = p_m[0] + c * z0 - pe[0]
@@ -152,12 +163,13 @@ def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
     n2 = R[2, 0] * ne0 + R[2, 1] * ne1 + R[2, 2] * ne2
     nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
     # The wrench about the contact point: [f; m - a x f], a = c R_m[:, 2] (eq. 20's {c}).
-    # Its tip moment is the same for every normal: |m - c (z x f)|^2, u = z x f.
+    # Its tip moment is the same for every normal: |m - c (z x f)|^2, u = z x f, less
+    # the force noise's expected share 2 c^2 s_n^2 (the corrected score, module doc).
     u0 = z1 * F[2] - z2 * F[1]
     u1 = z2 * F[0] - z0 * F[2]
     u2 = z0 * F[1] - z1 * F[0]
     t0, t1, t2 = M[0] - c * u0, M[1] - c * u1, M[2] - c * u2
-    eke_m = k_m * (t0 * t0 + t1 * t1 + t2 * t2)
+    eke_m = k_m * (t0 * t0 + t1 * t1 + t2 * t2) - 2.0 * k_c * c * c
     ff = F[0] * F[0] + F[1] * F[1] + F[2] * F[2]
     flag = 0
     if nn > 0.0 and math.isfinite(nn):
