@@ -1,61 +1,61 @@
-"""The hybrid particle filter (eqs. 22-26) with an environment memory.
+"""The hybrid particle filter (eqs. 22-26): the loop. Births (P_init and the
+measurement-driven proposal) are births.py, the moves moves.py, the environment memory
+memory.py.
 
 A particle is (O, theta, c): the object it hypothesises (0 = no contact), the object's 9
 parameters (kinds.PARAMS; only the kind's own ones move) and the probe length c. One step:
 
 1. Prediction (eq. 24). The objects are static and the discrete state jumps: with
-   probability ``eps`` the probe moves to another object, whose parameters are drawn
-   from P_init. The lightest ``eps * N`` particles are replaced by such draws, an equal
-   number per class, carrying the mass that jumps into their class, eps (1 - p_j) / M.
+   probability ``eps`` the probe moves to another object. The lightest ``eps * N``
+   particles are replaced by fresh ones, an equal number per class, carrying the mass
+   that jumps into their class, eps (1 - p_j) / M, times their importance weight
+   P_init / proposal (births.py: drawn where the current measurement puts the surface).
    So no class dies out for good, and the current object is not diluted by its prior.
 2. Consistency test (eq. 25) on the predictive likelihood, in the log domain:
    log p(z_k | z_1..k-1) = logsumexp(log w + log L). Below log T2 every particle is
-   redrawn from P_init. T2 is the density of an ideal contact measurement (r_t = 0,
-   e = 0) times exp(-reset_chi2 / 2): a chi-square excess of ``reset_chi2`` (default 40)
-   over a perfect fit of the 7 measured dimensions means no hypothesis explains z_k.
+   redrawn (from the births' proposal). T2 is the density of an ideal contact
+   measurement (r_t = 0, e = 0) times exp(-reset_chi2 / 2): a chi-square excess of
+   ``reset_chi2`` (default 40) over a perfect fit of the 7 measured dimensions means no
+   hypothesis explains z_k.
 3. Correction (eq. 26) in log weights; P(O_k = j) = the weight of class j.
-4. Resampling when ESS < N / 2, then a move step against impoverishment (static
-   parameters lose distinct values at every resampling):
-   - the current object (the episode's class, see below) gets resample-move
-     (Gilks-Berzuini): ``mcmc_steps`` random-walk Metropolis steps per particle on
-     its exact posterior, P_init(theta, c) times the likelihood of the episode's
-     measurements (thinned to at most ``history`` of them, each standing for the steps
-     it skips). It leaves that posterior invariant, so the spread stays honest;
-     Liu-West kernel shrinkage alone drifted several sigma off and over-concentrated
-     on the demonstration's plane (probe length and tilt trade off along a ridge);
-   - every other class gets Liu-West shrinkage (a = (3d - 1) / (2d), h^2 = 1 - a^2),
-     cheap and enough for particles that only wait to be needed.
+4. Resampling when ESS < N / 2, then a move step against impoverishment: the current
+   object (the episode's class, see below) gets resample-move on its exact posterior,
+   P_init(theta, c) times the likelihood of the episode's measurements (thinned to at
+   most ``history`` of them, each standing for the steps it skips), by a random walk
+   scaled by the class's covariance; every other class gets Liu-West shrinkage.
 
 An episode starts when an object becomes the most probable with p > 1/2, and holds the
 measurements since its particles were born (the last step its probability was
 negligible, the last reset or the last commit to its memory; at most the last 64 steps
 before the start). Its prior is P_init as the memories held at its start.
 
-Environment memory (beyond the paper): after each resample-move of an episode at least
-``touch_steps`` long whose object has p >= 0.9, the class's mean and covariance of
-(theta_j, c) are the episode's snapshot; when the probe leaves the object the snapshot
-becomes the object's memory (a reset, the evidence contradicting the episode, discards
-it). P_init is built from the memories: c from the latest c posterior (the probe belongs
-to the tool: its estimate carries over from object to object, which also stops an object
-from explaining another one's contact with a wrong probe length), then theta_j from j's
-memory conditioned on c (a touched object is where it was seen; an untouched one
-anywhere in its prior box). So a reset does not forget a touched object, a second visit
-starts from (and refines) the first, and the result lists every touched object.
+Environment memory (beyond the paper): every ``touch_steps`` steps of an episode whose
+object has p >= 0.9, and after its resample-moves, a Gaussian mixture fitted to the
+class's particles is the episode's snapshot of (theta_j, c); when the probe leaves the
+object the snapshot becomes the object's memory (a reset, the evidence contradicting the
+episode, discards it). P_init is built from the memories: c from the latest c posterior
+(the probe belongs to the tool: its estimate carries over from object to object), then
+theta_j from j's memory conditioned on c (a touched object is where it was seen; an
+untouched one anywhere in its prior box). So a reset does not forget a touched object, a
+second visit starts from (and refines) the first, and the result lists every touched
+object.
 """
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .births import Births, Space
 from .frames import euler_to_R
 from .kinds import KINDS, shape_terms
 from .likelihood import Batch, Constants, Measurement, log_lik, log_lik_sum
+from .memory import KEPT, THINNED, Episode, ObjectMemory
+from .moves import LiuWest, RandomWalk
 from .prior import NO_CONTACT, Prior
 from .resample import RESAMPLERS
 
 NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
 TOUCHED = 0.9  # an episode's class this probable updates its object's memory
-KEPT, THINNED = 1, 2  # what Episode.add did with a measurement
 
 
 class ConfigError(ValueError):
@@ -71,8 +71,9 @@ class FilterConfig:
     eps: float = 0.02  # probability per step that the probe moves to another object
     reset_chi2: float = 40.0  # T2 as a chi-square excess over an ideal contact
     touch_steps: int = 10  # episode steps before an object counts as touched
-    mcmc_steps: int = 2  # Metropolis steps per resample-move
+    mcmc_steps: int = 2  # Metropolis steps per resample-move (at least)
     history: int = 32  # at most this many episode measurements in the move's target
+    births: bool = True  # fresh particles from the measurement-driven proposal (births.py)
     jitter_floor: dict = field(default_factory=lambda: {"pos": 2e-5, "ang": 2e-4})
 
     def __post_init__(self):
@@ -86,50 +87,11 @@ class FilterConfig:
             raise ConfigError(f"eps must lie in (0, 0.5), got {self.eps}")
 
 
-@dataclass
-class ObjectMemory:
-    """Gaussian summary of a touched object's posterior over (theta_active, c)."""
-    mean: np.ndarray
-    cov: np.ndarray
-
-
-@dataclass
-class Episode:
-    """The current object's measurements since its particles were born, thinned by
-    doubling the stride. Its prior is P_init as the memories held at its start: they
-    change only when an episode ends."""
-    cls: int
-    meas: list
-    stride: int = 1
-    count: int = 0
-    snapshot: ObjectMemory = None  # the latest moments, committed when the episode ends
-
-    def add(self, meas, limit):
-        """Append ``meas`` if the stride keeps it; returns KEPT, THINNED or None."""
-        kept = None
-        if self.count % self.stride == 0:
-            self.meas.append(meas)
-            kept = KEPT
-            if len(self.meas) > limit:
-                self.meas = self.meas[::2]
-                self.stride *= 2
-                kept = THINNED
-        self.count += 1
-        return kept
-
-
 def _logsumexp(x):
     m = np.max(x)
     if not np.isfinite(m):
         return m
     return m + np.log(np.sum(np.exp(x - m)))
-
-
-def _gauss_logpdf(x, mean, cov):
-    """log N(x_i; mean_i, cov) for rows x (n, d), mean (n, d) or (d,)."""
-    L = np.linalg.cholesky(cov)
-    z = np.linalg.solve(L, (x - mean).T)
-    return -0.5 * np.sum(z * z, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * x.shape[1] * np.log(2 * np.pi)
 
 
 class ParticleFilter:
@@ -144,17 +106,12 @@ class ParticleFilter:
         self.rng = np.random.default_rng(seed)
         self.const = Constants.from_noise(prior.noise)
         self.names = prior.names
-        self.n_obj = len(prior.objects)
-        kinds = [KINDS[o.kind] for o in prior.objects]
-        self.kind_of = np.array([-1] + [k.code for k in kinds], dtype=np.int64)
-        boxes = [o.box() for o in prior.objects]
-        self.lo = np.array([np.zeros(9)] + [b[0] for b in boxes])
-        self.hi = np.array([np.zeros(9)] + [b[1] for b in boxes])
-        # The columns that move: the kind's parameters whose prior box has a width (one
-        # held at a value, [v, v] or left out, stays there).
-        self.cols = [None] + [np.array([c for c in k.columns if self.hi[j, c] > self.lo[j, c]], dtype=np.int64)
-                              for j, k in enumerate(kinds, start=1)]
-        self.c_box = np.array(prior.probe_length, dtype=float)
+        self.space = sp = Space(prior)
+        self.n_obj, self.kind_of, self.cols = sp.n_obj, sp.kind_of, sp.cols
+        self.lo, self.hi, self.c_box = sp.lo, sp.hi, sp.c_box
+        self.births = Births(sp, prior.noise, self.rng)
+        self.walk = RandomWalk(steps=config.mcmc_steps, max_steps=2 * config.mcmc_steps)
+        self.shrink = LiuWest(config.discount)
         self.memory = [None] * (self.n_obj + 1)
         self.c_memory = None  # (mean, var) of the latest probe-length posterior
         self.episode = None
@@ -163,9 +120,6 @@ class ParticleFilter:
         # negligible, a reset, or a commit to memory).
         self.last_low = np.full(self.n_obj + 1, -1, dtype=np.int64)
         self.k = 0
-        d = config.discount
-        self.lw_a = (3 * d - 1) / (2 * d)
-        self.lw_h = np.sqrt(1 - self.lw_a**2)
         self.log_t2 = self.const.log_ideal_contact - 0.5 * config.reset_chi2
         self.stats = {"resets": 0, "resamples": 0, "moves": 0, "accepted": 0, "faults": 0,
                       "flagged": 0}
@@ -189,62 +143,19 @@ class ParticleFilter:
         self._draw_init(np.arange(n))
         self.logw = np.full(n, -np.log(n))
 
-    # -- P_init ---------------------------------------------------------------------
-    def _draw_init(self, rows, obj=None):
-        """Redraw ``rows`` from P_init: an object class (uniform unless given), c, then
-        theta | c."""
-        rng, n = self.rng, rows.size
+    # -- births -----------------------------------------------------------------------
+    def _draw_init(self, rows, obj=None, meas=None):
+        """Redraw ``rows`` (an object class uniform unless given) from the births'
+        proposal for ``meas`` (P_init without one); returns log P_init / proposal."""
         if obj is None:
-            obj = rng.integers(0, self.n_obj + 1, n)
-        if self.c_memory is None:
-            c = rng.uniform(self.c_box[0], self.c_box[1], n)
-        else:  # the probe is the tool's, not an object's: its posterior carries over
-            mu, var = self.c_memory
-            c = np.clip(mu + np.sqrt(var) * rng.standard_normal(n),
-                        self.c_box[0], self.c_box[1])
-        theta = np.zeros((n, 9))
-        for j in range(1, self.n_obj + 1):
-            sel = np.flatnonzero(obj == j)
-            if not sel.size:
-                continue
-            theta[sel] = rng.uniform(self.lo[j], self.hi[j], (sel.size, 9))
-            mem = self.memory[j]
-            if mem is not None:  # a touched object is where it was seen
-                mean, cov = self._conditional(mem, c[sel])
-                L = np.linalg.cholesky(cov)
-                theta[np.ix_(sel, self.cols[j])] = mean + rng.standard_normal(mean.shape) @ L.T
-            theta[sel] = np.clip(theta[sel], self.lo[j], self.hi[j])
+            obj = self.rng.integers(0, self.n_obj + 1, rows.size)
+        if meas is not None and not self.config.births:
+            meas = None
+        theta, c, log_ratio = self.births.draw(obj, self.memory, self.c_memory, meas)
         self.obj[rows], self.theta[rows], self.c[rows] = obj, theta, c
         self.ep_ok[rows] = False
         self._geometry(rows)
-
-    def _conditional(self, mem, c):
-        """Mean (n, d) and covariance (d, d) of theta_active | c under a memory."""
-        mu, S = mem.mean, mem.cov
-        s_tc, s_cc = S[:-1, -1], S[-1, -1]
-        mean = mu[:-1] + np.outer(c - mu[-1], s_tc / s_cc)
-        cov = S[:-1, :-1] - np.outer(s_tc, s_tc) / s_cc
-        return mean, cov + 1e-18 * np.eye(cov.shape[0])
-
-    def _init_logpdf(self, j, x):
-        """log P_init of class j's (theta_active, c) rows x (n, d+1); -inf outside the
-        prior box."""
-        memory, c_memory = self.memory[j], self.c_memory
-        lo = np.append(self.lo[j, self.cols[j]], self.c_box[0])
-        hi = np.append(self.hi[j, self.cols[j]], self.c_box[1])
-        inside = np.all((x >= lo) & (x <= hi), axis=1)
-        c = x[:, -1]
-        if c_memory is None:
-            log_p = np.full(c.size, -np.log(self.c_box[1] - self.c_box[0]))
-        else:
-            log_p = _gauss_logpdf(c[:, None], np.array([c_memory[0]]), np.array([[c_memory[1]]]))
-        if memory is None:
-            width = hi[:-1] - lo[:-1]
-            log_p = log_p - np.sum(np.log(np.where(width > 0, width, 1.0)))
-        else:
-            mean, cov = self._conditional(memory, c)
-            log_p = log_p + _gauss_logpdf(x[:, :-1], mean, cov)
-        return np.where(inside, log_p, -np.inf)
+        return log_ratio
 
     def _geometry(self, rows):
         """Per-particle rotation, position and shape terms, from theta (the host's part
@@ -259,24 +170,24 @@ class ParticleFilter:
     def step(self, meas: Measurement):
         cfg, n = self.config, self.obj.size
         # 1. prediction: a particle jumps to another object with probability eps; the
-        # fresh draws of class j carry the mass eps * (1 - p_j) / M that jumps into j.
+        # fresh draws of class j carry the mass eps * (1 - p_j) / M that jumps into j,
+        # times their importance weight P_init / proposal.
         w = np.exp(self.logw)
         p_prev = np.bincount(self.obj, weights=w, minlength=self.n_obj + 1)
         n_new = self.n_new
         rows = np.argpartition(self.logw, n_new)[:n_new]
         obj_new = np.arange(n_new) % (self.n_obj + 1)
-        self._draw_init(rows, obj_new)
+        log_ratio = self._draw_init(rows, obj_new, meas)
         mass = cfg.eps * np.maximum(1.0 - p_prev, 0.0) / self.n_obj
         self.logw += np.log1p(-cfg.eps) - _logsumexp(np.delete(self.logw, rows))
         with np.errstate(divide="ignore"):
-            self.logw[rows] = np.log(mass[obj_new] * (self.n_obj + 1) / n_new)
+            self.logw[rows] = np.log(mass[obj_new] * (self.n_obj + 1) / n_new) + log_ratio
         # 2. consistency (eq. 25)
         ll, flags = self._log_lik(meas)
         log_pred = _logsumexp(self.logw + ll)
         if not log_pred >= self.log_t2:
             self.stats["resets"] += 1
-            self._draw_init(np.arange(n))
-            self.logw[:] = -np.log(n)
+            self.logw = self._draw_init(np.arange(n), None, meas) - np.log(n)
             self.last_low[:] = self.k - 1
             self.recent.clear()
             self.episode = None  # an episode the evidence contradicts is not committed
@@ -287,6 +198,7 @@ class ParticleFilter:
         total = _logsumexp(lw)
         if not np.isfinite(total):  # every weight underflowed: count it, keep the prediction
             self.stats["faults"] += 1
+            self.logw = np.full(n, -np.log(n))
         else:
             self.logw = lw - total
         w = np.exp(self.logw)
@@ -319,8 +231,7 @@ class ParticleFilter:
             if prob[current] >= TOUCHED and ep.count % self.config.touch_steps == 0:
                 # Between moves the weighted class is the posterior too: keep a visit
                 # without resampling from going unremembered.
-                mean, cov = self._class_moments(current, np.exp(self.logw))
-                ep.snapshot = ObjectMemory(mean, cov + np.diag(self._floor(current) ** 2))
+                self._remember(current, np.exp(self.logw), ep)
             return
         self._commit()
         self.ep_ok[:] = False
@@ -347,11 +258,15 @@ class ParticleFilter:
         f = self.config.jitter_floor
         return np.array([f["ang"] if 3 <= col <= 5 else f["pos"] for col in self.cols[j]] + [f["pos"]])
 
-    def _remember(self, j, sel, ep):
-        """After a resample-move the class is an equally weighted sample of its episode
-        posterior: its moments are the episode's snapshot of the object (and c)."""
-        x = self._class_x(sel, j)
-        ep.snapshot = ObjectMemory(x.mean(axis=0), np.cov(x, rowvar=False) + np.diag(self._floor(j) ** 2))
+    def _remember(self, j, w, ep):
+        """The class's weighted particles are a sample of its episode posterior: a
+        Gaussian mixture fitted to them (resampled to equal weights) is the episode's
+        snapshot of the object and the probe length."""
+        sel = np.flatnonzero(self.obj == j)
+        wj = w[sel] / w[sel].sum()
+        take = sel[RESAMPLERS["systematic"](wj, self.rng)] if sel.size else sel
+        take = take[:: max(1, take.size // 4000)]  # the fit needs no more than a few thousand
+        ep.snapshot = ObjectMemory.fit(self._class_x(take, j), self._floor(j))
 
     def _commit(self):
         """The probe left the episode's object: its snapshot becomes the object's memory
@@ -360,7 +275,7 @@ class ParticleFilter:
         ep, self.episode = self.episode, None
         if ep is not None and ep.snapshot is not None:
             self.memory[ep.cls] = ep.snapshot
-            self.c_memory = (ep.snapshot.mean[-1], ep.snapshot.cov[-1, -1])
+            self.c_memory = ep.snapshot.c_moments()
             self.last_low[ep.cls] = self.k  # the memory holds the measurements so far
 
     # -- resampling and moves ---------------------------------------------------------
@@ -381,59 +296,45 @@ class ParticleFilter:
             if ep is not None and ep.cls == j:
                 self._move(j, sel, cov, ep)
                 if prob[j] >= TOUCHED and ep.count >= self.config.touch_steps:
-                    self._remember(j, sel, ep)
+                    self._remember(j, np.exp(self.logw), ep)
             else:
-                self._liu_west(j, sel, mean, cov)
-        everyone = np.arange(self.obj.size)
-        self._geometry(everyone)
+                self._set_class_x(sel, j, self.shrink.move(self._class_x(sel, j), mean, cov,
+                                                           self.space.x_box(j), self.rng))
+        self._geometry(np.arange(self.obj.size))
 
     def _set_class_x(self, sel, j, x):
         self.theta[np.ix_(sel, self.cols[j])] = x[:, :-1]
         self.c[sel] = x[:, -1]
 
-    def _liu_west(self, j, sel, mean, cov):
-        a, h = self.lw_a, self.lw_h
-        x = self._class_x(sel, j)
-        x = a * x + (1 - a) * mean + h * self.rng.standard_normal(x.shape) @ np.linalg.cholesky(cov).T
-        lo = np.append(self.lo[j, self.cols[j]], self.c_box[0])
-        hi = np.append(self.hi[j, self.cols[j]], self.c_box[1])
-        self._set_class_x(sel, j, np.clip(x, lo, hi))
-
-    def _episode_ll(self, j, rows, x, batch):
-        """Set class j's ``rows`` to x and return their episode log-likelihood."""
-        self._set_class_x(rows, j, x)
-        self._geometry(rows)
+    def _batch_ll(self, j, x, batch):
+        """The episode log-likelihood of class j at rows x = (theta_active, c), on
+        scratch geometry (the particles are set once the move is done)."""
+        th = np.tile(self.lo[j], (x.shape[0], 1))  # the held columns (lo = hi)
+        th[:, self.cols[j]] = x[:, :-1]
+        kind = np.full(x.shape[0], self.kind_of[j])
+        l, delta = shape_terms(kind, th)
         f = log_lik_sum if self.backend is None else self.backend.log_lik_sum
-        return f(self.kind[rows], self.R_e[rows], self.p_e[rows], self.l[rows],
-                 self.delta[rows], self.c[rows], batch, self.const)
+        return f(kind, euler_to_R(th[:, 3], th[:, 4], th[:, 5]), th[:, :3].copy(), l, delta,
+                 np.ascontiguousarray(x[:, -1]), batch, self.const)
 
     def _move(self, j, sel, cov, ep):
-        """Random-walk Metropolis on the episode posterior (resample-move)."""
+        """Resample-move on the episode posterior P_init(x) prod_h L(z_h | x)."""
         batch = Batch.stack(ep.meas, np.full(len(ep.meas), float(ep.stride)), self.const)
-        L = np.linalg.cholesky(cov) * (2.38 / np.sqrt(cov.shape[0]))
         x = self._class_x(sel, j)
         cur_ll = self.ep_ll[sel]
         stale = ~self.ep_ok[sel]
         if stale.any():
-            cur_ll[stale] = self._episode_ll(j, sel[stale], x[stale], batch)
-        cur = self._init_logpdf(j, x) + cur_ll
-        for _ in range(self.config.mcmc_steps):
-            prop = x + self.rng.standard_normal(x.shape) @ L.T
-            new = self._init_logpdf(j, prop)
-            new_ll = np.full(sel.size, -np.inf)
-            inside = np.isfinite(new)
-            new_ll[inside] = self._episode_ll(j, sel[inside], prop[inside], batch)
-            new += new_ll
-            with np.errstate(invalid="ignore"):
-                accept = np.log(self.rng.random(sel.size)) < new - cur
-            x = np.where(accept[:, None], prop, x)
-            cur = np.where(accept, new, cur)
-            cur_ll = np.where(accept, new_ll, cur_ll)
-            self.stats["moves"] += sel.size
-            self.stats["accepted"] += int(accept.sum())
-        self._set_class_x(sel, j, x)
-        self.ep_ll[sel], self.ep_ok[sel] = cur_ll, True
+            cur_ll[stale] = self._batch_ll(j, x[stale], batch)
 
+        def target(xs, ll=None):
+            ll = self._batch_ll(j, xs, batch) if ll is None else ll
+            return self.births.init_logpdf(j, xs, self.memory[j], self.c_memory) + ll, ll
+
+        x, cur_ll = self.walk.move(x, target(x, cur_ll), target, cov, self.space.x_box(j), self.rng,
+                                   self.stats)
+        self._set_class_x(sel, j, x)
+        self._geometry(sel)
+        self.ep_ll[sel], self.ep_ok[sel] = cur_ll, True
     # -- the environment model --------------------------------------------------------
     def environment(self):
         """Every touched object with its estimate and standard deviations, and the probe

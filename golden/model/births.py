@@ -1,0 +1,228 @@
+"""Births (beyond the paper): where the filter's fresh particles come from.
+
+P_init (eq. 24's redraw) is the prior of a fresh particle of object j: c from the latest
+probe-length posterior (or its prior box), then theta_j from j's memory conditioned on c
+(a touched object is where it was seen) or uniform in j's prior box.
+
+A 10-parameter object drawn from its prior box almost never lies within a few s_d of the
+probe tip with the right normal, so fresh particles are drawn from a proposal built from
+the current measurement, and carry the importance weight P_init / proposal, so the
+posterior stays exact:
+
+    q(x) = alpha P_init(x) + (1 - alpha) P_init(u, c) N(pos; pos*(u, c, z_k), Sigma)
+
+x = (theta_active, c); pos the object's active position coordinates (px, py, pz), u the
+rest (orientation and shape). The measurement's component draws u and c from P_init and
+places the object so that its surface passes through the measured tip X = p_m + c z
+with its normal along the measured force (``surface_point``: the point of the surface
+whose normal is n_e = R_e^T f / |f|, MODEL_NOTES' p = s Lambda^-1 n_e); Sigma is s_d
+along the normal and the friction cone's angle times the surface's size across it. The
+weight P_init / q depends only on the position block:
+P(pos | u, c) / (alpha P(pos | u, c) + (1 - alpha) N(pos; pos*, Sigma)) <= 1 / alpha.
+"""
+import numpy as np
+
+from .frames import euler_to_R
+from .kinds import KINDS, shape_terms
+from .memory import gauss_logpdf
+
+ALPHA = 0.25  # P_init's share of the proposal (the defensive component)
+POS = np.arange(3)  # px, py, pz in kinds.PARAMS
+MIN_FORCE = 0.5  # N: below this the force's direction says nothing; the probe axis is used
+
+
+class Space:
+    """The parameter space of a prior: per class (0 = no contact) the kind, the box and
+    the active columns (the kind's parameters whose prior box has a width)."""
+
+    def __init__(self, prior):
+        kinds = [KINDS[o.kind] for o in prior.objects]
+        self.kinds = [None] + kinds
+        self.n_obj = len(kinds)
+        self.kind_of = np.array([-1] + [k.code for k in kinds], dtype=np.int64)
+        boxes = [o.box() for o in prior.objects]
+        self.lo = np.array([np.zeros(9)] + [b[0] for b in boxes])
+        self.hi = np.array([np.zeros(9)] + [b[1] for b in boxes])
+        self.cols = [None] + [np.array([c for c in k.columns if self.hi[j, c] > self.lo[j, c]], dtype=np.int64)
+                              for j, k in enumerate(kinds, start=1)]
+        self.c_box = np.array(prior.probe_length, dtype=float)
+
+    def x_box(self, j):
+        """(low, high) of class j's x = (theta_active, c)."""
+        return (np.append(self.lo[j, self.cols[j]], self.c_box[0]),
+                np.append(self.hi[j, self.cols[j]], self.c_box[1]))
+
+
+class Births:
+    """Draws from P_init or from the measurement-driven proposal, with log P_init / q."""
+
+    def __init__(self, space, noise, rng):
+        self.space, self.rng = space, rng
+        self.s_d, self.mu = noise.distance, noise.friction
+
+    # -- P_init ---------------------------------------------------------------------
+    def _draw_c(self, n, c_memory):
+        box = self.space.c_box
+        if c_memory is None:
+            return self.rng.uniform(box[0], box[1], n)
+        mu, var = c_memory  # the probe is the tool's, not an object's: its posterior carries over
+        return np.clip(mu + np.sqrt(var) * self.rng.standard_normal(n), box[0], box[1])
+
+    def _draw_theta(self, j, c, memory):
+        sp = self.space
+        theta = self.rng.uniform(sp.lo[j], sp.hi[j], (c.size, 9))
+        if memory is not None:  # a touched object is where it was seen
+            theta[:, sp.cols[j]] = memory.sample_given_c(c, self.rng)
+        return np.clip(theta, sp.lo[j], sp.hi[j])
+
+    def init_logpdf(self, j, x, memory, c_memory):
+        """log P_init of class j's rows x = (theta_active, c) (n, d+1); -inf outside the box."""
+        lo, hi = self.space.x_box(j)
+        inside = np.all((x >= lo) & (x <= hi), axis=1)
+        c = x[:, -1]
+        if c_memory is None:
+            log_p = np.full(c.size, -np.log(hi[-1] - lo[-1]))
+        else:
+            log_p = gauss_logpdf(c[:, None], np.array([c_memory[0]]), np.array([[c_memory[1]]]))
+        if memory is None:
+            log_p = log_p - np.sum(np.log(hi[:-1] - lo[:-1]))
+        else:
+            log_p = log_p + memory.logpdf_given_c(x[:, :-1], c)
+        return np.where(inside, log_p, -np.inf)
+
+    def _pos_logpdf(self, j, theta, c, memory):
+        """log P_init(pos | u, c) of class j's rows: the position block's conditional."""
+        sp = self.space
+        cols = sp.cols[j]
+        ipos = np.flatnonzero(np.isin(cols, POS))
+        x = theta[:, cols]
+        lo, hi = sp.lo[j, cols], sp.hi[j, cols]
+        inside = np.all((x >= lo) & (x <= hi), axis=1)
+        if memory is None:
+            log_p = np.full(c.size, -np.sum(np.log(hi[ipos] - lo[ipos])))
+        else:
+            rest = np.setdiff1d(np.arange(cols.size), ipos)
+            log_p = memory.logpdf_given_c(x, c) - memory.logpdf_given_c(x, c, dims=rest)
+        return np.where(inside, log_p, -np.inf)
+
+    # -- the proposal -----------------------------------------------------------------
+    def draw(self, obj, memory, c_memory, meas=None):
+        """Fresh particles of classes ``obj`` (n,): theta (n, 9), c (n,) and the log
+        importance weight log P_init / q (n,) (0 where drawn from P_init alone, that is
+        without a measurement and for no contact)."""
+        sp, rng, n = self.space, self.rng, obj.size
+        c = self._draw_c(n, c_memory)
+        theta = np.zeros((n, 9))
+        log_ratio = np.zeros(n)
+        for j in range(1, sp.n_obj + 1):
+            sel = np.flatnonzero(obj == j)
+            if not sel.size:
+                continue
+            th = self._draw_theta(j, c[sel], memory[j])
+            ipos = np.intersect1d(sp.cols[j], POS)
+            if meas is not None and ipos.size:
+                star, chol = self._target(j, th, c[sel], meas, ipos)
+                from_meas = rng.random(sel.size) >= ALPHA
+                z = rng.standard_normal((sel.size, ipos.size))
+                moved = star + np.einsum("nij,nj->ni", chol, z)
+                th[from_meas[:, None] & np.isin(np.arange(9), ipos)[None]] = moved[from_meas].ravel()
+                log_p = self._pos_logpdf(j, th, c[sel], memory[j])
+                log_q = _chol_logpdf_rows(th[:, ipos], star, chol)
+                with np.errstate(divide="ignore"):
+                    mix = np.logaddexp(np.log(ALPHA) + log_p, np.log1p(-ALPHA) + log_q)
+                    log_ratio[sel] = np.where(np.isfinite(log_p), log_p - mix, -np.inf)
+            theta[sel] = th
+        return theta, c, log_ratio
+
+    def _target(self, j, th, c, meas, ipos):
+        """pos* (n, |ipos|) and the Cholesky factor of Sigma (n, |ipos|, |ipos|)."""
+        kind = self.space.kinds[j]
+        n = c.size
+        X = meas.p_m + c[:, None] * meas.R_m[:, 2]
+        f = meas.force
+        nf = np.linalg.norm(f)
+        nhat = f / nf if nf > MIN_FORCE else -meas.R_m[:, 2]
+        R = euler_to_R(th[:, 3], th[:, 4], th[:, 5])
+        p_e, size = surface_frame(kind, th, R, X, nhat, self._centre(j))
+        # Sigma (world): s_d along the normal, the friction cone's angle times the size across
+        s_t = np.clip(0.5 * size * max(self.mu, 0.05), 2 * self.s_d, 0.02)
+        P = np.eye(3) - np.outer(nhat, nhat)
+        S = self.s_d**2 * np.outer(nhat, nhat)[None] + (s_t**2)[:, None, None] * P[None]
+        S = S[:, ipos][:, :, ipos] + 1e-12 * np.eye(ipos.size)
+        if kind.is_plane:  # pz alone: the plane through X; its error is the tip's along the normal
+            S = np.full((n, 1, 1), self.s_d**2)
+        return p_e[:, ipos], np.linalg.cholesky(S)
+
+    def _centre(self, j):
+        return 0.5 * (self.space.lo[j, :3] + self.space.hi[j, :3])
+
+
+def _chol_logpdf_rows(x, mean, chol):
+    """log N(x_i; mean_i, L_i L_i^T) with a factor per row."""
+    z = np.linalg.solve(chol, (x - mean)[:, :, None])[:, :, 0]
+    logdet = np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)), axis=1)
+    return -0.5 * np.sum(z * z, axis=1) - logdet - 0.5 * x.shape[1] * np.log(2 * np.pi)
+
+
+def surface_frame(kind, th, R, X, nhat, centre):
+    """Where the object's frame must be so that its surface passes through the world
+    points X (n, 3) with outward normal ``nhat`` (3,), for the orientation and shape in
+    th (n, 9) (R their rotations): p_e (n, 3), and the surface's size (n,) (the scale of
+    how far a normal error moves the point). Where no point of the surface has that
+    normal (a hyperboloid's or a cone's), the nearest vertex or generator is used: any
+    deterministic choice keeps the proposal's density exact."""
+    n = X.shape[0]
+    n_e = np.einsum("nji,j->ni", R, nhat)  # R^T nhat per row
+    if kind.is_plane:  # z_e = 0 through X: pz = (n_w . X) / n_w[2], n_w = R e_z
+        nw = R[:, :, 2]
+        p_e = np.zeros((n, 3))
+        p_e[:, 2] = np.sum(nw * X, axis=1) / np.where(np.abs(nw[:, 2]) > 1e-6, nw[:, 2], 1e-6)
+        return p_e, np.full(n, 1.0)
+    l, delta = shape_terms(np.full(n, kind.code), th)
+    axial = np.array([s == 0 for s in kind.signs])  # a cylinder's axis: no term
+    ne = np.where(axial[None], 0.0, n_e)
+    safe_l = np.where(l == 0, 1.0, l)
+    ps = np.zeros((n, 3))
+    if kind.delta == 0.0:  # cone: the generator whose normal is n_e, nearest the box centre
+        ps = _cone_point(l, ne, R, X, centre)
+    else:
+        s2 = np.sum(np.where(axial[None], 0.0, ne * ne / safe_l), axis=1)  # p = s Lambda^-1 n_e
+        ok = s2 > 1e-9
+        s = np.sqrt(-delta / np.where(ok, s2, 1.0))
+        ps = np.where(ok[:, None], s[:, None] * ne / safe_l, _vertex(l, ne))
+        ps = np.where(axial[None], 0.0, ps)
+    p_e = X - np.einsum("nij,nj->ni", R, ps)
+    if axial.any():  # slide along the axis to the frame's reference plane (py = 0)
+        a = R[:, :, int(np.flatnonzero(axial)[0])]
+        t = np.where(np.abs(a[:, 1]) > 0.1, p_e[:, 1] / np.where(np.abs(a[:, 1]) > 0.1, a[:, 1], 1.0), 0.0)
+        p_e = p_e - t[:, None] * a
+    semi = 1.0 / np.sqrt(np.abs(np.where(l == 0, np.inf, l)))
+    return p_e, np.max(np.where(axial[None], 0.0, semi), axis=1)
+
+
+def _vertex(l, ne):
+    """A vertex of the surface on the axis with a positive l_i (for delta = -1), the one
+    the normal leans to most: (+-1 / sqrt(l_i)) e_i."""
+    score = np.where(l > 0, np.abs(ne) / np.sqrt(np.where(l > 0, l, 1.0)), -np.inf)
+    i = np.argmax(score, axis=1)
+    out = np.zeros_like(ne)
+    rows = np.arange(ne.shape[0])
+    sign = np.where(ne[rows, i] < 0, -1.0, 1.0)
+    out[rows, i] = sign / np.sqrt(l[rows, i])
+    return out
+
+
+def _cone_point(l, ne, R, X, centre):
+    """Cone sum l_i x_i^2 = 0 (l_2 < 0): the generator p = t g, g = (cos/sqrt(l0),
+    sin/sqrt(l1), 1/sqrt(-l2)), whose normal Lambda p = t (sqrt(l0) cos, sqrt(l1) sin,
+    -sqrt(-l2)) is closest to n_e; t's sign from n_e's z, its size putting the apex
+    nearest the box centre (and at least 2 cm from X)."""
+    a, b, c = 1 / np.sqrt(l[:, 0]), 1 / np.sqrt(l[:, 1]), 1 / np.sqrt(-l[:, 2])
+    sgn = np.where(ne[:, 2] > 0, -1.0, 1.0)
+    ang = np.arctan2(sgn * ne[:, 1] * b, sgn * ne[:, 0] * a)
+    g = np.stack([a * np.cos(ang), b * np.sin(ang), c], axis=1)
+    Rg = np.einsum("nij,nj->ni", R, g)
+    t = np.sum(Rg * (X - centre), axis=1) / np.sum(g * g, axis=1)
+    t_min = 0.02 / np.linalg.norm(g, axis=1)
+    t = sgn * np.maximum(np.where(np.sign(t) == sgn, np.abs(t), 0.0), t_min)
+    return t[:, None] * g
