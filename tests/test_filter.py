@@ -138,3 +138,23 @@ def test_too_few_particles_for_the_objects_is_a_named_error():
     balls = tuple(ObjectPrior(f"ball{i}", "sphere", DEMO.prior.objects[2].ranges) for i in range(6))
     with pytest.raises(ConfigError, match="too few"):
         ParticleFilter(Prior(DEMO.prior.probe_length, balls), FilterConfig(particles=10), seed=0)
+
+
+def test_the_refinement_replaces_the_online_estimate_and_keeps_it_under_online():
+    """run() refines the environment model over the samples the filter attributes (the
+    table's first visit here); the filter's own estimate stays under ``online``; with
+    refine=False the result is the online one alone."""
+    ks = slice(0, _segment("table")[1] + 30)
+    args = (DEMO.prior, DEMO.t[ks], DEMO.p[ks], DEMO.q[ks], DEMO.wrench[ks], FilterConfig(particles=3000))
+    ref, plain = run(*args, seed=3), run(*args, seed=3, refine=False)
+    (table,), (online,) = ref["objects"], plain["objects"]
+    assert table["online"] == {"params": online["params"], "std": online["std"]}
+    assert ref["probe_length"]["online"] == plain["probe_length"]
+    assert "online" not in online and "refinement" not in plain
+    summary = ref["refinement"]
+    assert summary["converged"] and summary["samples"]["table"] > 300
+    truth = DEMO.truth["objects"][0]["params"]
+    for p, v in truth.items():
+        assert abs(table["params"][p] - v) < 3 * table["std"][p], p
+    assert abs(ref["probe_length"]["mean"] - DEMO.truth["probe_length"]) < 3 * ref["probe_length"]["std"]
+    assert table["params"] != online["params"]

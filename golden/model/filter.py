@@ -364,20 +364,57 @@ class ParticleFilter:
         return objects, {"mean": float(c_mean), "std": float(c_std)}
 
 
-def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, backend=None):
-    """Filter a whole demonstration; returns the result dict of INTERFACES.md (plus a
-    ``stats`` entry). ``progress(k, T)`` is called now and then on long runs;
-    ``backend`` as for ``ParticleFilter``."""
+def _refined(prior, const, measurements, prob, objects, probe):
+    """The batch refinement (refine.py) of the online environment model: the result's
+    ``objects`` and ``probe_length`` hold the refined estimate, each with the filter's
+    own under ``online``; and a summary of the fit."""
+    from .refine import refine, start_from_environment
+    listed = {o["name"] for o in objects}
+    prob = np.where([n in listed for n in prior.names], prob, 0.0)  # the objects the filter reports
+    ref = refine(prior, const, measurements, prob, *start_from_environment(prior, objects, probe))
+    by_name = {e["name"]: e for e in ref["objects"].values()}
+    out = []
+    for o in objects:
+        e = by_name.get(o["name"])
+        online = {"params": o["params"], "std": o["std"]}
+        if e is None or not e["refined"]:
+            out.append({**o, "online": online})
+            continue
+        out.append({"name": o["name"], "kind": o["kind"], "params": e["params"], "std": e["std"],
+                    "online": online})
+    pl = ref["probe_length"]
+    probe_out = {"mean": pl["mean"], "std": pl["std"], "online": dict(probe)} if pl["refined"] else \
+        {**probe, "online": dict(probe)}
+    summary = {"seconds": ref["seconds"], "iterations": ref["iterations"], "converged": ref["converged"],
+               "samples": {e["name"]: e["n_samples"] for e in ref["objects"].values()},
+               "dropped": {e["name"]: e["n_dropped"] for e in ref["objects"].values()},
+               "at_edge": {e["name"]: list(e["at_edge"]) for e in ref["objects"].values() if e["at_edge"]}}
+    if pl["at_edge"]:
+        summary["at_edge"]["probe_length"] = ["c"]
+    return out, probe_out, summary
+
+
+def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, backend=None, refine=True):
+    """Filter a whole demonstration; returns the result dict of INTERFACES.md (plus
+    ``stats`` and, with ``refine``, the batch refinement's ``refinement`` summary).
+    ``progress(k, T)`` is called now and then on long runs; ``backend`` as for
+    ``ParticleFilter``. With ``refine`` the environment model is the batch refinement
+    of the online one (refine.py, over the float likelihood: a host computation)."""
     pf = ParticleFilter(prior, config, seed, backend)
     T = len(t)
     prob = np.empty((T, len(pf.names)))
+    measurements = []
     for k in range(T):
-        prob[k], _ = pf.step(Measurement.from_sample(p[k], q[k], wrench[k]))
+        measurements.append(Measurement.from_sample(p[k], q[k], wrench[k]))
+        prob[k], _ = pf.step(measurements[-1])
         if progress is not None and (k % 100 == 0 or k == T - 1):
             progress(k + 1, T)
     objects, probe = pf.environment()
+    summary = None
+    if refine and objects:
+        objects, probe, summary = _refined(prior, pf.const, measurements, prob, objects, probe)
     names = pf.names
-    return {
+    result = {
         "names": names,
         "t": [float(x) for x in t],
         "prob": [[float(x) for x in row] for row in prob],
@@ -389,6 +426,9 @@ def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, ba
         "seed": seed,
         "stats": dict(pf.stats),
     }
+    if summary is not None:
+        result["refinement"] = summary
+    return result
 
 
 __all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "run", "NO_CONTACT"]

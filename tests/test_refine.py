@@ -1,0 +1,211 @@
+"""Batch refinement of the environment model: recovery, uniqueness, outliers, the Laplace
+covariance (SPD, prior-bounded where the data say nothing), thinning and box edges.
+
+The demonstration's labels stand in for the filter's attribution: prob is 1 on the
+label's column. Starts are the truth perturbed by a few mm / mrad, c off by 3 mm."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from golden.model.frames import R_to_quat, rotvec_to_R
+from golden.model.kinds import COL, PARAMS
+from golden.model.likelihood import Constants, Measurement
+from golden.model.prior import ObjectPrior
+from golden.model.refine import RefineConfig, attribute, refine, start_from_environment
+from golden.scenes.demo import C_TRUE, PRIOR, TRUTH, make_demo
+
+DEMO = make_demo(0)
+CONST = Constants.from_noise(DEMO.prior.noise)
+MEAS = [Measurement.from_sample(p, q, w) for p, q, w in zip(DEMO.p, DEMO.q, DEMO.wrench)]
+NAMES = DEMO.prior.names
+LABELS = np.array(DEMO.labels)
+START_STD = np.array([2e-3] * 3 + [1e-2] * 3 + [2e-3] * 3)  # the filter's order of magnitude
+
+
+def _row(params):
+    row = np.zeros(len(PARAMS))
+    for p, v in params.items():
+        row[COL["a" if p == "r" else p]] = v
+    return row
+
+
+TRUE_ROWS = {j: _row(o["params"]) for j, o in enumerate(DEMO.truth["objects"], start=1)}
+
+
+def _prob(labels=LABELS):
+    prob = np.zeros((labels.size, len(NAMES)))
+    prob[np.arange(labels.size), [NAMES.index(x) for x in labels]] = 1.0
+    return prob
+
+
+def _start(seed, dc=3e-3):
+    """The truth perturbed by ~3 mm (positions, radii) and ~5 mrad (angles); c off by dc."""
+    rng = np.random.default_rng(seed)
+    sd = np.array([3e-3] * 3 + [5e-3] * 3 + [3e-3] * 3)
+    objects = {j: (row + sd * rng.standard_normal(row.size), START_STD) for j, row in TRUE_ROWS.items()}
+    return objects, (C_TRUE + dc, 2e-3)
+
+
+def _z(res, j):
+    """(refined - truth) / std over object j's active columns."""
+    o = res["objects"][j]
+    return (o["x"] - TRUE_ROWS[j][[COL[n] for n in o["columns"]]]) / o["x_std"]
+
+
+@pytest.fixture(scope="module")
+def base():
+    return refine(DEMO.prior, CONST, MEAS, _prob(), *_start(1))
+
+
+def test_attribute_takes_the_steps_at_or_above_min_prob():
+    prob = np.array([[0.1, 0.9, 0.0, 0.0], [0.05, 0.0, 0.95, 0.0], [0.5, 0.5, 0.0, 0.0]])
+    got = attribute(prob, NAMES, 0.9)
+    assert list(got) == [1, 2, 3]
+    assert got[1].tolist() == [0] and got[2].tolist() == [1] and got[3].size == 0
+
+
+def test_refinement_recovers_every_parameter_and_the_probe_length(base):
+    assert base["converged"] and base["fits"] == 1 and base["seconds"] < 5.0
+    for j, o in base["objects"].items():
+        assert o["refined"] and o["n_dropped"] == 0 and not o["at_edge"]
+        assert o["n_samples"] == np.count_nonzero(LABELS == NAMES[j])
+        assert np.all(np.abs(_z(base, j)) < 3.0), (o["name"], _z(base, j))
+    assert abs(base["probe_length"]["mean"] - C_TRUE) < 0.5e-3
+    assert abs(base["probe_length"]["mean"] - C_TRUE) < 3 * base["probe_length"]["std"]
+    # The environment() format: prior-file names, held parameters included.
+    assert set(base["objects"][2]["params"]) == {"px", "pz", "thx", "thz", "r"}
+    assert np.isfinite(base["log_posterior"])
+
+
+def test_two_starts_reach_the_same_optimum(base):
+    other = refine(DEMO.prior, CONST, MEAS, _prob(), *_start(7, dc=-3e-3))
+    assert other["converged"]
+    for j, o in base["objects"].items():
+        assert np.all(np.abs(other["objects"][j]["x"] - o["x"]) < 0.1 * o["x_std"])
+    c, c2 = base["probe_length"], other["probe_length"]
+    assert abs(c["mean"] - c2["mean"]) < 0.1 * c["std"]
+
+
+def test_covariances_are_symmetric_positive_definite(base):
+    S = base["cov"]
+    assert S.shape == (len(base["labels"]),) * 2
+    assert np.allclose(S, S.T) and np.linalg.eigvalsh(S).min() > 0
+    for o in base["objects"].values():
+        C = o["cov"]
+        assert C.shape == (o["x"].size + 1,) * 2
+        assert np.allclose(C, C.T) and np.linalg.eigvalsh(C).min() > 0
+        assert np.allclose(np.sqrt(np.diag(C))[:-1], o["x_std"])
+        assert np.isclose(C[-1, -1], S[-1, -1])  # c's entry is the joint one
+
+
+def test_mislabelled_samples_are_dropped():
+    """Ten ball steps labelled table (~9 cm off its plane): the first fit is dragged, the
+    worst go first, the refit recovers the table as without them."""
+    ball = np.flatnonzero(LABELS == "ball")
+    wrong = ball[200:400:20]
+    labels = LABELS.copy()
+    labels[wrong] = "table"
+    res = refine(DEMO.prior, CONST, MEAS, _prob(labels), *_start(1))
+    table = res["objects"][1]
+    assert res["converged"] and res["fits"] >= 2
+    assert table["dropped_steps"].tolist() == wrong.tolist()
+    assert table["n_samples"] == np.count_nonzero(LABELS == "table")
+    for j in (1, 2, 3):
+        assert np.all(np.abs(_z(res, j)) < 3.0)
+    assert abs(res["probe_length"]["mean"] - C_TRUE) < 0.5e-3
+
+
+def _press_and_rock(seed=0, steps=300):
+    """The probe pressed on one point of the ball and rocked about it, frictionless:
+    p - t n, r + t (the centre along the normal, the radius) moves no measurement."""
+    rng = np.random.default_rng(seed)
+    g = TRUTH["ball"][1]
+    centre, r = np.array([g["px"], g["py"], g["pz"]]), g["r"]
+    n = np.array([np.sin(0.3), 0.0, np.cos(0.3)])
+    X = centre + r * n
+    meas = []
+    for _ in range(steps):
+        b = 2 * np.pi * rng.random()
+        axis = np.cross(n, [np.cos(b), np.sin(b), 0.0])
+        z = -rotvec_to_R(0.5 * rng.random() * axis / np.linalg.norm(axis)) @ n  # probe tilted up to 0.5 rad
+        x = np.cross(z, [0.3, 1.0, 0.2])
+        x /= np.linalg.norm(x)
+        R = np.stack([x, np.cross(z, x), z], -1)
+        F = (10.0 + 3.0 * rng.standard_normal()) * n
+        M = np.cross(C_TRUE * z, F)
+        p = X - C_TRUE * z + rng.normal(0.0, 90e-6, 3)
+        q = R_to_quat(R @ rotvec_to_R(rng.normal(0.0, 0.5e-3, 3)))
+        wrench = np.r_[R.T @ F + rng.normal(0.0, 0.3, 3), R.T @ M + rng.normal(0.0, 0.02, 3)]
+        meas.append(Measurement.from_sample(p, q, wrench))
+    return meas, centre, r, n
+
+
+def test_an_undetermined_direction_keeps_the_prior_std():
+    """Along the direction the data leave free, the Laplace variance is the uniform
+    prior's: 1 / var(r) = 12 (1 / w_r^2 + sum_i n_i^2 / w_pi^2) on the line p = X - r n.
+    (Where on that line the optimum lies is the noise's whim: the fit crawls along it and
+    need not converge within max_iter, so that is not asserted.)"""
+    prior = replace(PRIOR, noise=replace(PRIOR.noise, friction=0.0))
+    const = Constants.from_noise(prior.noise)
+    meas, centre, r, n = _press_and_rock()
+    prob = np.zeros((len(meas), len(NAMES)))
+    prob[:, 3] = 1.0
+    start = _row({"px": centre[0] + 1e-3, "py": centre[1] - 1e-3, "pz": centre[2] + 2e-3, "r": r + 1e-3})
+    res = refine(prior, const, meas, prob, {3: (start, START_STD)}, (C_TRUE + 3e-3, 2e-3))
+    ball = res["objects"][3]
+    lo, hi = prior.objects[2].box()
+    w = (hi - lo)[[0, 1, 2, 6]]
+    expect = 1.0 / np.sqrt(12.0 * (1.0 / w[3] ** 2 + np.sum(n**2 / w[:3] ** 2)))
+    assert ball["x_std"][3] == pytest.approx(expect, rel=0.1)
+    assert ball["x_std"][3] > 0.8 * w[3] / np.sqrt(12)
+    # The contact point p + r n is what the data determine: sub-millimetre.
+    J = np.column_stack([np.eye(3), n])
+    assert np.all(np.sqrt(np.diag(J @ ball["cov"][:4, :4] @ J.T)) < 1e-3)
+    assert np.all(np.abs(ball["x"][:3] + ball["x"][3] * n - (centre + r * n)) < 1e-3)
+    assert abs(res["probe_length"]["mean"] - C_TRUE) < 3 * res["probe_length"]["std"]
+
+
+def test_an_object_with_too_few_samples_keeps_its_online_estimate():
+    labels = LABELS.copy()
+    ball = np.flatnonzero(labels == "ball")
+    labels[ball[3:]] = "no_contact"  # 3 samples < d + 1 = 5
+    start, c = _start(1)
+    res = refine(DEMO.prior, CONST, MEAS, _prob(labels), start, c)
+    o = res["objects"][3]
+    assert not o["refined"] and o["n_samples"] == 3
+    assert np.array_equal(o["x"], start[3][0][[0, 1, 2, 6]])
+    assert res["objects"][1]["refined"] and res["objects"][2]["refined"]
+    assert ("ball" not in {NAMES[j] for j, _ in res["labels"]}) and res["probe_length"]["refined"]
+
+
+def test_thinning_keeps_the_posterior_scale(base):
+    """Beyond max_samples every kept sample stands for its stride: the same std."""
+    res = refine(DEMO.prior, CONST, MEAS, _prob(), *_start(1), RefineConfig(max_samples=250))
+    for j, o in res["objects"].items():
+        assert o["n_samples"] <= 250
+        assert np.allclose(o["x_std"], base["objects"][j]["x_std"], rtol=0.3)
+        assert np.all(np.abs(_z(res, j)) < 3.0)
+
+
+def test_a_parameter_fitted_to_the_box_edge_is_flagged():
+    """The table's pz box ends 0.5 mm below the truth: pz sits on the edge, flagged."""
+    objects = list(DEMO.prior.objects)
+    objects[0] = ObjectPrior("table", "plane", {**objects[0].ranges, "pz": (-0.10, 0.0095)})
+    prior = replace(DEMO.prior, objects=tuple(objects))
+    labels = np.where(LABELS == "table", LABELS, "no_contact")
+    start, c = _start(1)
+    res = refine(prior, CONST, MEAS, _prob(labels), {1: start[1]}, c)
+    table = res["objects"][1]
+    assert list(res["objects"]) == [1]
+    assert table["at_edge"] == ("pz",) and table["x"][0] == pytest.approx(0.0095)
+    assert not res["probe_length"]["at_edge"]
+
+
+def test_start_from_environment_reads_the_filter_format():
+    objects = [{"name": "drum", "kind": "cylinder",
+                "params": {"px": 0.2, "pz": 0.07, "thx": 0.0, "thz": 0.1, "r": 0.05},
+                "std": {"px": 1e-3, "pz": 2e-3, "thx": 0.0, "thz": 0.01, "r": 3e-3}}]
+    start, c = start_from_environment(DEMO.prior, objects, {"mean": 0.1, "std": 0.002})
+    theta, std = start[2]
+    assert theta[COL["a"]] == 0.05 and std[COL["pz"]] == 2e-3 and c == (0.1, 0.002)
