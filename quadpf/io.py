@@ -1,11 +1,13 @@
-"""Files of the public contract (INTERFACES.md): the demonstration CSV, the prior JSON and
-the result JSON.
+"""Files of the public contract (INTERFACES.md): the demonstration CSV, the prior JSON, the
+result JSON and the scene JSON of ``quadpf synth``.
 
 Readers check everything and raise :class:`InputError`, which names the file, the line
 and the column of the fault (1-based; in a CSV the column is the field's index). The
 prior file is checked against its published JSON Schema (``quadpf/schemas/
 prior.schema.json``, :func:`prior_schema`; jsonschema) and located with json-source-map;
-what a schema cannot express is checked here, located the same way.
+what a schema cannot express is checked here, located the same way. A scene file
+likewise (``scene.schema.json``, :func:`scene_schema`), its semantic faults being the
+synthesiser's :class:`golden.scenes.synth.SceneError`, located at their JSON path.
 Writers check their input first, then write atomically (a temporary file in the same
 directory, then ``os.replace``), so a failed write leaves nothing behind.
 """
@@ -29,10 +31,11 @@ from jsonschema import Draft202012Validator
 
 from golden.model.kinds import KINDS, PARAMS
 from golden.model.prior import NO_CONTACT, Noise, ObjectPrior, Prior
+from golden.scenes.synth import SceneError, check_scene, synthesize
 
 __all__ = ["InputError", "InputWarning", "DemoData", "DEMO_COLUMNS", "QUAT_TOL", "PRIOR_SCHEMA",
            "atomic_write", "read_demo", "write_demo", "prior_schema", "read_prior", "write_prior",
-           "write_result"]
+           "write_result", "SCENE_SCHEMA", "scene_schema", "read_scene", "synthesize_scene"]
 
 DEMO_COLUMNS = ("t", "px", "py", "pz", "qw", "qx", "qy", "qz", "fx", "fy", "fz", "mx", "my", "mz")
 LABEL = "label"
@@ -509,17 +512,18 @@ def _document_order(doc, where):
     return tuple(order)
 
 
-def _check_decoded(doc, at):
+def _check_decoded(doc, at, label=None):
     """The faults json.loads lets through: repeated keys and non-finite numbers, the
-    first in file order."""
+    first in file order; ``label(doc, where)`` names a value (the prior's by default)."""
+    label = label or _label
     stack = [((), doc)]
     while stack:
         where, v = stack.pop()
         if isinstance(v, _BadNumber):
-            at.fail(where, f"{_label(doc, where)}: {v.text} {v.why}")
+            at.fail(where, f"{label(doc, where)}: {v.text} {v.why}")
         if isinstance(v, dict):
             if v.repeated:
-                inside = f" in {_label(doc, where)}" if where else ""
+                inside = f" in {label(doc, where)}" if where else ""
                 at.fail(where + (v.repeated[0],), f"duplicate key {v.repeated[0]!r}{inside}",
                         key=True)
             children = list(v.items())
@@ -632,6 +636,135 @@ def write_prior(path, prior):
     except InputError as e:
         raise ValueError(f"not a valid prior: {e.message}") from None
     return atomic_write(path, text)
+
+
+# --------------------------------------------------------------------------- scene
+
+SCENE_SCHEMA = "schemas/scene.schema.json"  # in the package: quadpf/schemas/scene.schema.json
+_TYPE_WORDS = {"object": "an object", "array": "a list", "number": "a number", "string": "a string",
+               "integer": "an integer", "boolean": "a boolean", "null": "null"}
+_BOUNDS = {"minimum": ">=", "exclusiveMinimum": ">", "maximum": "<=", "exclusiveMaximum": "<"}
+
+
+def scene_schema():
+    """The scene file's JSON Schema (draft 2020-12) as shipped in the package
+    (``quadpf/schemas/scene.schema.json``), a fresh dict."""
+    text = resources.files(__package__).joinpath(SCENE_SCHEMA).read_text(encoding="utf-8")
+    return json.loads(text)
+
+
+@functools.lru_cache(maxsize=None)
+def _scene_validator():
+    return Draft202012Validator(scene_schema())
+
+
+def _dotted(where):
+    return "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in where).lstrip(".")
+
+
+def _scene_label(doc, where):
+    """What the messages call the value at ``where``: ``stroke 2: force.mean``,
+    ``object 'drum': prior.px``, ``tool.tilt_deg``, ..."""
+    if not where:
+        return "the scene"
+    head = where[0]
+    if head in ("objects", "strokes") and len(where) > 1 and isinstance(where[1], int):
+        label = (_object_label(doc["objects"][where[1]], where[1]) if head == "objects"
+                 else f"stroke {where[1] + 1}")
+        return f"{label}: {_dotted(where[2:])}" if len(where) > 2 else label
+    return _dotted(where)
+
+
+def _scene_fault(err, doc):
+    """(path, at the key?, message) of a jsonschema error on a scene, in the reader's words."""
+    where, kw, v = tuple(err.absolute_path), err.validator, err.instance
+    name = _scene_label(doc, where)
+    if kw == "type":
+        if not where:
+            return where, False, f"the scene must be a JSON object, got {_what(v)}"
+        kinds = err.validator_value if isinstance(err.validator_value, list) else [err.validator_value]
+        return where, False, f"{name} must be {' or '.join(_TYPE_WORDS[k] for k in kinds)}, got {_what(v)}"
+    if kw in ("minItems", "maxItems"):
+        if err.schema.get("minItems") == err.schema.get("maxItems"):
+            n = err.schema["minItems"]
+            return where, False, f"{name} must be a list of {n} numbers, got {len(v)} element{'s' * (len(v) != 1)}"
+        return where, False, f"{name} is empty; list at least {err.validator_value}"
+    if kw in _BOUNDS:
+        return where, False, f"{name} must be {_BOUNDS[kw]} {err.validator_value!r}, got {v!r}"
+    if kw == "required":
+        key = next(k for k in err.validator_value if k not in v)
+        return where, False, f"missing key {key!r}" if not where else f"{name} lacks the key {key!r}"
+    if kw == "additionalProperties":
+        key = next(k for k in v if k not in err.schema.get("properties", {}))
+        allowed = ", ".join(err.schema.get("properties", {}))
+        return where + (key,), True, f"{name}: unknown key {key!r}; allowed: {allowed}"
+    if kw == "enum":
+        if where[-1:] == ("kind",):
+            return where, False, f"{name}: unknown kind {v!r}; known kinds: {', '.join(KINDS)}"
+        return where, False, f"{name}: {v!r} is not one of {', '.join(map(repr, err.validator_value))}"
+    if where[-1:] == ("name",) and kw in ("pattern", "not"):
+        label = f"object {where[1] + 1}" if len(where) == 3 else name
+        if kw == "not":
+            return where, False, f"{label}: the name {NO_CONTACT!r} is reserved"
+        return where, False, (f"{label}: empty name" if not v.strip() else
+                              f"{label}: name {v!r} begins or ends with whitespace")
+    return where, False, f"{name}: {err.message}"  # a rule of the schema without words here
+
+
+def _plain_json(v):
+    """A decoded JSON value as plain dicts and lists."""
+    if isinstance(v, dict):
+        return {k: _plain_json(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_plain_json(x) for x in v]
+    return v
+
+
+def _parse_scene(text, path):
+    """(the scene, its positions): checked for syntax, repeated keys and non-finite
+    numbers, against the schema, then by the synthesiser's static checks."""
+    doc = _decode(text, path)
+    at = _Positions(text, path)
+    _check_decoded(doc, at, _scene_label)
+    faults = [((_document_order(doc, e.absolute_path), _FIRST.get(e.validator, 2)), *_scene_fault(e, doc))
+              for e in _scene_validator().iter_errors(doc)]
+    if faults:  # the first in file order, a value's own fault before its contents'
+        _, where, key, message = min(faults, key=lambda f: f[0])
+        at.fail(where, message, key=key)
+    doc = _plain_json(doc)
+    try:
+        check_scene(doc)
+    except SceneError as e:
+        at.fail(e.where, e.message, key=e.key)
+    return doc, at
+
+
+def read_scene(path):
+    """Read and check a scene JSON file (README, "Scene format"; its JSON Schema is
+    :func:`scene_schema`). Returns the scene as plain dicts and lists, as written
+    (:func:`golden.scenes.synth.synthesize` fills in the defaults).
+
+    Raises :class:`InputError` at the line and column of the offending value or key: a
+    JSON syntax error, a repeated key or a number that is not finite, then the first fault
+    against the schema in file order, then the synthesiser's checks beyond the schema (an
+    unknown object in a stroke, a true value outside its prior box, ...). What depends on
+    the seed (clearances, a path leaving its object's extent) is checked by
+    :func:`synthesize_scene`."""
+    text = _read_text(path, lambda before: len(before.decode("utf-8", "replace")) + 1)
+    return _parse_scene(text, path)[0]
+
+
+def synthesize_scene(path, seed=0):
+    """The :class:`golden.scenes.synth.Demo` of the scene file ``path`` for ``seed``: as
+    :func:`read_scene`, and a fault found while synthesising (a probe too close to an
+    object, a path leaving its object's extent, a tilt outside the tool's range) is an
+    :class:`InputError` located at the part of the scene it concerns."""
+    text = _read_text(path, lambda before: len(before.decode("utf-8", "replace")) + 1)
+    doc, at = _parse_scene(text, path)
+    try:
+        return synthesize(doc, seed)
+    except SceneError as e:
+        at.fail(e.where, e.message, key=e.key)
 
 
 # --------------------------------------------------------------------------- result
