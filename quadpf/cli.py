@@ -1,7 +1,8 @@
-"""The ``quadpf`` command line (INTERFACES.md): ``run`` and ``demo``."""
+"""The ``quadpf`` command line (INTERFACES.md): ``run``, ``demo`` and ``synth``."""
 import argparse
 import sys
 import warnings
+from pathlib import Path
 
 from tqdm import tqdm
 
@@ -9,7 +10,7 @@ from golden.model.filter import ConfigError, FilterConfig
 from golden.model.filter import run as run_float
 from golden.model.resample import RESAMPLERS
 
-from .io import InputError, read_demo, read_prior, write_demo, write_prior, write_result
+from .io import InputError, read_demo, read_prior, synthesize_scene, write_demo, write_prior, write_result
 
 BACKENDS = ("float", "fixed", "rtl", "board")
 
@@ -59,11 +60,12 @@ def _cmd_run(args):
     config = FilterConfig(particles=args.particles, resampler=args.resampler)
     backend = make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd, port=args.port,
                            baud=args.baud)
+    timings = {}
     try:
         with progress(len(demo.t), args.quiet, f"quadpf run ({args.backend})") as bar:
             result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
                                progress=None if bar.disable else lambda k, n: bar.update(k - bar.n),
-                               backend=backend)
+                               backend=backend, refine=not args.no_refine, timings=timings)
     finally:
         if hasattr(backend, "rtl"):
             backend.rtl.close()
@@ -77,8 +79,11 @@ def _cmd_run(args):
     if not args.quiet:
         s = result["stats"]
         touched = ", ".join(o["name"] for o in result["objects"]) or "none"
-        print(f"quadpf: {len(demo.t)} steps; objects touched: {touched}; "
-              f"resets {s['resets']}, resamples {s['resamples']}; wrote {args.out}", file=sys.stderr)
+        ref = result.get("refinement")
+        refined = (f"refined in {timings['refine_s']:.1f} s ({ref['iterations']} iterations"
+                   f"{'' if ref['converged'] else ', not converged'})" if ref else "not refined")
+        print(f"quadpf: {len(demo.t)} steps in {timings['filter_s']:.1f} s; objects touched: {touched}; "
+              f"{refined}; resets {s['resets']}, resamples {s['resamples']}; wrote {args.out}", file=sys.stderr)
     return 0
 
 
@@ -87,6 +92,17 @@ def _cmd_demo(args):
     demo = make_demo(args.seed)
     write_prior(args.prior_out, demo.prior)
     write_demo(args.out, demo.t, demo.p, demo.q, demo.wrench, demo.labels)
+    return 0
+
+
+def _cmd_synth(args):
+    demo = synthesize_scene(args.scene, args.seed)  # the whole scene checked before anything is written
+    write_prior(args.prior_out, demo.prior)
+    try:
+        write_demo(args.out, demo.t, demo.p, demo.q, demo.wrench, demo.labels)
+    except BaseException:  # leave no prior without its demonstration
+        Path(args.prior_out).unlink(missing_ok=True)
+        raise
     return 0
 
 
@@ -105,6 +121,8 @@ def parser():
     r.add_argument("--vcd", help="rtl: write the simulation's waveforms to this VCD file")
     r.add_argument("--port", help="board: the serial port of the board (e.g. /dev/ttyUSB0)")
     r.add_argument("--baud", type=int, default=115200, help="board: the UART's baud rate")
+    r.add_argument("--no-refine", action="store_true",
+                   help="skip the batch refinement: the result is the filter's online estimate")
     r.add_argument("--plot", help="write the probability plot (Fig. 7) to this PNG")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
     r.set_defaults(func=_cmd_run)
@@ -113,6 +131,13 @@ def parser():
     d.add_argument("--prior-out", required=True, help="prior JSON to write")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_demo)
+    s = sub.add_parser("synth", help="write the labelled demonstration of a scene file (README, 'Scene format') "
+                                     "and its prior")
+    s.add_argument("scene", help="scene JSON to read")
+    s.add_argument("out", help="demonstration CSV to write")
+    s.add_argument("--prior-out", required=True, help="prior JSON to write")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=_cmd_synth)
     return ap
 
 

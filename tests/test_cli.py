@@ -32,6 +32,8 @@ def test_run_writes_the_result_and_the_plot(demo_files, tmp_path, capsys, monkey
     assert all(abs(sum(row) - 1) < 1e-9 for row in res["prob"])
     assert [o["name"] for o in res["objects"]] == ["table"]
     assert set(res["objects"][0]["params"]) == {"pz", "thx", "thy"}
+    assert set(res["objects"][0]["online"]["params"]) == {"pz", "thx", "thy"}  # the filter's own
+    assert set(res["probe_length"]["online"]) == {"mean", "std"} and res["refinement"]["converged"]
     assert res["backend"] == "float" and res["particles"] == 1500 and res["seed"] == 1
     assert fig.stat().st_size > 10_000
     err = capsys.readouterr().err
@@ -47,7 +49,7 @@ def test_progress_only_on_a_terminal_and_not_with_quiet(demo_files, tmp_path, ca
     assert main(args) == 0  # stderr is not a terminal here: a log gets the summary only
     err = capsys.readouterr().err
     assert "120/120" not in err and "\r" not in err
-    assert err.startswith("quadpf: 120 steps; objects touched:") and err.count("\n") == 1
+    assert err.startswith("quadpf: 120 steps in ") and "objects touched:" in err and err.count("\n") == 1
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
     assert main(args) == 0
     assert "120/120" in capsys.readouterr().err
@@ -62,6 +64,19 @@ def test_same_seed_gives_a_byte_identical_file(demo_files, tmp_path):
         assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--particles", "800",
                      "--seed", "3", "--quiet"]) == 0
     assert outs[0].read_bytes() == outs[1].read_bytes()
+
+
+def test_no_refine_keeps_the_online_estimate_alone(demo_files, tmp_path, capsys):
+    csv, prior = demo_files
+    outs = {k: tmp_path / f"{k}.json" for k in ("refined", "online")}
+    for k, extra in (("refined", []), ("online", ["--no-refine"])):
+        assert main(["run", str(csv), "--prior", str(prior), "--out", str(outs[k]), "--particles", "800",
+                     "--seed", "2"] + extra) == 0
+    refined, online = (json.loads(outs[k].read_text()) for k in ("refined", "online"))
+    assert "not refined" in capsys.readouterr().err
+    assert "refinement" not in online and "online" not in online["objects"][0]
+    assert refined["objects"][0]["online"] == {k: online["objects"][0][k] for k in ("params", "std")}
+    assert refined["prob"] == online["prob"]  # the refinement changes the environment model only
 
 
 def test_bad_input_is_named_and_nothing_is_written(demo_files, tmp_path, capsys):

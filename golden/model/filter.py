@@ -40,6 +40,7 @@ untouched one anywhere in its prior box). So a reset does not forget a touched o
 second visit starts from (and refines) the first, and the result lists every touched
 object.
 """
+import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -385,21 +386,25 @@ def _refined(prior, const, measurements, prob, objects, probe):
     pl = ref["probe_length"]
     probe_out = {"mean": pl["mean"], "std": pl["std"], "online": dict(probe)} if pl["refined"] else \
         {**probe, "online": dict(probe)}
-    summary = {"seconds": ref["seconds"], "iterations": ref["iterations"], "converged": ref["converged"],
+    summary = {"iterations": ref["iterations"], "converged": ref["converged"],
                "samples": {e["name"]: e["n_samples"] for e in ref["objects"].values()},
                "dropped": {e["name"]: e["n_dropped"] for e in ref["objects"].values()},
                "at_edge": {e["name"]: list(e["at_edge"]) for e in ref["objects"].values() if e["at_edge"]}}
     if pl["at_edge"]:
         summary["at_edge"]["probe_length"] = ["c"]
-    return out, probe_out, summary
+    return out, probe_out, summary, ref["seconds"]
 
 
-def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, backend=None, refine=True):
+def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, backend=None, refine=True,
+        timings=None):
     """Filter a whole demonstration; returns the result dict of INTERFACES.md (plus
     ``stats`` and, with ``refine``, the batch refinement's ``refinement`` summary).
     ``progress(k, T)`` is called now and then on long runs; ``backend`` as for
     ``ParticleFilter``. With ``refine`` the environment model is the batch refinement
-    of the online one (refine.py, over the float likelihood: a host computation)."""
+    of the online one (refine.py, over the float likelihood: a host computation).
+    ``timings``, a dict, receives the wall seconds of the filter and of the refinement
+    (not in the result, which the same seed reproduces byte for byte)."""
+    t0 = time.perf_counter()
     pf = ParticleFilter(prior, config, seed, backend)
     T = len(t)
     prob = np.empty((T, len(pf.names)))
@@ -410,9 +415,12 @@ def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, ba
         if progress is not None and (k % 100 == 0 or k == T - 1):
             progress(k + 1, T)
     objects, probe = pf.environment()
-    summary = None
+    summary, refine_s = None, 0.0
+    filter_s = time.perf_counter() - t0
     if refine and objects:
-        objects, probe, summary = _refined(prior, pf.const, measurements, prob, objects, probe)
+        objects, probe, summary, refine_s = _refined(prior, pf.const, measurements, prob, objects, probe)
+    if timings is not None:
+        timings.update(filter_s=filter_s, refine_s=refine_s)
     names = pf.names
     result = {
         "names": names,
