@@ -12,7 +12,7 @@ TOP     ?= hdl.top:make_top
 # PRIOR=file.json: build the lane for that prior's noise model (the driver checks it).
 PRIOR   ?=
 
-.PHONY: venv test test-fast lint sim demo bench accept clean bitstream
+.PHONY: venv test test-fast lint sim demo bench accept scenes clean bitstream
 
 venv: $(STAMP)
 $(STAMP): pyproject.toml
@@ -51,6 +51,14 @@ bench: $(STAMP)
 accept: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/python -m golden.scenes.accept --particles 20000 --seeds 0 1 2 3 4 --out $(BUILD)/accept.json
+
+# Issue 10's criteria on the seeded family of scenes (golden/scenes/family.py): the three
+# noise settings at 20,000 particles with two filter seeds, then the sensors' at 4,096.
+scenes: $(STAMP)
+	mkdir -p $(BUILD)
+	$(BIN)/python -m golden.scenes.evaluate --setting sensor paper mixed --particles 20000 --seeds 0 1 \
+	    --out $(BUILD)/scenes.json
+	$(BIN)/python -m golden.scenes.evaluate --setting sensor --particles 4096 --seeds 0 --out $(BUILD)/scenes_4096.json
 
 # Bitstream for BOARD (constraints/$(BOARD).toml) with the YoWASP tools of the venv:
 # $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.

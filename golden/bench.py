@@ -76,28 +76,33 @@ def bench_step(n=80_000, seed=0, progress=True):
     without a resample-move are reported apart (the paper's filter has no move)."""
     import sys
 
-    from golden.model.filter import FilterConfig, ParticleFilter
+    from golden.model.filter import FilterConfig, ParticleFilter, refine_environment
     from golden.model.likelihood import Measurement
     from golden.scenes.demo import make_demo
     demo = make_demo(seed)
     pf = ParticleFilter(demo.prior, FilterConfig(particles=n), seed)
-    ms, moved = [], []
+    ms, moved, meas, prob = [], [], [], []
     for k in range(len(demo.t)):
         m = Measurement.from_sample(demo.p[k], demo.q[k], demo.wrench[k])
+        meas.append(m)
         before = pf.stats["resamples"]
         t0 = time.perf_counter()
-        pf.step(m)
+        prob.append(pf.step(m)[0])
         ms.append(1e3 * (time.perf_counter() - t0))
         moved.append(pf.stats["resamples"] > before)
         if progress and k % 500 == 0:
             print(f"bench: filter step {k}/{len(demo.t)}", file=sys.stderr)
+    t0 = time.perf_counter()  # the batch refinement of the environment model, after the run
+    refine_environment(demo.prior, pf.const, meas, np.array(prob), *pf.environment())
+    refine_s = time.perf_counter() - t0
     ms, moved = np.array(ms[5:]), np.array(moved[5:])
     return {"particles": n, "steps": int(ms.size), "ms_mean": float(ms.mean()),
             "ms_median": float(np.median(ms)), "ms_p95": float(np.percentile(ms, 95)),
             "ms_mean_without_resampling": float(ms[~moved].mean()),
             "ms_mean_with_resample_move": float(ms[moved].mean()) if moved.any() else None,
             "resampling_steps": int(moved.sum()), "steps_per_s": float(1e3 / ms.mean()),
-            "moves": pf.stats["moves"], "acceptance": pf.stats["accepted"] / max(1, pf.stats["moves"])}
+            "moves": pf.stats["moves"], "acceptance": pf.stats["accepted"] / max(1, pf.stats["moves"]),
+            "refine_s": refine_s}
 
 
 def main(argv=None):
@@ -118,6 +123,7 @@ def main(argv=None):
           f"{step['ms_median']:.1f} ms median, {step['ms_p95']:.1f} ms p95")
     print(f"  without resampling {step['ms_mean_without_resampling']:.1f} ms; with a resample-move "
           f"{step['ms_mean_with_resample_move']:.1f} ms on {step['resampling_steps']} steps")
+    print(f"batch refinement of the environment model after the run: {step['refine_s']:.2f} s")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(report, f, indent=2)

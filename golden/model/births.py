@@ -68,11 +68,11 @@ class Births:
         mu, var = c_memory  # the probe is the tool's, not an object's: its posterior carries over
         return np.clip(mu + np.sqrt(var) * self.rng.standard_normal(n), box[0], box[1])
 
-    def _draw_theta(self, j, c, memory):
+    def _draw_theta(self, j, c, memory, cond):
         sp = self.space
         theta = self.rng.uniform(sp.lo[j], sp.hi[j], (c.size, 9))
         if memory is not None:  # a touched object is where it was seen
-            theta[:, sp.cols[j]] = memory.sample_given_c(c, self.rng)
+            theta[:, sp.cols[j]] = memory.sample_given_c(c, self.rng, cond)
         return np.clip(theta, sp.lo[j], sp.hi[j])
 
     def init_logpdf(self, j, x, memory, c_memory):
@@ -90,7 +90,7 @@ class Births:
             log_p = log_p + memory.logpdf_given_c(x[:, :-1], c)
         return np.where(inside, log_p, -np.inf)
 
-    def _pos_logpdf(self, j, theta, c, memory):
+    def _pos_logpdf(self, j, theta, c, memory, cond):
         """log P_init(pos | u, c) of class j's rows: the position block's conditional."""
         sp = self.space
         cols = sp.cols[j]
@@ -102,7 +102,7 @@ class Births:
             log_p = np.full(c.size, -np.sum(np.log(hi[ipos] - lo[ipos])))
         else:
             rest = np.setdiff1d(np.arange(cols.size), ipos)
-            log_p = memory.logpdf_given_c(x, c) - memory.logpdf_given_c(x, c, dims=rest)
+            log_p = memory.logpdf_given_c(x, c, cond=cond) - memory.logpdf_given_c(x, c, dims=rest, cond=cond)
         return np.where(inside, log_p, -np.inf)
 
     # -- the proposal -----------------------------------------------------------------
@@ -118,7 +118,8 @@ class Births:
             sel = np.flatnonzero(obj == j)
             if not sel.size:
                 continue
-            th = self._draw_theta(j, c[sel], memory[j])
+            cond = memory[j].conditional(c[sel]) if memory[j] is not None else None
+            th = self._draw_theta(j, c[sel], memory[j], cond)
             ipos = np.intersect1d(sp.cols[j], POS)
             if meas is not None and ipos.size:
                 star, chol = self._target(j, th, c[sel], meas, ipos)
@@ -126,7 +127,7 @@ class Births:
                 z = rng.standard_normal((sel.size, ipos.size))
                 moved = star + np.einsum("nij,nj->ni", chol, z)
                 th[from_meas[:, None] & np.isin(np.arange(9), ipos)[None]] = moved[from_meas].ravel()
-                log_p = self._pos_logpdf(j, th, c[sel], memory[j])
+                log_p = self._pos_logpdf(j, th, c[sel], memory[j], cond)
                 log_q = _chol_logpdf_rows(th[:, ipos], star, chol)
                 with np.errstate(divide="ignore"):
                     mix = np.logaddexp(np.log(ALPHA) + log_p, np.log1p(-ALPHA) + log_q)

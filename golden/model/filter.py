@@ -111,7 +111,7 @@ class ParticleFilter:
         self.n_obj, self.kind_of, self.cols = sp.n_obj, sp.kind_of, sp.cols
         self.lo, self.hi, self.c_box = sp.lo, sp.hi, sp.c_box
         self.births = Births(sp, prior.noise, self.rng)
-        self.walk = RandomWalk(steps=config.mcmc_steps, max_steps=2 * config.mcmc_steps)
+        self.walk = RandomWalk(steps=config.mcmc_steps, max_steps=config.mcmc_steps + 1)
         self.shrink = LiuWest(config.discount)
         self.memory = [None] * (self.n_obj + 1)
         self.c_memory = None  # (mean, var) of the latest probe-length posterior
@@ -266,7 +266,7 @@ class ParticleFilter:
         sel = np.flatnonzero(self.obj == j)
         wj = w[sel] / w[sel].sum()
         take = sel[RESAMPLERS["systematic"](wj, self.rng)] if sel.size else sel
-        take = take[:: max(1, take.size // 4000)]  # the fit needs no more than a few thousand
+        take = take[:: max(1, take.size // 2000)]  # the fit needs no more than a few thousand
         ep.snapshot = ObjectMemory.fit(self._class_x(take, j), self._floor(j))
 
     def _commit(self):
@@ -365,7 +365,7 @@ class ParticleFilter:
         return objects, {"mean": float(c_mean), "std": float(c_std)}
 
 
-def _refined(prior, const, measurements, prob, objects, probe):
+def refine_environment(prior, const, measurements, prob, objects, probe):
     """The batch refinement (refine.py) of the online environment model: the result's
     ``objects`` and ``probe_length`` hold the refined estimate, each with the filter's
     own under ``online``; and a summary of the fit."""
@@ -418,7 +418,7 @@ def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, ba
     summary, refine_s = None, 0.0
     filter_s = time.perf_counter() - t0
     if refine and objects:
-        objects, probe, summary, refine_s = _refined(prior, pf.const, measurements, prob, objects, probe)
+        objects, probe, summary, refine_s = refine_environment(prior, pf.const, measurements, prob, objects, probe)
     if timings is not None:
         timings.update(filter_s=filter_s, refine_s=refine_s)
     names = pf.names
@@ -439,4 +439,4 @@ def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, ba
     return result
 
 
-__all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "run", "NO_CONTACT"]
+__all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "run", "refine_environment", "NO_CONTACT"]

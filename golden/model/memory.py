@@ -16,7 +16,7 @@ import numpy as np
 KEPT, THINNED = 1, 2  # what Episode.add did with a measurement
 COMPONENTS = 3  # at most this many mixture components
 MIN_SHARE = 0.05  # a component with less weight than this is dropped
-EM_ITER = 12
+EM_ITER = 8
 
 
 def _chol_logpdf(x, mean, L):
@@ -111,19 +111,19 @@ class ObjectMemory:
         logw -= _logsumexp_rows(logw)[:, None]
         return logw, np.stack(means, axis=1), np.stack(chols)
 
-    def sample_given_c(self, c, rng):
-        """A draw of theta_active for each c."""
-        logw, means, chols = self.conditional(c)
+    def sample_given_c(self, c, rng, cond=None):
+        """A draw of theta_active for each c (``cond``: ``conditional(c)``, if known)."""
+        logw, means, chols = self.conditional(c) if cond is None else cond
         n = logw.shape[0]
         u = rng.random(n)
         k = np.minimum(np.sum(np.cumsum(np.exp(logw), axis=1) < u[:, None], axis=1), logw.shape[1] - 1)
         z = rng.standard_normal((n, means.shape[2]))
         return means[np.arange(n), k] + np.einsum("nij,nj->ni", chols[k], z)
 
-    def logpdf_given_c(self, theta, c, dims=None):
+    def logpdf_given_c(self, theta, c, dims=None, cond=None):
         """log p(theta_active | c) of rows; with ``dims``, the marginal of those
         coordinates of theta_active (theta still holds them all)."""
-        logw, means, chols = self.conditional(c)
+        logw, means, chols = self.conditional(c) if cond is None else cond
         if dims is not None:
             if len(dims) == 0:
                 return np.zeros(theta.shape[0])

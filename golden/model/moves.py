@@ -18,7 +18,7 @@ import numpy as np
 @dataclass
 class RandomWalk:
     steps: int = 2  # at least this many Metropolis steps per move
-    max_steps: int = 4  # ... and at most this many, while the particles have moved less than
+    max_steps: int = 3  # ... and at most this many, while the particles have moved less than
     moved: float = 0.5  # ... this expected number of accepted steps each
     low: float = 0.15  # acceptance below this shrinks the next step's scale, above ``high`` grows it
     high: float = 0.45

@@ -1,0 +1,37 @@
+"""The filter on scenes nobody tuned it to: the seeded family of golden/scenes/family.py
+(every kind, tilts 5-40 degrees), at the chip's particle count. ``make scenes`` runs the
+whole of issue 10's criteria (20,000 particles, three noise settings, two seeds)."""
+import numpy as np
+import pytest
+
+from golden.model.filter import FilterConfig, run
+from golden.scenes.family import family, family_demos
+from golden.scenes.score import score
+
+SENSOR = list(zip([name for name, _ in family("sensor")], family_demos("sensor")))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,demo", SENSOR, ids=[name for name, _ in SENSOR])
+def test_4096_particles_recognise_every_scene_and_find_the_probe_length(name, demo):
+    """The sensors' sigmas (0.5 mm, 1 N, 0.05 Nm), 4,096 particles (the board's store):
+    the most probable object is the touched one on at least 95% of the steps more than
+    0.2 s from a label change, every touched object is reported, the refined probe
+    length is within 1 mm and every surface within 1 mm RMS of the true contact points."""
+    res = run(demo.prior, demo.t, demo.p, demo.q, demo.wrench, FilterConfig(particles=4096), seed=0)
+    m = score(demo, res)
+    assert m["map_accuracy"] >= 0.95, m["map_accuracy"]
+    assert not m["missing_objects"]
+    assert abs(m["probe_length_error"]) <= 1e-3, m["probe_length_error"]
+    assert max(o["contact_rms"] for o in m["objects"].values()) <= 1e-3
+
+
+def test_the_family_covers_every_kind_both_tilt_ends_and_the_settings():
+    kinds = {o["kind"] for _, scene in family("sensor") for o in scene["objects"]}
+    assert len(SENSOR) >= 20 and len(kinds) == 9
+    tilts = np.array([scene["tool"]["tilt_deg"] for _, scene in family("sensor")])
+    assert tilts.min() <= 5.0 and tilts.max() >= 40.0 and np.any(tilts[:, 1] <= 15.0)
+    paper = family_demos("paper")[0].prior.noise
+    assert (paper.distance, paper.force, paper.torque) == (0.0025, 3.0, 0.33)
+    mixed = family_demos("mixed")[0].prior.noise
+    assert (mixed.distance, mixed.force, mixed.torque) == (0.0005, 3.0, 0.33)
