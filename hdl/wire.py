@@ -31,7 +31,7 @@ offsets, each field two's complement, the first field at bit 0) as one little-en
 integer of ``ceil(size / 8)`` bytes (:func:`record_bytes`), the pad bits at the top zero
 (ignored on input).  Particles, the measurement and results are the lane graph's
 layouts (:func:`particle_layout`, :func:`meas_layout`, :func:`result_layout` of
-``hdl.lane``): on the fast lane 45, 74 and 8 bytes (``P``, ``M``, ``R`` below).
+``hdl.lane``): on the fast lane 45, 76 and 8 bytes (``P``, ``M``, ``R`` below).
 
 Commands
 --------

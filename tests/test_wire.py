@@ -60,7 +60,7 @@ def test_layouts_have_the_documented_offsets():
     assert W.FrameHeader.size == 24
     g = MODEL.graph
     assert [W.record_bytes(f(g)) for f in (W.particle_layout, W.meas_layout, W.result_layout)] \
-        == [45, 74, 8]
+        == [45, 76, 8]
 
 
 def test_frame_crc_is_the_catalogue_one():

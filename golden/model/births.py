@@ -2,7 +2,9 @@
 
 P_init (eq. 24's redraw) is the prior of a fresh particle of object j: c from the latest
 probe-length posterior (or its prior box), then theta_j from j's memory conditioned on c
-(a touched object is where it was seen) or uniform in j's prior box.
+(a touched object is where it was seen; with a 10% share uniform in its box, since a
+memory can be wrong: a local patch of an elliptic cylinder is also a circular one's) or
+uniform in j's prior box.
 
 A 10-parameter object drawn from its prior box almost never lies within a few s_d of the
 probe tip with the right normal, so fresh particles are drawn from a proposal built from
@@ -27,6 +29,7 @@ from .kinds import KINDS, shape_terms
 from .memory import gauss_logpdf
 
 ALPHA = 0.25  # P_init's share of the proposal (the defensive component)
+BOX_SHARE = 0.1  # a touched object's P_init: this share uniform in its box, the rest its memory
 POS = np.arange(3)  # px, py, pz in kinds.PARAMS
 MIN_FORCE = 0.5  # N: below this the force's direction says nothing; the probe axis is used
 
@@ -71,9 +74,23 @@ class Births:
     def _draw_theta(self, j, c, memory, cond):
         sp = self.space
         theta = self.rng.uniform(sp.lo[j], sp.hi[j], (c.size, 9))
-        if memory is not None:  # a touched object is where it was seen
-            theta[:, sp.cols[j]] = memory.sample_given_c(c, self.rng, cond)
+        if memory is not None:  # a touched object is where it was seen (or, BOX_SHARE, anywhere)
+            seen = self.rng.random(c.size) >= BOX_SHARE
+            theta[np.ix_(seen, sp.cols[j])] = memory.sample_given_c(c, self.rng, cond)[seen]
         return np.clip(theta, sp.lo[j], sp.hi[j])
+
+    def _theta_logpdf(self, j, x, c, memory, cond, dims=None):
+        """log P_init(theta_active | c) of rows x (n, d) (the ``dims`` marginal): the
+        memory's mixture, and the box's uniform share BOX_SHARE (a memory can be wrong:
+        another object's contact taken for this one's)."""
+        sp = self.space
+        cols = sp.cols[j]
+        dims = np.arange(cols.size) if dims is None else dims
+        log_box = np.full(c.size, -np.sum(np.log(sp.hi[j, cols[dims]] - sp.lo[j, cols[dims]])))
+        if memory is None:
+            return log_box
+        log_mem = memory.logpdf_given_c(x, c, dims=dims, cond=cond)
+        return np.logaddexp(np.log1p(-BOX_SHARE) + log_mem, np.log(BOX_SHARE) + log_box)
 
     def init_logpdf(self, j, x, memory, c_memory):
         """log P_init of class j's rows x = (theta_active, c) (n, d+1); -inf outside the box."""
@@ -84,10 +101,8 @@ class Births:
             log_p = np.full(c.size, -np.log(hi[-1] - lo[-1]))
         else:
             log_p = gauss_logpdf(c[:, None], np.array([c_memory[0]]), np.array([[c_memory[1]]]))
-        if memory is None:
-            log_p = log_p - np.sum(np.log(hi[:-1] - lo[:-1]))
-        else:
-            log_p = log_p + memory.logpdf_given_c(x[:, :-1], c)
+        cond = memory.conditional(c) if memory is not None else None
+        log_p = log_p + self._theta_logpdf(j, x[:, :-1], c, memory, cond)
         return np.where(inside, log_p, -np.inf)
 
     def _pos_logpdf(self, j, theta, c, memory, cond):
@@ -102,7 +117,8 @@ class Births:
             log_p = np.full(c.size, -np.sum(np.log(hi[ipos] - lo[ipos])))
         else:
             rest = np.setdiff1d(np.arange(cols.size), ipos)
-            log_p = memory.logpdf_given_c(x, c, cond=cond) - memory.logpdf_given_c(x, c, dims=rest, cond=cond)
+            log_p = (self._theta_logpdf(j, x, c, memory, cond)
+                     - self._theta_logpdf(j, x, c, memory, cond, dims=rest))
         return np.where(inside, log_p, -np.inf)
 
     # -- the proposal -----------------------------------------------------------------
