@@ -11,6 +11,7 @@ does not synthesise (a probe too close to another object, ...) is drawn again fr
 next seed. ``setting`` picks the prior's noise model (SETTINGS); the sensor is always the
 same.
 """
+import copy
 import dataclasses
 import functools
 
@@ -243,7 +244,7 @@ def family(setting: str = "sensor"):
     """The family: a list of (name, scene dict) with the prior noise model of ``setting``
     ("sensor", "paper" or "mixed"); fresh dicts, the same every call."""
     noise = _noise(setting)
-    return [(name, {**_copy(scene), "noise": dict(noise)}) for name, scene, _ in _members()]
+    return [(name, {**copy.deepcopy(scene), "noise": dict(noise)}) for name, scene, _ in _members()]
 
 
 def family_demos(setting: str = "sensor"):
@@ -252,9 +253,3 @@ def family_demos(setting: str = "sensor"):
     return [dataclasses.replace(d, prior=dataclasses.replace(d.prior, noise=noise)) for _, _, d in _members()]
 
 
-def _copy(v):
-    if isinstance(v, dict):
-        return {k: _copy(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_copy(x) for x in v]
-    return v
