@@ -365,28 +365,47 @@ class ParticleFilter:
         return objects, {"mean": float(c_mean), "std": float(c_std)}
 
 
+def _unimodal_std(laplace, mode, mean):
+    """The reported std of a refined parameter: the Laplace std, but at least |mean -
+    mode| / sqrt(3), the least std a unimodal density with that mean and mode can have
+    (Johnson and Rogers 1951). The refinement gives the mode; the particles' mean (the
+    online estimate) the mean. Where they part, the posterior is skewed or a curved
+    ridge (a cone's patch trades its apex height against its opening), which the
+    curvature at the mode cannot see."""
+    return float(max(laplace, abs(mean - mode) / np.sqrt(3.0)))
+
+
 def refine_environment(prior, const, measurements, prob, objects, probe):
     """The batch refinement (refine.py) of the online environment model: the result's
     ``objects`` and ``probe_length`` hold the refined estimate, each with the filter's
-    own under ``online``; and a summary of the fit."""
+    own under ``online``; and a summary of the fit (``widened``: the parameters whose
+    std the online mean widened, ``_unimodal_std``)."""
     from .refine import refine, start_from_environment
     listed = {o["name"] for o in objects}
     prob = np.where([n in listed for n in prior.names], prob, 0.0)  # the objects the filter reports
     ref = refine(prior, const, measurements, prob, *start_from_environment(prior, objects, probe))
     by_name = {e["name"]: e for e in ref["objects"].values()}
-    out = []
+    out, widened = [], {}
     for o in objects:
         e = by_name.get(o["name"])
         online = {"params": o["params"], "std": o["std"]}
         if e is None or not e["refined"]:
             out.append({**o, "online": online})
             continue
-        out.append({"name": o["name"], "kind": o["kind"], "params": e["params"], "std": e["std"],
+        std = {p: _unimodal_std(s, e["params"][p], o["params"][p]) for p, s in e["std"].items()}
+        if any(std[p] > e["std"][p] for p in std):
+            widened[o["name"]] = [p for p in std if std[p] > e["std"][p]]
+        out.append({"name": o["name"], "kind": o["kind"], "params": e["params"], "std": std,
                     "online": online})
     pl = ref["probe_length"]
-    probe_out = {"mean": pl["mean"], "std": pl["std"], "online": dict(probe)} if pl["refined"] else \
-        {**probe, "online": dict(probe)}
-    summary = {"iterations": ref["iterations"], "converged": ref["converged"],
+    if pl["refined"]:
+        probe_out = {"mean": pl["mean"], "std": _unimodal_std(pl["std"], pl["mean"], probe["mean"]),
+                     "online": dict(probe)}
+        if probe_out["std"] > pl["std"]:
+            widened["probe_length"] = ["c"]
+    else:
+        probe_out = {**probe, "online": dict(probe)}
+    summary = {"iterations": ref["iterations"], "converged": ref["converged"], "widened": widened,
                "samples": {e["name"]: e["n_samples"] for e in ref["objects"].values()},
                "dropped": {e["name"]: e["n_dropped"] for e in ref["objects"].values()},
                "at_edge": {e["name"]: list(e["at_edge"]) for e in ref["objects"].values() if e["at_edge"]}}
