@@ -57,6 +57,7 @@ from .resample import RESAMPLERS
 
 NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
 TOUCHED = 0.9  # an episode's class this probable updates its object's memory
+EXPLAIN_SLACK = 10.0  # log-likelihood a refined object may lose to the online one on its own samples
 
 
 class ConfigError(ValueError):
@@ -375,15 +376,81 @@ def _unimodal_std(laplace, mode, mean):
     return float(max(laplace, abs(mean - mode) / np.sqrt(3.0)))
 
 
+def _samples_ll(prior, const, measurements, steps, name, params, c):
+    """Summed log-likelihood of object ``name`` with ``params`` and probe length c over
+    the measurements of ``steps`` (thinned to 1,500)."""
+    from .kinds import COL
+    j = prior.names.index(name)
+    steps = steps[np.round(np.linspace(0, steps.size - 1, min(steps.size, 1500))).astype(int)]
+    th = np.zeros((1, 9))
+    for p, v in params.items():
+        th[0, COL["a" if p == "r" else p]] = v
+    kind = np.array([KINDS[prior.objects[j - 1].kind].code])
+    l, delta = shape_terms(kind, th)
+    batch = Batch.stack([measurements[k] for k in steps], np.ones(steps.size), const)
+    return float(log_lik_sum(kind, euler_to_R(th[:, 3], th[:, 4], th[:, 5]), th[:, :3].copy(), l, delta,
+                             np.array([c]), batch, const)[0])
+
+
+def _samples_excess(prior, const, measurements, steps, obj, c):
+    """-2 log L of each of ``steps`` for object ``obj`` (its name and params) with probe
+    length c, beyond an ideal contact's (the reset's and the refinement's yardstick)."""
+    from .kinds import COL
+    th = np.zeros((1, 9))
+    for p, v in obj["params"].items():
+        th[0, COL["a" if p == "r" else p]] = v
+    kind = np.array([KINDS[obj["kind"]].code])
+    l, delta = shape_terms(kind, th)
+    R = euler_to_R(th[:, 3], th[:, 4], th[:, 5])
+    ll = np.array([log_lik(kind, R, th[:, :3].copy(), l, delta, np.array([c]), measurements[k], const)[0][0]
+                   for k in steps])
+    return -2.0 * (ll - const.log_ideal_contact)
+
+
+def _explains(prior, const, measurements, owned, objects, probe, ref):
+    """Whether every refined object explains all its attributed samples about as well as
+    the online estimate does (the refinement maximises their joint likelihood; one
+    object may give a little, EXPLAIN_SLACK, to the shared probe length)."""
+    if not ref["probe_length"]["refined"]:
+        return True
+    c_ref = ref["probe_length"]["mean"]
+    for e in ref["objects"].values():
+        o = next((o for o in objects if o["name"] == e["name"]), None)
+        if o is None or not e["refined"]:
+            continue
+        steps = owned[prior.names.index(e["name"])]
+        if not steps.size:
+            continue
+        if (_samples_ll(prior, const, measurements, steps, e["name"], e["params"], c_ref)
+                < _samples_ll(prior, const, measurements, steps, o["name"], o["params"], probe["mean"])
+                - EXPLAIN_SLACK):
+            return False
+    return True
+
+
 def refine_environment(prior, const, measurements, prob, objects, probe):
     """The batch refinement (refine.py) of the online environment model: the result's
     ``objects`` and ``probe_length`` hold the refined estimate, each with the filter's
     own under ``online``; and a summary of the fit (``widened``: the parameters whose
     std the online mean widened, ``_unimodal_std``)."""
-    from .refine import refine, start_from_environment
+    from .refine import RefineConfig, attribute, refine, start_from_environment
     listed = {o["name"] for o in objects}
     prob = np.where([n in listed for n in prior.names], prob, 0.0)  # the objects the filter reports
-    ref = refine(prior, const, measurements, prob, *start_from_environment(prior, objects, probe))
+    start = start_from_environment(prior, objects, probe)
+    owned = attribute(prob, prior.names)
+    for o in objects:  # the samples the online estimate cannot explain are not the object's
+        j = prior.names.index(o["name"])
+        bad = owned[j][_samples_excess(prior, const, measurements, owned[j], o, probe["mean"])
+                       > RefineConfig.outlier_chi2]
+        prob[bad, j] = 0.0
+    owned = attribute(prob, prior.names)
+    ref = refine(prior, const, measurements, prob, *start)
+    if not _explains(prior, const, measurements, owned, objects, probe, ref):
+        # Dropping outliers can drop a stretch the online estimate explains, and the fit
+        # then slides off: fit every attributed sample, and keep it only if it explains them.
+        ref = refine(prior, const, measurements, prob, *start, RefineConfig(outlier_rounds=0))
+        if not _explains(prior, const, measurements, owned, objects, probe, ref):
+            ref = {**ref, "objects": {}, "probe_length": {**ref["probe_length"], "refined": False}}
     by_name = {e["name"]: e for e in ref["objects"].values()}
     out, widened = [], {}
     for o in objects:
