@@ -2,7 +2,7 @@
 
 P_init (eq. 24's redraw) is the prior of a fresh particle of object j: c from the latest
 probe-length posterior (or its prior box), then theta_j from j's memory conditioned on c
-(a touched object is where it was seen; with a 10% share uniform in its box, since a
+(a touched object is where it was seen; with a 2% share uniform in its box, since a
 memory can be wrong: a local patch of an elliptic cylinder is also a circular one's) or
 uniform in j's prior box.
 
@@ -29,7 +29,7 @@ from .kinds import KINDS, shape_terms
 from .memory import gauss_logpdf
 
 ALPHA = 0.25  # P_init's share of the proposal (the defensive component)
-BOX_SHARE = 0.1  # a touched object's P_init: this share uniform in its box, the rest its memory
+BOX_SHARE = 0.02  # a touched object's P_init: this share uniform in its box, the rest its memory
 POS = np.arange(3)  # px, py, pz in kinds.PARAMS
 MIN_FORCE = 0.5  # N: below this the force's direction says nothing; the probe axis is used
 
