@@ -48,7 +48,7 @@ import numpy as np
 
 from .births import Births, Space
 from .frames import euler_to_R
-from .kinds import KINDS, shape_terms
+from .kinds import KINDS, params_row, shape_terms
 from .likelihood import Batch, Constants, Measurement, log_lik, log_lik_sum
 from .memory import KEPT, THINNED, Episode, ObjectMemory
 from .moves import LiuWest, RandomWalk
@@ -376,34 +376,28 @@ def _unimodal_std(laplace, mode, mean):
     return float(max(laplace, abs(mean - mode) / np.sqrt(3.0)))
 
 
+def _one_particle(kind, params):
+    """log_lik's particle arguments (less c) of one object with named ``params``."""
+    th = params_row(params)[None]
+    code = np.array([KINDS[kind].code])
+    l, delta = shape_terms(code, th)
+    return code, euler_to_R(th[:, 3], th[:, 4], th[:, 5]), th[:, :3].copy(), l, delta
+
+
 def _samples_ll(prior, const, measurements, steps, name, params, c):
     """Summed log-likelihood of object ``name`` with ``params`` and probe length c over
     the measurements of ``steps`` (thinned to 1,500)."""
-    from .kinds import COL
     j = prior.names.index(name)
     steps = steps[np.round(np.linspace(0, steps.size - 1, min(steps.size, 1500))).astype(int)]
-    th = np.zeros((1, 9))
-    for p, v in params.items():
-        th[0, COL["a" if p == "r" else p]] = v
-    kind = np.array([KINDS[prior.objects[j - 1].kind].code])
-    l, delta = shape_terms(kind, th)
     batch = Batch.stack([measurements[k] for k in steps], np.ones(steps.size), const)
-    return float(log_lik_sum(kind, euler_to_R(th[:, 3], th[:, 4], th[:, 5]), th[:, :3].copy(), l, delta,
-                             np.array([c]), batch, const)[0])
+    return float(log_lik_sum(*_one_particle(prior.objects[j - 1].kind, params), np.array([c]), batch, const)[0])
 
 
 def _samples_excess(prior, const, measurements, steps, obj, c):
     """-2 log L of each of ``steps`` for object ``obj`` (its name and params) with probe
     length c, beyond an ideal contact's (the reset's and the refinement's yardstick)."""
-    from .kinds import COL
-    th = np.zeros((1, 9))
-    for p, v in obj["params"].items():
-        th[0, COL["a" if p == "r" else p]] = v
-    kind = np.array([KINDS[obj["kind"]].code])
-    l, delta = shape_terms(kind, th)
-    R = euler_to_R(th[:, 3], th[:, 4], th[:, 5])
-    ll = np.array([log_lik(kind, R, th[:, :3].copy(), l, delta, np.array([c]), measurements[k], const)[0][0]
-                   for k in steps])
+    args = _one_particle(obj["kind"], obj["params"])
+    ll = np.array([log_lik(*args, np.array([c]), measurements[k], const)[0][0] for k in steps])
     return -2.0 * (ll - const.log_ideal_contact)
 
 

@@ -48,6 +48,15 @@ KINDS = {k.name: k for k in (
 PLANE = KINDS["plane"].code
 
 
+def params_row(params):
+    """The 9-column row (PARAMS) of a kind's named parameters (``r`` in column ``a``);
+    the others 0."""
+    row = np.zeros(len(PARAMS))
+    for p, v in params.items():
+        row[COL["a" if p == "r" else p]] = v
+    return row
+
+
 def shape_terms(kind_code, params):
     """(l, delta) of each row: l (N, 3) = sign_i / s_i^2, delta (N,). Planes get l = 0.
 

@@ -2,19 +2,11 @@
 import numpy as np
 
 from ..model.contact import signed_distance
-from ..model.kinds import COL, KINDS
+from ..model.kinds import KINDS, params_row
 from ..model.prior import NO_CONTACT
 
 EDGE_S = 0.2  # s: steps this close to a label change are not scored
 ANGLES = ("thx", "thy", "thz")
-
-
-def _row(params):
-    """The 9-column row (kinds.PARAMS) of a kind's named parameters."""
-    row = np.zeros(9)
-    for p, v in params.items():
-        row[COL["a" if p == "r" else p]] = v
-    return row
 
 
 def segments(labels):
@@ -47,7 +39,7 @@ def score(demo, result):
             continue
         e = est[name]
         tips = demo.tip[labels == name]
-        rms = float(np.sqrt(np.mean(signed_distance(kind, _row(e["params"]), tips) ** 2)))
+        rms = float(np.sqrt(np.mean(signed_distance(kind, params_row(e["params"]), tips) ** 2)))
         err = {p: e["params"][p] - v for p, v in o["params"].items()}
         z = {p: abs(err[p]) / max(e["std"][p], 1e-12) for p in err}
         worst_sigma = max([worst_sigma] + list(z.values()))
