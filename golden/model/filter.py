@@ -47,8 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .births import Births, Space
-from .frames import euler_to_R
-from .kinds import KINDS, params_row, shape_terms
+from .kinds import KINDS, geometry, params_row
 from .likelihood import Batch, Constants, Measurement, log_lik, log_lik_sum
 from .memory import KEPT, THINNED, Episode, ObjectMemory
 from .moves import LiuWest, RandomWalk
@@ -162,11 +161,8 @@ class ParticleFilter:
     def _geometry(self, rows):
         """Per-particle rotation, position and shape terms, from theta (the host's part
         of the datapath: computed when parameters change, not per measurement)."""
-        th = self.theta[rows]
-        self.kind[rows] = self.kind_of[self.obj[rows]]
-        self.R_e[rows] = euler_to_R(th[:, 3], th[:, 4], th[:, 5])
-        self.l[rows], self.delta[rows] = shape_terms(self.kind[rows], th)
-        self.p_e[rows] = th[:, :3]
+        (self.kind[rows], self.R_e[rows], self.p_e[rows], self.l[rows],
+         self.delta[rows]) = geometry(self.kind_of[self.obj[rows]], self.theta[rows])
 
     # -- one step -------------------------------------------------------------------
     def step(self, meas: Measurement):
@@ -313,11 +309,9 @@ class ParticleFilter:
         scratch geometry (the particles are set once the move is done)."""
         th = np.tile(self.lo[j], (x.shape[0], 1))  # the held columns (lo = hi)
         th[:, self.cols[j]] = x[:, :-1]
-        kind = np.full(x.shape[0], self.kind_of[j])
-        l, delta = shape_terms(kind, th)
         f = log_lik_sum if self.backend is None else self.backend.log_lik_sum
-        return f(kind, euler_to_R(th[:, 3], th[:, 4], th[:, 5]), th[:, :3].copy(), l, delta,
-                 np.ascontiguousarray(x[:, -1]), batch, self.const)
+        return f(*geometry(np.full(x.shape[0], self.kind_of[j]), th), np.ascontiguousarray(x[:, -1]),
+                 batch, self.const)
 
     def _move(self, j, sel, cov, ep):
         """Resample-move on the episode posterior P_init(x) prod_h L(z_h | x)."""
@@ -378,10 +372,7 @@ def _unimodal_std(laplace, mode, mean):
 
 def _one_particle(kind, params):
     """log_lik's particle arguments (less c) of one object with named ``params``."""
-    th = params_row(params)[None]
-    code = np.array([KINDS[kind].code])
-    l, delta = shape_terms(code, th)
-    return code, euler_to_R(th[:, 3], th[:, 4], th[:, 5]), th[:, :3].copy(), l, delta
+    return geometry(np.array([KINDS[kind].code]), params_row(params)[None])
 
 
 def _samples_ll(prior, const, measurements, steps, name, params, c):

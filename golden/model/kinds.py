@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .frames import euler_to_R
+
 PARAMS = ("px", "py", "pz", "thx", "thy", "thz", "a", "b", "c")
 COL = {name: i for i, name in enumerate(PARAMS)}
 MIN_SEMI_AXIS = 1e-3  # m; shape draws are clipped to this so no quadric degenerates
@@ -46,6 +48,13 @@ KINDS = {k.name: k for k in (
     Kind("hyperbolic_cylinder", 8, ("px", "pz", "thx", "thy", "thz", "a", "c"), (1, 0, -1), -1.0),
 )}
 PLANE = KINDS["plane"].code
+
+
+def geometry(code, theta):
+    """log_lik's per-particle arguments of rows theta (n, 9) of kind codes ``code`` (n,):
+    (code, R_e, p_e, l, delta), the host's part of the datapath."""
+    l, delta = shape_terms(code, theta)
+    return code, euler_to_R(theta[:, 3], theta[:, 4], theta[:, 5]), np.ascontiguousarray(theta[:, :3]), l, delta
 
 
 def params_row(params):

@@ -30,8 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .frames import euler_to_R
-from .kinds import COL, KINDS, PARAMS, shape_terms
+from .kinds import COL, KINDS, PARAMS, geometry
 from .likelihood import Batch, Constants, log_lik, log_lik_sum
 from .prior import Prior
 
@@ -88,10 +87,7 @@ class _Object:
         """Rows Y (P, d + 1) = (theta_active, c) -> log_lik_sum's particle arguments."""
         theta = np.repeat(self.base[None], Y.shape[0], axis=0)
         theta[:, self.cols] = Y[:, :-1]
-        kind = np.full(Y.shape[0], self.code, dtype=np.int64)
-        l, delta = shape_terms(kind, theta)
-        return (kind, euler_to_R(theta[:, 3], theta[:, 4], theta[:, 5]), np.ascontiguousarray(theta[:, :3]),
-                l, delta, np.ascontiguousarray(Y[:, -1]))
+        return geometry(np.full(Y.shape[0], self.code, dtype=np.int64), theta) + (np.ascontiguousarray(Y[:, -1]),)
 
     def nll(self, Y, const):
         """-sum_h w_h log L(z_h | row) for every row of Y."""
