@@ -43,6 +43,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 INT64_BITS = 62  # intermediate results up to this many bits are computed in int64
+# batches of at least this many rows run the graph compiled by Numba (``compiled``),
+# when it fits int64; None: always NumPy
+COMPILED_MIN_ROWS = 4096
 
 
 @dataclass(frozen=True)
@@ -393,7 +396,19 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
             n_rows = np.asarray(src[name]).shape[0]
     if n_rows is None:
         raise ValueError("no particle inputs")
+    if masked and clips is None and COMPILED_MIN_ROWS is not None and n_rows >= COMPILED_MIN_ROWS:
+        from .compiled import compile_graph
+        run = compile_graph(graph)
+        if run is not None:
+            for name, node in graph.inputs.items():
+                src = particle if node.attrs["scope"] == "particle" else meas
+                v = np.asarray(src[name])
+                if np.any((v < node.fmt.lo) | (v > node.fmt.hi)):
+                    raise ValueError(f"input {name!r} has values outside {node.fmt}")
+            return run(particle, meas)
     vals, ovf = {}, np.zeros(n_rows, dtype=bool)
+    zero = np.zeros(n_rows, dtype=np.int64)  # the value of a node no row uses (shared)
+    zero.setflags(write=False)
     rows_of = {}  # guard index -> the rows where it holds (None: all)
     for n in graph.nodes:
         if n.op == "input":
@@ -418,7 +433,7 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
                 clipped = clipped if n.guard is None else clipped & vals[n.guard.index].astype(bool)
                 ovf |= clipped
         elif rows.size == 0:
-            v, clipped = np.zeros(n_rows, dtype=np.int64), None
+            v, clipped = zero, None
         else:
             sub = {x.index: vals[x.index][rows] for x in n.args}
             v_rows, clipped = _eval_node(n, sub)
