@@ -123,6 +123,7 @@ class ParticleEngine(wiring.Component):
         self.general = "invS" in graph.inputs
         self.graph_id = graph_id(graph)
         self.freeze_idle = bool(freeze_idle)
+        self.digits, self.deep = digits, deep
         self.datapath = Lanes(graph, lanes, digits, deep)
         super().__init__({
             "rx": In(stream.Signature(8)),

@@ -7,6 +7,7 @@ has the transport interface of ``quadpf.driver.SerialTransport`` (``write``, ``r
 ``discard_input``, ``settle``, ``close``), so ``quadpf.driver.Driver`` drives the
 simulated board as it drives the real one.
 """
+import ctypes
 from collections import deque
 
 from amaranth.hdl import Module
@@ -15,7 +16,9 @@ from amaranth.lib.wiring import In, Out, connect, flipped
 
 from hdl.top import SerialEngine
 from hdl.uart import UARTRx, UARTTx
+from hdl.wire import graph_id
 
+from . import verilator as V
 from .harness import start_simulator
 
 __all__ = ["HostUart", "SimTransport"]
@@ -43,31 +46,84 @@ class HostUart(wiring.Component):
 
 
 class SimTransport:
-    """``hdl.top.ParticleEngine`` in Amaranth's simulator behind a byte transport.
+    """``hdl.top.ParticleEngine`` in a simulator behind a byte transport.
 
     Written bytes go into the engine's ``rx`` stream (one per cycle, as it is always
     ready) or, with ``uart_divisor``, through a UART at that many cycles per bit;
     ``read(n)`` runs the clock until ``n`` response bytes are in or ``idle_cycles``
-    cycles have passed without one.  ``cycles`` counts the simulated clock cycles,
-    ``sent`` and ``received`` the bytes.
+    cycles have passed without one since the request's last byte was taken (a long
+    request at a slow baud rate is on the line for a long time).  ``simulator``:
+    ``"amaranth"`` or ``"verilator"`` (the clock loop in C++, ``cpp/link.cpp``; the
+    same cycles).  ``cycles`` counts the simulated clock cycles, ``sent`` and
+    ``received`` the bytes.
     """
 
     def __init__(self, engine, *, uart_divisor=None, idle_cycles=None, turnaround=2,
-                 vcd=None):
-        self.engine = engine
+                 vcd=None, simulator="amaranth"):
+        from .harness import SIMULATORS, HarnessError
+        if simulator not in SIMULATORS:
+            raise HarnessError(f"unknown simulator {simulator!r}; available: {', '.join(SIMULATORS)}")
+        if vcd and simulator != "amaranth":
+            raise HarnessError("a VCD is written by the amaranth simulator only")
+        self.engine, self.simulator = engine, simulator
         self.dut = engine if uart_divisor is None else HostUart(engine, uart_divisor)
         byte_cycles = 1 if uart_divisor is None else 10 * uart_divisor
-        if idle_cycles is None:
-            idle_cycles = 4 * engine.timeout + 64 * byte_cycles + 4 * engine.latency + 1000
+        if idle_cycles is None:  # a whole run's worth of cycles besides the link's
+            idle_cycles = (4 * engine.timeout + 64 * byte_cycles + 4 * engine.latency
+                           + 2 * engine.capacity // engine.lanes + 1000)
         self.idle_cycles, self.turnaround = idle_cycles, turnaround
-        self.name = "simulated engine" + (f" (UART, divisor {uart_divisor})" if uart_divisor
-                                          else "")
-        self._out, self._in = deque(), deque()
+        self.name = f"simulated engine ({simulator}" + (f", UART divisor {uart_divisor})"
+                                                        if uart_divisor else ")")
+        self._out, self._in = bytearray(), deque()
         self._quiet = 0          # cycles to hold the line idle before sending
         self.cycles = self.sent = self.received = 0
-        self._rx_payload = self.dut.rx.payload
-        self._tx_payload = self.dut.tx.payload
-        self.sim, self._vcd = start_simulator(self.dut, self._bench, vcd)
+        self._vcd = None
+        if simulator == "verilator":
+            flat = V.FlatLink(self.dut)
+            key = ("link", hex(graph_id(engine.graph)), engine.lanes, engine.capacity,
+                   engine.max_payload, engine.timeout, engine.freeze_idle, engine.digits,
+                   engine.deep, uart_divisor)
+            self._so = V.load(V.build(flat, flat.ports, "link", key, flat.defines))
+            self._handle = self._so.qpf_new()
+        else:
+            self._rx_payload = self.dut.rx.payload
+            self._tx_payload = self.dut.tx.payload
+            self.sim, self._vcd = start_simulator(self.dut, self._bench, vcd)
+
+    # -- the clock loop: until `want` bytes are in, `idle` quiet cycles or `limit` cycles --
+    def _run(self, want, idle_limit, limit):
+        if self.simulator == "verilator":
+            return self._run_verilator(want, idle_limit, limit)
+        idle = c = 0
+        while len(self._in) < want and idle < idle_limit and c < limit:
+            before = len(self._in)
+            start = self.cycles
+            while self.cycles == start:
+                self.sim.advance()
+            c += 1
+            idle = 0 if len(self._in) > before or self._out else idle + 1
+
+    def _run_verilator(self, want, idle_limit, limit):
+        i64 = ctypes.c_int64
+        n_out = len(self._out)
+        out = (ctypes.c_uint8 * max(n_out, 1)).from_buffer_copy(bytes(self._out) or b"\0")
+        chunk = max(1, min(want - len(self._in), 1 << 16))
+        buf = (ctypes.c_uint8 * (chunk + 1))()
+        sent, quiet, cycles = i64(0), i64(self._quiet), i64(0)
+        while True:
+            got = i64(0)
+            goal = max(0, min(chunk, want - len(self._in)))
+            self._so.qpf_link(self._handle, out, n_out, ctypes.byref(sent), ctypes.byref(quiet),
+                              buf, goal, ctypes.byref(got), idle_limit, limit - cycles.value,
+                              ctypes.byref(cycles))
+            self._in.extend(bytes(buf[:got.value]))
+            self.received += got.value
+            if got.value < goal or goal == 0 or cycles.value >= limit:
+                break  # idle or out of cycles, or every byte wanted is in
+        del self._out[:sent.value]
+        self.sent += sent.value
+        self._quiet = quiet.value
+        self.cycles += cycles.value
 
     async def _bench(self, ctx):
         dut = self.dut
@@ -84,20 +140,14 @@ class SimTransport:
             got = ctx.get(dut.tx.valid)
             if got:
                 self._in.append(ctx.get(self._tx_payload))
+                self.received += 1
             await ctx.tick()
             self.cycles += 1
             if self._quiet:
                 self._quiet -= 1
             if sent:
-                self._out.popleft()
+                del self._out[0]
                 self.sent += 1
-            if got:
-                self.received += 1
-
-    def _step(self):
-        start = self.cycles
-        while self.cycles == start:
-            self.sim.advance()
 
     def write(self, data):
         if not self._out:
@@ -105,32 +155,30 @@ class SimTransport:
         self._out.extend(bytes(data))
 
     def read(self, n):
-        idle = 0
-        while len(self._in) < n and idle < self.idle_cycles:
-            before = len(self._in)
-            self._step()
-            idle = 0 if len(self._in) > before else idle + 1
+        self._run(n, self.idle_cycles, 1 << 62)
         k = min(n, len(self._in))
         return bytes(self._in.popleft() for _ in range(k))
 
     def idle(self, cycles):
         """Run ``cycles`` clock cycles (sending what is queued)."""
-        for _ in range(cycles):
-            self._step()
+        self._run(1 << 62, 1 << 62, cycles)
 
     def settle(self):
         """Send what is queued, then stay quiet until the engine's receiver has timed
         out (after an over-long frame, whose end it skips to)."""
-        for _ in range(len(self._out) * self.idle_cycles):
-            if not self._out:
-                break
-            self._step()
+        if self._out:
+            self._run(1 << 62, 1, len(self._out) * self.idle_cycles)
         self.idle(2 * self.engine.timeout + 16)
 
     def discard_input(self):
         self._in.clear()
 
     def close(self):
+        if self.simulator == "verilator":
+            if self._handle:
+                self._so.qpf_free(self._handle)
+                self._handle = None
+            return
         if self._vcd is not None:
             self._vcd.__exit__(None, None, None)
             self._vcd = None

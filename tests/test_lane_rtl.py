@@ -1,6 +1,7 @@
 # amaranth: UnusedElaboratable=no
-"""The datapath in Amaranth's simulator equals the bit-accurate model bit for bit,
-with random stalls on the output's ready; its latency and interface checks."""
+"""The datapath in Amaranth's simulator and in Verilator equals the bit-accurate model
+bit for bit, with random stalls on the output's ready, and the two simulators take the
+same cycles; its latency and interface checks."""
 import numpy as np
 import pytest
 from amaranth.sim import Simulator
@@ -35,25 +36,34 @@ def _batches(rng, kinds, n_surface, n_edge_rounds):
     return out
 
 
-def _check_equal(general, lanes, stall, n_surface, n_edge_rounds, seed, **dut):
+def _check_equal(general, lanes, stall, n_surface, n_edge_rounds, seed, simulators=("amaranth",), **dut):
+    """The batches through each simulator: every result equal to the model's, and the
+    cycles of every batch the same in every simulator."""
     model = FixedModel(NOISE, general=general)
-    rtl = RtlDatapath(model.graph, lanes=lanes, stall=stall, seed=seed, **dut)
-    rng = np.random.default_rng(seed)
     kinds = ALL if general else CLOSED
-    total = 0
-    with rtl:
-        _compare(model, rtl, _batches(rng, kinds, n_surface, n_edge_rounds))
-        total = rtl.evaluations
-    return total, rtl
+    batches = _batches(np.random.default_rng(seed), kinds, n_surface, n_edge_rounds)
+    cycles = {}
+    for simulator in simulators:
+        with RtlDatapath(model.graph, lanes=lanes, stall=stall, seed=seed, simulator=simulator,
+                         **dut) as rtl:
+            cycles[simulator] = _compare(model, rtl, batches)
+    first = cycles[simulators[0]]
+    for simulator, c in cycles.items():
+        assert c == first, f"{simulator} took {c} cycles per batch, {simulators[0]} {first}"
+    return rtl.evaluations, rtl
 
 
 def _compare(model, rtl, batches):
+    cycles = []
     for regs, mregs in batches:
         want = model.evaluate_regs(regs, mregs)
-        ll, r, flags, cycles = rtl.run(regs, mregs)
+        ll, r, flags, c = rtl.run(regs, mregs)
         for name, a, b in zip(("ll", "r", "flags"), want, (ll, r, flags)):
             bad = np.flatnonzero(a != b)
-            assert bad.size == 0, f"{name} differs at {bad[:5]}: model {a[bad[:5]]}, rtl {b[bad[:5]]}"
+            assert bad.size == 0, (f"{rtl.simulator}: {name} differs at {bad[:5]}: model {a[bad[:5]]}, "
+                                   f"rtl {b[bad[:5]]}")
+        cycles.append(c)
+    return cycles
 
 
 def test_closed_form_lane_equals_model():
@@ -68,18 +78,30 @@ def test_general_lane_equals_model_two_lanes():
 
 @pytest.mark.parametrize("digits", [1, 3])
 def test_the_board_timing_configurations_equal_model(digits):
-    """Deep pipelining (registered partial products and sums) and other radices."""
+    """Deep pipelining (registered partial products and sums) and other radices; radix 2
+    (digits 1) is the board's, which Verilator runs too, in the same cycles."""
+    simulators = ("amaranth", "verilator") if digits == 1 else ("amaranth",)
     total, _ = _check_equal(general=False, lanes=1, stall=0.3, n_surface=200, n_edge_rounds=1,
-                            seed=8 + digits, digits=digits, deep=True)
+                            seed=8 + digits, digits=digits, deep=True, simulators=simulators)
     assert total >= 400
+
+
+def test_verilator_two_lanes_equal_model():
+    total, _ = _check_equal(general=False, lanes=2, stall=0.5, n_surface=999, n_edge_rounds=2, seed=12,
+                            simulators=("verilator",))
+    assert total >= 1200
 
 
 @pytest.mark.slow
 def test_20000_evaluations_bit_exact():
     """Every kind, random and edge cases, random output stalls: 16,000+ on the closed-form
-    lane and 4,000+ on the full lane with the bisection (about 2 minutes)."""
-    n_fast, _ = _check_equal(general=False, lanes=1, stall=0.3, n_surface=15000, n_edge_rounds=4, seed=3)
-    n_full, _ = _check_equal(general=True, lanes=2, stall=0.3, n_surface=3200, n_edge_rounds=1, seed=4)
+    lane and 4,000+ on the full lane with the bisection, in both simulators (Amaranth's
+    about 2 minutes; Verilator's build of the bisection lane about 4)."""
+    both = ("amaranth", "verilator")
+    n_fast, _ = _check_equal(general=False, lanes=1, stall=0.3, n_surface=15000, n_edge_rounds=4, seed=3,
+                             simulators=both)
+    n_full, _ = _check_equal(general=True, lanes=2, stall=0.3, n_surface=3200, n_edge_rounds=1, seed=4,
+                             simulators=both)
     assert n_fast >= 16000 and n_full >= 4000 and n_fast + n_full >= 20000
 
 
@@ -144,6 +166,10 @@ def test_harness_rejects_bad_input():
         rtl.run(regs, mregs)
     with pytest.raises(HarnessError, match="stall"):
         RtlDatapath(model.graph, stall=1.5)
+    with pytest.raises(HarnessError, match="unknown simulator 'iverilog'"):
+        RtlDatapath(model.graph, simulator="iverilog")
+    with pytest.raises(HarnessError, match="VCD"):
+        RtlDatapath(model.graph, simulator="verilator", vcd="x.vcd")
     with pytest.raises(ValueError, match="lanes"):
         Lanes(model.graph, lanes=0)
 
