@@ -27,31 +27,62 @@ def progress(total, quiet=False, desc="quadpf"):
                 disable=True if quiet else None, dynamic_ncols=True)
 
 
-def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200):
+def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulator=None):
     """The likelihood of a backend name: None (float), the bit-accurate model, the
     simulated datapath (with the bisection lane only if the prior has a general
-    quadric: plane, sphere and cylinder need only the closed forms), or a board on a
-    serial port (``hdl/top.py``; its lane must be the one this prior's noise builds)."""
+    quadric: plane, sphere and cylinder need only the closed forms; ``simulator``
+    verilator, the default, or amaranth), or a board (``hdl/top.py``; its lane must be
+    the one this prior's noise builds) on a serial port or, with ``simulator``, the
+    board's whole engine simulated behind its UART at ``baud``."""
     if name not in BACKENDS:
         raise UsageError(f"unknown backend {name!r}; available: {', '.join(BACKENDS)}")
     if (lanes != 1 or vcd) and name != "rtl":
         raise UsageError("--lanes and --vcd apply to the rtl backend only")
-    if (port is None) == (name == "board"):
-        raise UsageError("--port is required by the board backend and only used by it")
+    if simulator is not None and name not in ("rtl", "board"):
+        raise UsageError("--simulator applies to the rtl and board backends only")
+    if name == "board" and (port is None) == (simulator is None):
+        raise UsageError("the board backend needs --port (a real board) or --simulator "
+                         "(the board's engine simulated), not both")
+    if port is not None and name != "board":
+        raise UsageError("--port is only used by the board backend")
     if not isinstance(lanes, int) or lanes < 1:
         raise UsageError(f"--lanes must be a positive integer, not {lanes!r}")
+    if vcd and simulator == "verilator":
+        raise UsageError("--vcd needs --simulator amaranth (the Verilator build writes no waveforms)")
     if name == "float":
         return None
     from golden.fixed.datapath import GENERAL_CODES, FixedModel
     from golden.model.kinds import KINDS
-    if name == "fixed":
-        return FixedModel(prior.noise)
-    if name == "board":
+    general = any(KINDS[o.kind].code in GENERAL_CODES for o in prior.objects)
+    if name == "fixed":  # the closed forms alone give the same numbers, faster
+        return FixedModel(prior.noise, general=general)
+    if name == "board" and port is not None:
         from .driver import Driver, SerialTransport
         return Driver(SerialTransport(port, baud), noise=prior.noise)
-    from sim.harness import RtlModel
-    general = any(KINDS[o.kind].code in GENERAL_CODES for o in prior.objects)
-    return RtlModel(prior.noise, general=general, lanes=lanes, vcd=vcd)
+    from sim.verilator import VerilatorError
+    try:
+        if name == "board":
+            return _simulated_board(prior, simulator, baud)
+        from sim.harness import RtlModel
+        return RtlModel(prior.noise, general=general, lanes=lanes, vcd=vcd,
+                        simulator=simulator or "verilator")
+    except VerilatorError as e:
+        raise UsageError(str(e)) from None
+
+
+def _simulated_board(prior, simulator, baud):
+    """The ULX3S-85F's engine (``hdl.top.BoardTop``, the lane built for the prior's
+    noise) in a simulator behind its UART pair at ``baud``, through the ``Driver``."""
+    from golden.fixed.datapath import build_lane
+    from hdl.build import load_board
+    from hdl.top import BoardTop
+    from sim.transport import SimTransport
+
+    from .driver import Driver
+    top = BoardTop(load_board("ulx3s-85f"), graph=build_lane(prior.noise, general=False), baud=baud)
+    top._MustUse__silence = True  # its engine is simulated, not the pins around it
+    transport = SimTransport(top.engine, uart_divisor=top.divisor, simulator=simulator)
+    return Driver(transport, noise=prior.noise)
 
 
 def _cmd_run(args):
@@ -59,7 +90,7 @@ def _cmd_run(args):
     prior = read_prior(args.prior)
     config = FilterConfig(particles=args.particles, resampler=args.resampler)
     backend = make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd, port=args.port,
-                           baud=args.baud)
+                           baud=args.baud, simulator=args.simulator)
     timings = {}
     try:
         with progress(len(demo.t), args.quiet, f"quadpf run ({args.backend})") as bar:
@@ -118,9 +149,15 @@ def parser():
     r.add_argument("--backend", choices=BACKENDS, default="float")
     r.add_argument("--resampler", choices=sorted(RESAMPLERS), default="systematic")
     r.add_argument("--lanes", type=int, default=1, help="rtl: datapath lanes simulated")
-    r.add_argument("--vcd", help="rtl: write the simulation's waveforms to this VCD file")
+    r.add_argument("--vcd", help="rtl: write the simulation's waveforms to this VCD file "
+                                 "(--simulator amaranth)")
+    r.add_argument("--simulator", choices=("verilator", "amaranth"), default=None,
+                   help="rtl (default verilator): the simulator of the datapath; board: simulate "
+                        "the board's engine behind its UART instead of using --port")
     r.add_argument("--port", help="board: the serial port of the board (e.g. /dev/ttyUSB0)")
-    r.add_argument("--baud", type=int, default=115200, help="board: the UART's baud rate")
+    r.add_argument("--baud", type=int, default=115200,
+                   help="board: the UART's baud rate (a simulated board runs at the ratio of its "
+                        "60 MHz clock to it)")
     r.add_argument("--no-refine", action="store_true",
                    help="skip the batch refinement: the result is the filter's online estimate")
     r.add_argument("--plot", help="write the probability plot (Fig. 7) to this PNG")

@@ -2,6 +2,7 @@
 import json
 import sys
 
+import numpy as np
 import pytest
 
 from quadpf.cli import main
@@ -106,21 +107,66 @@ def test_bad_prior_is_named(demo_files, tmp_path, capsys):
     assert not out.exists()
 
 
+def _run_backends(demo, prior, tmp_path, particles, runs):
+    """Result dicts (without the backend's name) of ``runs``: {label: extra arguments}."""
+    res = {}
+    for label, extra in runs.items():
+        out = tmp_path / f"{label}.json"
+        assert main(["run", str(demo), "--prior", str(prior), "--out", str(out), "--particles",
+                     str(particles), "--quiet", *extra]) == 0
+        res[label] = json.loads(out.read_text())
+        res[label].pop("backend")
+    return res
+
+
 def test_rtl_result_is_identical_to_fixed(demo_files, tmp_path):
-    """The simulated datapath and the bit-accurate model give the same result file."""
+    """The simulated datapath (Verilator, the default, and Amaranth's simulator) and the
+    bit-accurate model give the same result file."""
     full, prior = demo_files
     d = read_demo(full)
     short = tmp_path / "s.csv"
     write_demo(short, d.t[40:100], d.p[40:100], d.q[40:100], d.wrench[40:100], d.labels[40:100])
-    res = {}
-    for backend in ("fixed", "rtl"):
-        out = tmp_path / f"{backend}.json"
-        assert main(["run", str(short), "--prior", str(prior), "--out", str(out), "--particles", "48",
-                     "--backend", backend, "--quiet"]) == 0
-        res[backend] = json.loads(out.read_text())
-    assert res["rtl"].pop("backend") == "rtl" and res["fixed"].pop("backend") == "fixed"
+    res = _run_backends(short, prior, tmp_path, 48, {
+        "fixed": ["--backend", "fixed"], "verilator": ["--backend", "rtl"],
+        "amaranth": ["--backend", "rtl", "--simulator", "amaranth"]})
+    assert res["verilator"] == res["fixed"] and res["amaranth"] == res["fixed"]
+    assert "table" in res["fixed"]["map"]
+
+
+@pytest.mark.slow
+def test_rtl_on_general_quadrics_at_2000_particles_is_identical_to_fixed(tmp_path):
+    """The bisection lane in Verilator (two lanes) on the example scene's ellipsoid and
+    cone strokes: the result file equals the bit-accurate model's."""
+    from pathlib import Path
+    scene = Path(__file__).parent.parent / "examples" / "scene.json"
+    csv, prior = tmp_path / "scene.csv", tmp_path / "prior.json"
+    assert main(["synth", str(scene), str(csv), "--prior-out", str(prior), "--seed", "2"]) == 0
+    d = read_demo(csv)
+    general = np.isin(np.array(d.labels), ["ellipsoid", "cone", "hyperboloid2"])
+    k = int(np.flatnonzero(general)[0])
+    short = tmp_path / "s.csv"
+    sl = slice(max(k - 20, 0), k + 100)
+    write_demo(short, d.t[sl], d.p[sl], d.q[sl], d.wrench[sl], d.labels[sl])
+    res = _run_backends(short, prior, tmp_path, 2000, {
+        "fixed": ["--backend", "fixed"], "rtl": ["--backend", "rtl", "--lanes", "2"]})
     assert res["rtl"] == res["fixed"]
-    assert "table" in res["rtl"]["map"]
+    labels = set(np.array(d.labels[sl]))
+    assert set(res["fixed"]["map"]) & labels - {"no_contact"}
+
+
+@pytest.mark.slow
+def test_simulated_board_through_its_uart_is_identical_to_fixed(demo_files, tmp_path):
+    """``--backend board --simulator verilator``: the board's whole engine (4,096-particle
+    store, radix-2 deep lane) behind its UART pair, driven through the protocol; at
+    3 Mbaud (20 cycles a bit) the result file equals the bit-accurate model's."""
+    full, prior = demo_files
+    d = read_demo(full)
+    short = tmp_path / "s.csv"
+    write_demo(short, d.t[60:72], d.p[60:72], d.q[60:72], d.wrench[60:72], d.labels[60:72])
+    res = _run_backends(short, prior, tmp_path, 40, {
+        "fixed": ["--backend", "fixed"],
+        "board": ["--backend", "board", "--simulator", "verilator", "--baud", "3000000"]})
+    assert res["board"] == res["fixed"]
 
 
 def test_board_backend_without_a_board_is_a_clear_error(demo_files, tmp_path, capsys):
@@ -129,6 +175,9 @@ def test_board_backend_without_a_board_is_a_clear_error(demo_files, tmp_path, ca
     assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "board",
                  "--quiet"]) == 2
     assert "--port" in capsys.readouterr().err
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "board",
+                 "--port", "x", "--simulator", "verilator", "--quiet"]) == 2
+    assert "not both" in capsys.readouterr().err
     assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "board",
                  "--port", str(tmp_path / "no-such-tty"), "--quiet"]) == 2
     assert "no-such-tty" in capsys.readouterr().err and not out.exists()
@@ -140,6 +189,12 @@ def test_rtl_options_on_another_backend_are_a_clear_error(demo_files, tmp_path, 
     assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--lanes", "2",
                  "--quiet"]) == 2
     assert "rtl" in capsys.readouterr().err and not out.exists()
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--simulator", "verilator",
+                 "--quiet"]) == 2
+    assert "--simulator applies to the rtl and board" in capsys.readouterr().err
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "rtl",
+                 "--vcd", str(tmp_path / "w.vcd"), "--simulator", "verilator", "--quiet"]) == 2
+    assert "--simulator amaranth" in capsys.readouterr().err and not out.exists()
 
 
 def test_unknown_columns_are_ignored_with_a_warning(demo_files, tmp_path, capsys):
