@@ -6,6 +6,8 @@ STAMP   := $(VENV)/.installed
 BUILD   := build
 SEED    ?= 0
 PARTICLES ?= 20000
+# make sim: the rtl backend's simulator, verilator (the Verilog yosys writes) or amaranth
+SIMULATOR ?= verilator
 BOARD   ?= ulx3s-85f
 # The top-level design built by `make bitstream` (TOP=hdl.smoke:SmokeTop: the flow's smoke design).
 TOP     ?= hdl.top:make_top
@@ -33,9 +35,11 @@ lint: $(STAMP)
 	$(BIN)/lint-imports
 	$(BIN)/ruff check .
 
-# The main job: the demonstration through the cycle-accurate simulation of the datapath.
+# The main job: the whole demonstration through the cycle-accurate simulation of the
+# board's datapath (Verilator: built once, cached), beside float and fixed;
+# SIMULATOR=amaranth runs Amaranth's simulator over the first 1,940 steps.
 sim: $(STAMP)
-	$(BIN)/python -m quadpf.simulate --out $(BUILD)/sim
+	$(BIN)/python -m quadpf.simulate --out $(BUILD)/sim --particles $(PARTICLES) --simulator $(SIMULATOR)
 
 demo: $(STAMP)
 	mkdir -p $(BUILD)
