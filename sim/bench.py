@@ -59,20 +59,27 @@ def bench_model(n=40_000, seed=0):
 
 
 def bench_rtl(seed=0):
-    """Latency, II and simulation speed of the closed-form lane and of the full lane."""
+    """Latency, II and simulation speed of the closed-form lane and of the full lane, in
+    Amaranth's simulator and in Verilator (whose build, cached, is not timed)."""
     from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
     from sim.harness import RtlDatapath
-    sets, meas, const, noise = _sets(4000, seed)
+    sets, meas, const, noise = _sets(20000, seed)
     out = {}
-    for label, general, n, lanes in (("closed-form lane", False, 3000, 1),
-                                     ("closed-form lane x4", False, 3000, 4),
-                                     ("full lane (bisection)", True, 400, 1)):
+    for label, general, n, lanes, simulator, lane in (
+            ("closed-form lane", False, 3000, 1, "amaranth", {}),
+            ("closed-form lane x4", False, 3000, 4, "amaranth", {}),
+            ("full lane (bisection)", True, 400, 1, "amaranth", {}),
+            ("board lane (radix 2, deep)", False, 20000, 1, "verilator", {"digits": 1, "deep": True}),
+            ("closed-form lane x4", False, 20000, 4, "verilator", {}),
+            ("full lane (bisection) x2", True, 4000, 2, "verilator", {})):
+        label = f"{simulator}: {label}"
         args = sets["demo prior (plane, sphere, cylinder)"] if not general else \
             sets["ellipsoid (bisection)"]
         args = [a[:n] for a in args]
+        n = len(args[0])
         model = FixedModel(noise, general=general)
         regs, mregs = prepare_particles(*args, general=general), prepare_measurement(meas[0], const)
-        with RtlDatapath(model.graph, lanes=lanes) as rtl:
+        with RtlDatapath(model.graph, lanes=lanes, simulator=simulator, **lane) as rtl:
             rtl.run({k: v[:8] for k, v in regs.items()}, mregs)  # compile the simulation
             t0 = time.perf_counter()
             _, _, _, cycles = rtl.run(regs, mregs)
@@ -93,7 +100,7 @@ def main(argv=None):
     for k, v in model.items():
         print(f"fixed model, {k:48s}: {v / 1e6:6.3f} M evaluations/s")
     for k, v in rtl.items():
-        print(f"rtl {k:22s}: latency {v['latency_cycles']} cycles, II {v['initiation_interval']}, "
+        print(f"rtl {k:40s}: latency {v['latency_cycles']} cycles, II {v['initiation_interval']}, "
               f"{v['lanes']} lane(s); simulated {v['simulated_cycles_per_s']:.0f} cycles/s "
               f"({v['simulated_evaluations_per_s']:.0f} evaluations/s)")
     report = {"machine": {"cpu": cpu_name(), "cores_used": 1},
