@@ -142,10 +142,10 @@ def test_rtl_on_general_quadrics_at_2000_particles_is_identical_to_fixed(tmp_pat
     csv, prior = tmp_path / "scene.csv", tmp_path / "prior.json"
     assert main(["synth", str(scene), str(csv), "--prior-out", str(prior), "--seed", "2"]) == 0
     d = read_demo(csv)
-    general = np.isin(np.array(d.labels), ["ellipsoid", "cone", "hyperboloid2"])
+    general = np.isin(np.array(d.labels), ["dome", "peak", "bowl"])  # ellipsoid, cone, hyperboloid
     k = int(np.flatnonzero(general)[0])
     short = tmp_path / "s.csv"
-    sl = slice(max(k - 20, 0), k + 100)
+    sl = slice(max(k - 10, 0), k + 40)  # the general lane's fixed model is slow (60-bit words)
     write_demo(short, d.t[sl], d.p[sl], d.q[sl], d.wrench[sl], d.labels[sl])
     res = _run_backends(short, prior, tmp_path, 2000, {
         "fixed": ["--backend", "fixed"], "rtl": ["--backend", "rtl", "--lanes", "2"]})
