@@ -22,6 +22,8 @@ from pathlib import Path
 
 from amaranth.hdl import Elaboratable, Module, Signal
 
+from golden.fixed.compiled import cache_root
+
 HERE = Path(__file__).resolve().parent
 CPP = HERE / "cpp"
 HDL = HERE.parent / "hdl"
@@ -37,11 +39,8 @@ class VerilatorError(RuntimeError):
 
 
 def cache_dir():
-    """``$QUADPF_CACHE``, else ``$XDG_CACHE_HOME/quadpf`` or ``~/.cache/quadpf``; the
-    builds are in its ``verilator/`` folder."""
-    base = os.environ.get("QUADPF_CACHE") or Path(os.environ.get("XDG_CACHE_HOME")
-                                                  or Path.home() / ".cache") / "quadpf"
-    return Path(base) / "verilator"
+    """The builds' folder: ``verilator/`` in the project's cache (``golden.fixed.compiled.cache_root``)."""
+    return cache_root() / "verilator"
 
 
 def _verilator_root():

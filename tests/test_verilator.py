@@ -62,6 +62,18 @@ def test_second_build_is_a_cache_hit(monkeypatch):
     assert V.build(again, again.ports, "lane", key, again.defines) == lib
 
 
+def _load_run_read(t, seed):
+    """5 particles loaded, run and read back through the Driver: the model's numbers."""
+    drv = Driver(t, noise=NOISE)
+    regs, mregs = batch(seed, 5)
+    drv.load_particles(regs)
+    drv.set_measurement(mregs)
+    drv.run(5)
+    got = drv.read_results(0, 5)
+    want = MODEL.evaluate_regs(regs, mregs)
+    assert all(np.array_equal(a, b) for a, b in zip(got, want))
+
+
 @pytest.mark.parametrize("simulator", ["amaranth", "verilator"])
 def test_long_request_over_a_slow_uart_gets_its_answer(simulator):
     """A LOAD of 5 records at divisor 4 is ~9,400 cycles on the line, more than the
@@ -69,14 +81,7 @@ def test_long_request_over_a_slow_uart_gets_its_answer(simulator):
     engine = ParticleEngine(MODEL.graph, 1, 8, 256, timeout=400, freeze_idle=True)
     t = SimTransport(engine, uart_divisor=4, simulator=simulator)
     assert t.idle_cycles < 9400
-    drv = Driver(t, noise=NOISE)
-    regs, mregs = batch(21, 5)
-    drv.load_particles(regs)
-    drv.set_measurement(mregs)
-    drv.run(5)
-    ll, r, flags = drv.read_results(0, 5)
-    want = MODEL.evaluate_regs(regs, mregs)
-    assert np.array_equal(ll, want[0]) and np.array_equal(r, want[1]) and np.array_equal(flags, want[2])
+    _load_run_read(t, 21)
 
 
 @pytest.mark.slow
@@ -84,12 +89,5 @@ def test_the_boards_baud_ratio_in_verilator():
     """Divisor 521 (115,200 baud at 60 MHz): a 5-record LOAD is 1.2 M cycles on the line."""
     engine = ParticleEngine(MODEL.graph, 1, 8, 256, timeout=20000, freeze_idle=True)
     t = SimTransport(engine, uart_divisor=521, simulator="verilator")
-    drv = Driver(t, noise=NOISE)
-    regs, mregs = batch(22, 5)
-    drv.load_particles(regs)
-    drv.set_measurement(mregs)
-    drv.run(5)
-    ll, _, flags = drv.read_results(0, 5)
-    want = MODEL.evaluate_regs(regs, mregs)
-    assert np.array_equal(ll, want[0]) and np.array_equal(flags, want[2])
+    _load_run_read(t, 22)
     assert t.cycles > 5210 * t.sent

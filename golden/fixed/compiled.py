@@ -21,10 +21,11 @@ from .dataflow import INT64_BITS, _shift_bits, root_bits
 _KERNELS = {}
 
 
-def _cache_dir():
-    base = os.environ.get("QUADPF_CACHE") or Path(os.environ.get("XDG_CACHE_HOME")
-                                                  or Path.home() / ".cache") / "quadpf"
-    return Path(base) / "numba"
+def cache_root():
+    """The project's cache: ``$QUADPF_CACHE``, else ``$XDG_CACHE_HOME/quadpf`` or
+    ``~/.cache/quadpf`` (the generated kernels here, Verilator's builds in ``sim``)."""
+    return Path(os.environ.get("QUADPF_CACHE") or Path(os.environ.get("XDG_CACHE_HOME")
+                                                       or Path.home() / ".cache") / "quadpf")
 
 
 class _TooWide(Exception):
@@ -159,7 +160,7 @@ def compile_graph(graph):
         _KERNELS[key] = (graph, None)
         return None
     digest = hashlib.sha256(src.encode()).hexdigest()[:20]
-    folder = _cache_dir()
+    folder = cache_root() / "numba"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"graph_{digest}.py"
     if not path.exists():
