@@ -146,6 +146,8 @@ def test_board_top_report_fields():
     assert fields["particles_at_100hz"] == min(DEFAULT_CAPACITY, int(board.sync_hz / 100))
     assert top.divisor == round(board.sync_hz / 115200)
     assert top.engine.general is False
+    assert (fields["general"], fields["general_evaluations_per_second"], fields["bisection_steps"]) == \
+        (False, 0.0, 0)
 
 
 def test_make_top_with_a_noise_model():

@@ -69,6 +69,7 @@ def build_lane(noise: Noise = Noise(), steps: int = FX.BISECTION_STEPS, general:
 @lru_cache(maxsize=16)
 def _build_lane(noise, steps, general):
     g = Graph()
+    g.bisection_steps = steps if general else 0  # (the closed forms have no bisection)
     pos, rot, force, ll = F["pos"], F["rot"], F["force"], F["ll"]
     inp = g.input
     kind = inp("kind", F["kind"])
