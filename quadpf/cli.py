@@ -47,7 +47,7 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
         raise UsageError("--port is only used by the board backend")
     if not isinstance(lanes, int) or lanes < 1:
         raise UsageError(f"--lanes must be a positive integer, not {lanes!r}")
-    if vcd and simulator == "verilator":
+    if vcd and (simulator or "verilator") == "verilator":
         raise UsageError("--vcd needs --simulator amaranth (the Verilator build writes no waveforms)")
     if name == "float":
         return None
@@ -59,14 +59,15 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
     if name == "board" and port is not None:
         from .driver import Driver, SerialTransport
         return Driver(SerialTransport(port, baud), noise=prior.noise)
-    from sim.verilator import VerilatorError
+    from sim.harness import HarnessError
+    from sim.verilator import ToolMissing
     try:
         if name == "board":
             return _simulated_board(prior, simulator, baud)
         from sim.harness import RtlModel
         return RtlModel(prior.noise, general=general, lanes=lanes, vcd=vcd,
                         simulator=simulator or "verilator")
-    except VerilatorError as e:
+    except (ToolMissing, HarnessError) as e:  # the user's to fix (a failed build is not)
         raise UsageError(str(e)) from None
 
 

@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 
 from sim.demo import compare_backends
-from sim.harness import SIMULATORS
-from sim.verilator import VerilatorError
+from sim.harness import SIMULATORS, HarnessError
+from sim.verilator import ToolMissing
 
 from .cli import progress
 from .io import atomic_write, write_result
@@ -61,7 +61,7 @@ def main(argv=None):
         demo, results, s = compare_backends(args.particles, args.seed, steps, args.simulator,
                                             args.lanes, args.stall, args.vcd, progress=step,
                                             jobs=args.jobs)
-    except VerilatorError as e:
+    except (ToolMissing, HarnessError) as e:
         print(f"sim: error: {e}", file=sys.stderr)
         return 2
     K = s["steps"]

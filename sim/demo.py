@@ -87,7 +87,7 @@ def compare_backends(particles=20000, seed=0, steps=None, simulator="verilator",
                 results[name], seconds[name] = result, sec
     finally:
         if pool is not None:
-            pool.shutdown(cancel_futures=True)
+            pool.shutdown(wait=False, cancel_futures=True)
     seconds["total"] = time.perf_counter() - t_all
 
     labels = np.array(demo.labels[:K])

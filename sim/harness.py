@@ -184,7 +184,7 @@ class RtlDatapath:
         start = self._bench_cycles = self.cycles
         while not job.finished:  # through the tick that takes the last result
             self.sim.advance()
-            if self._bench_cycles - start > limit:
+            if not job.finished and self._bench_cycles - start > limit:
                 raise RuntimeError(f"the datapath stalled: {len(job.results)} of {beats} results "
                                    f"after {self._bench_cycles - start} cycles")
         self._job = None
@@ -223,7 +223,8 @@ class RtlDatapath:
     # -- Verilator: cpp/lane.cpp runs the same loop ---------------------------------------
     def _start_verilator(self, digits, deep):
         flat = V.FlatLane(self.dut)
-        key = ("lane", hex(graph_id(self.graph)), self.lanes, digits, deep)
+        key = ("lane", hex(graph_id(self.graph)), sorted(self.graph.overflow_floor.items()),
+               self.lanes, digits, deep)
         self._so = V.load(V.build(flat, flat.ports, "lane", key, flat.defines))
         self._words = flat.defines
         self._beat_in = beat_layout(self._p_layout, self.lanes)

@@ -80,7 +80,8 @@ class SimTransport:
         self._vcd = None
         if simulator == "verilator":
             flat = V.FlatLink(self.dut)
-            key = ("link", hex(graph_id(engine.graph)), engine.lanes, engine.capacity,
+            key = ("link", hex(graph_id(engine.graph)), sorted(engine.graph.overflow_floor.items()),
+                   engine.lanes, engine.capacity,
                    engine.max_payload, engine.timeout, engine.freeze_idle, engine.digits,
                    engine.deep, uart_divisor)
             self._so = V.load(V.build(flat, flat.ports, "link", key, flat.defines))

@@ -192,9 +192,10 @@ def test_rtl_options_on_another_backend_are_a_clear_error(demo_files, tmp_path, 
     assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--simulator", "verilator",
                  "--quiet"]) == 2
     assert "--simulator applies to the rtl and board" in capsys.readouterr().err
-    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "rtl",
-                 "--vcd", str(tmp_path / "w.vcd"), "--simulator", "verilator", "--quiet"]) == 2
-    assert "--simulator amaranth" in capsys.readouterr().err and not out.exists()
+    for sim in (["--simulator", "verilator"], []):  # verilator is the default
+        assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), "--backend", "rtl",
+                     "--vcd", str(tmp_path / "w.vcd"), *sim, "--quiet"]) == 2
+        assert "--simulator amaranth" in capsys.readouterr().err and not out.exists()
 
 
 def test_unknown_columns_are_ignored_with_a_warning(demo_files, tmp_path, capsys):

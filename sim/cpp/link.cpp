@@ -41,8 +41,11 @@ void qpf_link(void* h, const uint8_t* out, int64_t n_out, int64_t* sent, int64_t
               int64_t* cycles) {
     Link& s = *static_cast<Link*>(h);
     Vtop* t = s.top;
-    if (!s.started) { s.started = true; s.sample(out, n_out, *sent, *quiet, in, got); }
     int64_t idle = 0, c = 0;
+    if (!s.started && *got < want && idle_limit > 0 && max_cycles > 0) {
+        s.started = true;  // the first cycle's inputs, when the first cycle runs
+        s.sample(out, n_out, *sent, *quiet, in, got);
+    }
     while (*got < want && idle < idle_limit && c < max_cycles) {
         int64_t before = *got;
         t->clk = 1; t->eval(); t->clk = 0; t->eval();
