@@ -50,10 +50,12 @@ def main(argv=None):
 
     def step(name, k, total):  # a bar per backend (quadpf.cli's), closed at its last step
         bar = bars.get(name) or bars.setdefault(name, progress(total, args.quiet, f"sim ({name})"))
-        if bar.disable and not args.quiet and k * 10 // total > bar.n * 10 // total:
-            print(f"sim ({name}): {k}/{total} steps", file=sys.stderr, flush=True)  # a log's progress
-        bar.n = k if bar.disable else bar.n
-        bar.update(k - bar.n)
+        if not bar.disable:
+            bar.update(k - bar.n)
+        else:  # into a log: a line every tenth of the run
+            if not args.quiet and k * 10 // total > bar.n * 10 // total:
+                print(f"sim ({name}): {k}/{total} steps", file=sys.stderr, flush=True)
+            bar.n = k
         if k == total:
             bar.close()
 

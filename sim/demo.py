@@ -29,16 +29,18 @@ def _strip(result):
     return {k: v for k, v in result.items() if k != "backend"}
 
 
+def _run_golden(name, demo, data, progress=None):
+    """One float or fixed run: ``(result, seconds)``."""
+    t0 = time.perf_counter()
+    model = None if name == "float" else FixedModel(demo.prior.noise, general=False)
+    return run(*data, backend=model, progress=progress), time.perf_counter() - t0
+
+
 def _golden(names, particles, seed, steps):
-    """The float and fixed runs (in a worker process): ``{name: (result, seconds)}``."""
+    """The float and fixed runs in a worker process: ``{name: (result, seconds)}``."""
     demo = make_demo(seed)
-    out = {}
-    for name in names:
-        t0 = time.perf_counter()
-        model = None if name == "float" else FixedModel(demo.prior.noise, general=False)
-        out[name] = (run(*_data(demo, particles, seed, steps), backend=model),
-                     time.perf_counter() - t0)
-    return out
+    data = _data(demo, particles, seed, steps)
+    return {name: _run_golden(name, demo, data) for name in names}
 
 
 def _data(demo, particles, seed, steps):
@@ -66,11 +68,9 @@ def compare_backends(particles=20000, seed=0, steps=None, simulator="verilator",
     try:
         if pool is None:
             for name in ("float", "fixed"):
-                t0 = time.perf_counter()
-                model = None if name == "float" else FixedModel(demo.prior.noise, general=False)
-                results[name] = run(*data, backend=model, progress=None if progress is None
-                                    else lambda k, n, name=name: progress(name, k, n))
-                seconds[name] = time.perf_counter() - t0
+                results[name], seconds[name] = _run_golden(
+                    name, demo, data, None if progress is None
+                    else lambda k, n, name=name: progress(name, k, n))
         t0 = time.perf_counter()
         rtl = RtlModel(demo.prior.noise, general=False, lanes=lanes, stall=stall, vcd=vcd,
                        simulator=simulator, **lane)

@@ -25,6 +25,7 @@ from hdl.wire import (
     pack_records,
     pack_words,
     particle_layout,
+    record_bytes,
     result_layout,
     unpack_records,
     unpack_words,
@@ -52,6 +53,19 @@ class HarnessError(ValueError):
     """Input the harness cannot run (names what is wrong)."""
 
 
+def check_simulator(simulator, vcd=None):
+    """A HarnessError unless ``simulator`` is known and can write the ``vcd`` asked for."""
+    if simulator not in SIMULATORS:
+        raise HarnessError(f"unknown simulator {simulator!r}; available: {', '.join(SIMULATORS)}")
+    if vcd and simulator != "amaranth":
+        raise HarnessError("a VCD is written by the amaranth simulator only")
+
+
+def graph_key(graph):
+    """What of a lane graph decides its Verilog: its id and the outputs' overflow floors."""
+    return hex(graph_id(graph)), sorted(graph.overflow_floor.items())
+
+
 def beat_layout(layout, lanes):
     """A beat of ``lanes`` records side by side, lane 0 at bit 0, as one flat layout
     (the wire codec packs it): field ``name`` of lane j is ``f"{name}.{j}"``."""
@@ -71,10 +85,7 @@ class RtlDatapath:
                  simulator="amaranth"):
         if not 0.0 <= stall < 1.0:
             raise HarnessError(f"stall must be in [0, 1), not {stall!r}")
-        if simulator not in SIMULATORS:
-            raise HarnessError(f"unknown simulator {simulator!r}; available: {', '.join(SIMULATORS)}")
-        if vcd and simulator != "amaranth":
-            raise HarnessError("a VCD is written by the amaranth simulator only")
+        check_simulator(simulator, vcd)
         self.graph, self.lanes, self.stall, self.simulator = graph, lanes, stall, simulator
         self.dut = Lanes(graph, lanes, digits, deep)
         self._rng = np.random.default_rng(seed)
@@ -223,8 +234,7 @@ class RtlDatapath:
     # -- Verilator: cpp/lane.cpp runs the same loop ---------------------------------------
     def _start_verilator(self, digits, deep):
         flat = V.FlatLane(self.dut)
-        key = ("lane", hex(graph_id(self.graph)), sorted(self.graph.overflow_floor.items()),
-               self.lanes, digits, deep)
+        key = ("lane", *graph_key(self.graph), self.lanes, digits, deep)
         self._so = V.load(V.build(flat, flat.ports, "lane", key, flat.defines))
         self._words = flat.defines
         self._beat_in = beat_layout(self._p_layout, self.lanes)
@@ -234,7 +244,7 @@ class RtlDatapath:
 
     def _words_of(self, layout, cols, nwords):
         raw = pack_records(layout, cols)
-        nb = -(-layout.size // 8)
+        nb = record_bytes(layout)
         rows = len(raw) // nb
         buf = np.zeros((rows, 4 * nwords), np.uint8)
         buf[:, :nb] = np.frombuffer(raw, np.uint8).reshape(rows, nb)
@@ -262,7 +272,7 @@ class RtlDatapath:
         if rc != 0:
             raise RuntimeError(f"the datapath stalled: not every result of {beats} beats after "
                                f"{cycles.value} cycles")
-        nb = -(-self._beat_out.size // 8)
+        nb = record_bytes(self._beat_out)
         raw = words_out.view(np.uint8).reshape(beats, 4 * nwo)[:, :nb].tobytes()
         got = unpack_records(self._beat_out, raw, beats)
         out = {k: np.stack([got[f"{k}.{j}"] for j in range(L)], axis=1).reshape(-1)

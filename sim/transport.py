@@ -16,10 +16,9 @@ from amaranth.lib.wiring import In, Out, connect, flipped
 
 from hdl.top import SerialEngine
 from hdl.uart import UARTRx, UARTTx
-from hdl.wire import graph_id
 
 from . import verilator as V
-from .harness import start_simulator
+from .harness import check_simulator, graph_key, start_simulator
 
 __all__ = ["HostUart", "SimTransport"]
 
@@ -60,11 +59,7 @@ class SimTransport:
 
     def __init__(self, engine, *, uart_divisor=None, idle_cycles=None, turnaround=2,
                  vcd=None, simulator="amaranth"):
-        from .harness import SIMULATORS, HarnessError
-        if simulator not in SIMULATORS:
-            raise HarnessError(f"unknown simulator {simulator!r}; available: {', '.join(SIMULATORS)}")
-        if vcd and simulator != "amaranth":
-            raise HarnessError("a VCD is written by the amaranth simulator only")
+        check_simulator(simulator, vcd)
         self.engine, self.simulator = engine, simulator
         self.dut = engine if uart_divisor is None else HostUart(engine, uart_divisor)
         byte_cycles = 1 if uart_divisor is None else 10 * uart_divisor
@@ -80,8 +75,7 @@ class SimTransport:
         self._vcd = None
         if simulator == "verilator":
             flat = V.FlatLink(self.dut)
-            key = ("link", hex(graph_id(engine.graph)), sorted(engine.graph.overflow_floor.items()),
-                   engine.lanes, engine.capacity,
+            key = ("link", *graph_key(engine.graph), engine.lanes, engine.capacity,
                    engine.max_payload, engine.timeout, engine.freeze_idle, engine.digits,
                    engine.deep, uart_divisor)
             self._so = V.load(V.build(flat, flat.ports, "link", key, flat.defines))

@@ -379,6 +379,14 @@ def _eval_node(n, vals):
     raise AssertionError(f"unknown op {op}")
 
 
+def _check_input(node, src):
+    """The input's values (int64), or a ValueError naming it when one is outside its format."""
+    v = np.asarray(src[node.name], dtype=np.int64)
+    if np.any((v < node.fmt.lo) | (v > node.fmt.hi)):
+        raise ValueError(f"input {node.name!r} has values outside {node.fmt}")
+    return v
+
+
 def evaluate(graph, particle, meas, masked=True, clips=None):
     """Run the graph on N particles: ``particle`` and ``meas`` map input names to int
     arrays (N,) and scalars. Returns (outputs dict of int64 arrays, overflow bool (N,)).
@@ -400,11 +408,8 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
         from .compiled import compile_graph
         run = compile_graph(graph)
         if run is not None:
-            for name, node in graph.inputs.items():
-                src = particle if node.attrs["scope"] == "particle" else meas
-                v = np.asarray(src[name])
-                if np.any((v < node.fmt.lo) | (v > node.fmt.hi)):
-                    raise ValueError(f"input {name!r} has values outside {node.fmt}")
+            for node in graph.inputs.values():
+                _check_input(node, particle if node.attrs["scope"] == "particle" else meas)
             return run(particle, meas)
     vals, ovf = {}, np.zeros(n_rows, dtype=bool)
     zero = np.zeros(n_rows, dtype=np.int64)  # the value of a node no row uses (shared)
@@ -413,10 +418,7 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
     for n in graph.nodes:
         if n.op == "input":
             src = particle if n.attrs["scope"] == "particle" else meas
-            v = np.broadcast_to(np.asarray(src[n.name], dtype=np.int64), (n_rows,))
-            if np.any((v < n.fmt.lo) | (v > n.fmt.hi)):
-                raise ValueError(f"input {n.name!r} has values outside {n.fmt}")
-            vals[n.index] = v
+            vals[n.index] = np.broadcast_to(_check_input(n, src), (n_rows,))
             continue
         if n.op == "const":
             vals[n.index] = np.full(n_rows, n.attrs["value"], dtype=np.int64)
