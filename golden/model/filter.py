@@ -375,15 +375,6 @@ def _one_particle(kind, params):
     return geometry(np.array([KINDS[kind].code]), params_row(params)[None])
 
 
-def _samples_ll(prior, const, measurements, steps, name, params, c):
-    """Summed log-likelihood of object ``name`` with ``params`` and probe length c over
-    the measurements of ``steps`` (thinned to 1,500)."""
-    j = prior.names.index(name)
-    steps = steps[np.round(np.linspace(0, steps.size - 1, min(steps.size, 1500))).astype(int)]
-    batch = Batch.stack([measurements[k] for k in steps], np.ones(steps.size), const)
-    return float(log_lik_sum(*_one_particle(prior.objects[j - 1].kind, params), np.array([c]), batch, const)[0])
-
-
 def _samples_excess(prior, const, measurements, steps, obj, c):
     """-2 log L of each of ``steps`` for object ``obj`` (its name and params) with probe
     length c, beyond an ideal contact's (the reset's and the refinement's yardstick)."""
@@ -395,9 +386,12 @@ def _samples_excess(prior, const, measurements, steps, obj, c):
 def _explains(prior, const, measurements, owned, objects, probe, ref):
     """Whether every refined object explains all its attributed samples about as well as
     the online estimate does (the refinement maximises their joint likelihood; one
-    object may give a little, EXPLAIN_SLACK, to the shared probe length)."""
+    object may give a little, EXPLAIN_SLACK, to the shared probe length). Both under the
+    refinement's likelihood, with the refined friction."""
+    from .refine import samples_log_lik
     if not ref["probe_length"]["refined"]:
         return True
+    vel = ref.get("velocities")
     c_ref = ref["probe_length"]["mean"]
     for e in ref["objects"].values():
         o = next((o for o in objects if o["name"] == e["name"]), None)
@@ -406,14 +400,15 @@ def _explains(prior, const, measurements, owned, objects, probe, ref):
         steps = owned[prior.names.index(e["name"])]
         if not steps.size:
             continue
-        if (_samples_ll(prior, const, measurements, steps, e["name"], e["params"], c_ref)
-                < _samples_ll(prior, const, measurements, steps, o["name"], o["params"], probe["mean"])
+        mu = e["friction"]["mean"]
+        if (samples_log_lik(prior, const, measurements, steps, e["name"], e["params"], c_ref, mu, vel)
+                < samples_log_lik(prior, const, measurements, steps, o["name"], o["params"], probe["mean"], mu, vel)
                 - EXPLAIN_SLACK):
             return False
     return True
 
 
-def refine_environment(prior, const, measurements, prob, objects, probe):
+def refine_environment(prior, const, measurements, prob, objects, probe, t=None):
     """The batch refinement (refine.py) of the online environment model: the result's
     ``objects`` and ``probe_length`` hold the refined estimate, each with the filter's
     own under ``online``; and a summary of the fit (``widened``: the parameters whose
@@ -429,11 +424,11 @@ def refine_environment(prior, const, measurements, prob, objects, probe):
                        > RefineConfig.outlier_chi2]
         prob[bad, j] = 0.0
     owned = attribute(prob, prior.names)
-    ref = refine(prior, const, measurements, prob, *start)
+    ref = refine(prior, const, measurements, prob, *start, t=t)
     if not _explains(prior, const, measurements, owned, objects, probe, ref):
         # Dropping outliers can drop a stretch the online estimate explains, and the fit
         # then slides off: fit every attributed sample, and keep it only if it explains them.
-        ref = refine(prior, const, measurements, prob, *start, RefineConfig(outlier_rounds=0))
+        ref = refine(prior, const, measurements, prob, *start, RefineConfig(outlier_rounds=0), t=t)
         if not _explains(prior, const, measurements, owned, objects, probe, ref):
             ref = {**ref, "objects": {}, "probe_length": {**ref["probe_length"], "refined": False}}
     by_name = {e["name"]: e for e in ref["objects"].values()}
@@ -448,7 +443,7 @@ def refine_environment(prior, const, measurements, prob, objects, probe):
         if any(std[p] > e["std"][p] for p in std):
             widened[o["name"]] = [p for p in std if std[p] > e["std"][p]]
         out.append({"name": o["name"], "kind": o["kind"], "params": e["params"], "std": std,
-                    "online": online})
+                    "friction": {k: e["friction"][k] for k in ("mean", "std")}, "online": online})
     pl = ref["probe_length"]
     if pl["refined"]:
         probe_out = {"mean": pl["mean"], "std": _unimodal_std(pl["std"], pl["mean"], probe["mean"]),
@@ -460,7 +455,12 @@ def refine_environment(prior, const, measurements, prob, objects, probe):
     summary = {"iterations": ref["iterations"], "converged": ref["converged"], "widened": widened,
                "samples": {e["name"]: e["n_samples"] for e in ref["objects"].values()},
                "dropped": {e["name"]: e["n_dropped"] for e in ref["objects"].values()},
-               "at_edge": {e["name"]: list(e["at_edge"]) for e in ref["objects"].values() if e["at_edge"]}}
+               "at_edge": {e["name"]: list(e["at_edge"]) for e in ref["objects"].values() if e["at_edge"]},
+               "friction": {e["name"]: {k: e["friction"][k] for k in ("mean", "std", "at_edge")}
+                            for e in ref["objects"].values() if e["friction"]["fitted"]},
+               "friction_model": ref.get("friction_model", "cone"),
+               "spread": {k: v for k, v in ref.get("spread", {"method": "none"}).items()
+                          if k != "seconds"}}  # (the file stays reproducible)
     if pl["at_edge"]:
         summary["at_edge"]["probe_length"] = ["c"]
     return out, probe_out, summary, ref["seconds"]
@@ -489,7 +489,8 @@ def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, ba
     summary, refine_s = None, 0.0
     filter_s = time.perf_counter() - t0
     if refine and objects:
-        objects, probe, summary, refine_s = refine_environment(prior, pf.const, measurements, prob, objects, probe)
+        objects, probe, summary, refine_s = refine_environment(prior, pf.const, measurements, prob, objects,
+                                                               probe, t)
     if timings is not None:
         timings.update(filter_s=filter_s, refine_s=refine_s)
     names = pf.names

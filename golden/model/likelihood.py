@@ -139,11 +139,9 @@ def _closest(kind, q0, q1, q2, l0, l1, l2, delta):
 
 
 @njit(cache=True)
-def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
-    """One particle, one measurement: contact point, object frame, closest point,
-    residue, log L (and a flag)."""
-    k_f, k_m, k_d, s_phi, f_max, log_norm, log_p_phi = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
-    mu, s_f, k_c = k[7], k[8], k[9]
+def _contact_geometry(kind, R, pe, l, delta, c, R_m, p_m):
+    """Signed distance r and the world normal (n0, n1, n2) (unnormalised, |n| = nn) of
+    the contact point X = p_m + c R_m e_z."""
     z0, z1, z2 = R_m[0, 2], R_m[1, 2], R_m[2, 2]
     # 1-2: X = p_m + c R_m[:, 2];  q = R_e^T (X - p_e)
     d0 = p_m[0] + c * z0 - pe[0]
@@ -161,15 +159,41 @@ def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
     n0 = R[0, 0] * ne0 + R[0, 1] * ne1 + R[0, 2] * ne2
     n1 = R[1, 0] * ne0 + R[1, 1] * ne1 + R[1, 2] * ne2
     n2 = R[2, 0] * ne0 + R[2, 1] * ne1 + R[2, 2] * ne2
-    nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    # The wrench about the contact point: [f; m - a x f], a = c R_m[:, 2] (eq. 20's {c}).
-    # Its tip moment is the same for every normal: |m - c (z x f)|^2, u = z x f, less
-    # the force noise's expected share 2 c^2 s_n^2 (the corrected score, module doc).
+    return r, n0, n1, n2, math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+
+
+@njit(cache=True)
+def _tip_moment_score(c, R_m, F, M, k_m, k_c):
+    """The tip moment's corrected score |m - c (z x f)|^2 / s_M^2 - 2 c^2 s_n^2 / s_M^2."""
+    z0, z1, z2 = R_m[0, 2], R_m[1, 2], R_m[2, 2]
     u0 = z1 * F[2] - z2 * F[1]
     u1 = z2 * F[0] - z0 * F[2]
     u2 = z0 * F[1] - z1 * F[0]
     t0, t1, t2 = M[0] - c * u0, M[1] - c * u1, M[2] - c * u2
-    eke_m = k_m * (t0 * t0 + t1 * t1 + t2 * t2) - 2.0 * k_c * c * c
+    return k_m * (t0 * t0 + t1 * t1 + t2 * t2) - 2.0 * k_c * c * c
+
+
+@njit(cache=True)
+def _phi_log_prior(phi, s_phi, f_max, log_p_phi):
+    """log p(phi): uniform on [0, F_max] with Gaussian tails of width s_phi."""
+    if phi < 0.0:
+        return log_p_phi - 0.5 * (phi / s_phi) ** 2
+    if phi > f_max:
+        return log_p_phi - 0.5 * ((phi - f_max) / s_phi) ** 2
+    return log_p_phi
+
+
+@njit(cache=True)
+def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
+    """One particle, one measurement: contact point, object frame, closest point,
+    residue, log L (and a flag)."""
+    k_f, k_m, k_d, s_phi, f_max, log_norm, log_p_phi = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
+    mu, s_f, k_c = k[7], k[8], k[9]
+    r, n0, n1, n2, nn = _contact_geometry(kind, R, pe, l, delta, c, R_m, p_m)
+    # The wrench about the contact point: [f; m - a x f], a = c R_m[:, 2] (eq. 20's {c}).
+    # Its tip moment is the same for every normal: |m - c (z x f)|^2, u = z x f, less
+    # the force noise's expected share 2 c^2 s_n^2 (the corrected score, module doc).
+    eke_m = _tip_moment_score(c, R_m, F, M, k_m, k_c)
     ff = F[0] * F[0] + F[1] * F[1] + F[2] * F[2]
     flag = 0
     if nn > 0.0 and math.isfinite(nn):
@@ -179,12 +203,7 @@ def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
         flag = FLAG_DEGENERATE
         phi = 0.0
         ft = math.sqrt(ff)
-    if phi < 0.0:
-        lp = log_p_phi - 0.5 * (phi / s_phi) ** 2
-    elif phi > f_max:
-        lp = log_p_phi - 0.5 * ((phi - f_max) / s_phi) ** 2
-    else:
-        lp = log_p_phi
+    lp = _phi_log_prior(phi, s_phi, f_max, log_p_phi)
     # The soft friction cone and its normaliser over the tangential plane.
     cone = mu * max(phi, 0.0)
     out = max(0.0, ft - cone)
@@ -208,19 +227,89 @@ def _log_lik(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, k, ll_none, out, flags
 
 
 @njit(cache=True)
-def _log_lik_sum(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, weight, k, ll_none, out):
-    """Every particle against a batch of H measurements: sum_h weight_h log L_h."""
+def _log_lik_sum(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, weight, k, ll_none, mu, out):
+    """Every particle against a batch of H measurements: sum_h weight_h log L_h; ``mu``
+    (N,) each particle's friction coefficient (k[7] replaced), or empty: k's."""
     H = R_m.shape[0]
+    kk = k.copy()
     for i in range(kind.shape[0]):
+        if mu.shape[0]:
+            kk[7] = mu[i]
         s = 0.0
         for h in range(H):
             if kind[i] < 0:
                 s += weight[h] * ll_none[h]
             else:
                 ll, _ = _particle_log_lik(kind[i], R_e[i], p_e[i], l[i], delta[i], c[i],
-                                          R_m[h], p_m[h], F[h], M[h], k)
+                                          R_m[h], p_m[h], F[h], M[h], kk)
                 s += weight[h] * ll
         out[i] = s
+
+
+V_SAT = 1e-3  # m/s: the sliding direction's smooth saturation at tiny speeds
+
+
+@njit(cache=True)
+def _sliding_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, vp, vz, k, mu):
+    """log L with sliding friction (the batch refinement's): f_t ~ N(-mu phi v_t /
+    sqrt(|v_t|^2 + V_SAT^2), s_F^2 I_2), v_t the tip velocity's tangential part, v =
+    dp_m/dt + c dz/dt; the other terms as ``_particle_log_lik``'s."""
+    k_f, k_m, k_d, s_phi, f_max, log_norm, log_p_phi = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
+    s_f, k_c = k[8], k[9]
+    r, n0, n1, n2, nn = _contact_geometry(kind, R, pe, l, delta, c, R_m, p_m)
+    if not (nn > 0.0 and math.isfinite(nn)):
+        return -math.inf
+    n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+    phi = n0 * F[0] + n1 * F[1] + n2 * F[2]
+    v0, v1, v2 = vp[0] + c * vz[0], vp[1] + c * vz[1], vp[2] + c * vz[2]
+    vn = v0 * n0 + v1 * n1 + v2 * n2
+    v0, v1, v2 = v0 - vn * n0, v1 - vn * n1, v2 - vn * n2
+    g = mu * max(phi, 0.0) / math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + V_SAT * V_SAT)
+    e0, e1, e2 = F[0] - phi * n0 + g * v0, F[1] - phi * n1 + g * v1, F[2] - phi * n2 + g * v2
+    lp = _phi_log_prior(phi, s_phi, f_max, log_p_phi)
+    lp -= 0.5 * k_f * (e0 * e0 + e1 * e1 + e2 * e2) + math.log(2.0 * math.pi * s_f * s_f)
+    ll = log_norm - 0.5 * (k_d * r * r + _tip_moment_score(c, R_m, F, M, k_m, k_c)) + lp
+    return ll if math.isfinite(ll) else -math.inf
+
+
+@njit(cache=True)
+def _sliding_log_lik_sum(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, vp, vz, weight, k, mu, out):
+    H = R_m.shape[0]
+    for i in range(kind.shape[0]):
+        s = 0.0
+        for h in range(H):
+            s += weight[h] * _sliding_log_lik(kind[i], R_e[i], p_e[i], l[i], delta[i], c[i], R_m[h],
+                                              p_m[h], F[h], M[h], vp[h], vz[h], k, mu[i])
+        out[i] = s
+
+
+@njit(cache=True)
+def _sliding_log_lik_each(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, vp, vz, k, mu, out):
+    for h in range(R_m.shape[0]):
+        out[h] = _sliding_log_lik(kind, R_e, p_e, l, delta, c, R_m[h], p_m[h], F[h], M[h], vp[h],
+                                  vz[h], k, mu)
+
+
+def sliding_log_lik_each(kind, R_e, p_e, l, delta, c, batch, vp, vz, const, mu):
+    """log L_h with sliding friction of each of the batch's steps (H,), for one particle
+    (``kind`` etc. of length 1) and friction ``mu``."""
+    out = np.empty(batch.R_m.shape[0])
+    _sliding_log_lik_each(int(kind[0]), R_e[0], p_e[0], l[0], float(delta[0]), float(c[0]), batch.R_m,
+                          batch.p_m, batch.force, batch.torque, np.ascontiguousarray(vp, dtype=float),
+                          np.ascontiguousarray(vz, dtype=float), const.as_array(), float(mu), out)
+    return out
+
+
+def sliding_log_lik_sum(kind, R_e, p_e, l, delta, c, batch, vp, vz, const, mu):
+    """sum_h weight_h log L_h with sliding friction (``_sliding_log_lik``) for every
+    particle; ``vp``, ``vz`` (H, 3): d p_m / dt and d z / dt of the batch's steps; ``mu``
+    (N,) each particle's friction coefficient. Contact kinds only."""
+    out = np.empty(kind.shape[0])
+    mu = np.ascontiguousarray(np.broadcast_to(mu, out.shape), dtype=float)
+    _sliding_log_lik_sum(kind, R_e, p_e, l, delta, c, batch.R_m, batch.p_m, batch.force, batch.torque,
+                         np.ascontiguousarray(vp, dtype=float), np.ascontiguousarray(vz, dtype=float),
+                         batch.weight, const.as_array(), mu, out)
+    return out
 
 
 def log_lik(kind, R_e, p_e, l, delta, c, meas: Measurement, const: Constants):
@@ -254,10 +343,12 @@ class Batch:
                    np.asarray(weight, dtype=float), np.array([log_lik_none(m, const) for m in meas]))
 
 
-def log_lik_sum(kind, R_e, p_e, l, delta, c, batch: Batch, const: Constants):
+def log_lik_sum(kind, R_e, p_e, l, delta, c, batch: Batch, const: Constants, mu=None):
     """sum_h weight_h log L(z_h | particle) for every particle (N,): the batch likelihood
-    of the resample-move step."""
+    of the resample-move step. ``mu`` (N,): a friction coefficient per particle in place
+    of ``const.mu`` (the batch refinement fits it)."""
     out = np.empty(kind.shape[0])
+    mu = np.zeros(0) if mu is None else np.ascontiguousarray(np.broadcast_to(mu, out.shape), dtype=float)
     _log_lik_sum(kind, R_e, p_e, l, delta, c, batch.R_m, batch.p_m, batch.force, batch.torque,
-                 batch.weight, const.as_array(), batch.ll_none, out)
+                 batch.weight, const.as_array(), batch.ll_none, mu, out)
     return out

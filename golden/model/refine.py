@@ -5,11 +5,16 @@ and a Gaussian memory. Afterwards every contact sample is at hand, so this maxim
 joint posterior of the probe length c and every touched object's active parameters over
 the samples S_j the filter attributes to each object:
 
-    log P(x) = sum_j sum_{h in S_j} w_h log L(z_h | theta_j, c) + log prior,
-    x = (theta_1_active, ..., theta_J_active, c),
+    log P(x) = sum_j sum_{h in S_j} w_h log L(z_h | theta_j, mu_j, c) + log prior,
+    x = (theta_1_active, mu_1, ..., theta_J_active, mu_J, c),
 
 with the filter's own likelihood (``log_lik_sum``) and the prior uniform on each object's
-box and on c's box (so inside the box only the likelihood moves).
+box, on c's box and on each friction coefficient mu_j in [0, friction_max] (so inside
+the box only the likelihood moves). The friction is fitted because the filter's fixed
+mu (the noise model's) biases the surface where the true one is smaller: the soft cone's
+normaliser favours normals that put the force at the model cone's edge, so with the
+paper's wide s_d a one-sheet hyperboloid tilts 0.1 rad (9.8 std) off; fitting mu takes
+it to 0.1 std (README, the scene family).
 
 Method: Levenberg-Marquardt (damped Newton) with projected steps inside the box. Objects
 are independent given c, so the Hessian is an arrow: each object's block over
@@ -24,14 +29,29 @@ concave (inside the cone a normal tilted away from the force lowers phi and with
 cone's normaliser, so log L rises towards the cone's edge): the step uses the Hessian's
 eigenvalues clipped at a small positive floor. Samples that no contact of the fitted
 object explains (mislabelled, or a pull at touch-down) are dropped and the fit redone.
+
+The spread: the Laplace curvature sees a curved ridge (a one-sheet hyperboloid near its
+throat, a patch that leaves a tilt and a semi-axis trading off) as a narrow ellipse. So
+the posterior is then sampled by an adaptive random-walk Metropolis (``chains`` chains
+from the optimum, proposals scaled by the chains' own covariance, Haario et al. 2001),
+the reported covariance takes, direction by direction, the larger of the Laplace
+variance and the samples' mean square distance from the optimum (``_spread``): the
+honest spread about the estimate that is reported.
 """
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .kinds import COL, KINDS, PARAMS, geometry
-from .likelihood import Batch, Constants, log_lik, log_lik_sum
+from .kinds import COL, KINDS, PARAMS, geometry, params_row
+from .likelihood import (
+    Batch,
+    Constants,
+    log_lik,
+    log_lik_sum,
+    sliding_log_lik_each,
+    sliding_log_lik_sum,
+)
 from .prior import Prior
 
 
@@ -45,6 +65,44 @@ class RefineConfig:
     fd_step: float = 0.2  # finite-difference step, in units of the current std
     rtol: float = 1e-9  # converged: relative decrease of -log P below this
     step_tol: float = 1e-3  # converged: a step below this many std (Mahalanobis, Laplace covariance)
+    chains: int = 12  # random-walk Metropolis chains for the spread (0: the Laplace covariance alone)
+    sample_steps: int = 300  # steps of each chain; the first half is burn-in
+    seed: int = 0
+    friction_max: float = 1.0  # the friction coefficient's box is [0, friction_max]
+    fit_friction: bool = True  # False: mu held at the noise model's (the filter's online model)
+    friction_model: str = "sliding"  # "sliding": f_t against the tip's velocity; "cone": the filter's
+    velocity_half_window: int = 3  # steps each side of the central difference of the tip's velocity
+    friction_std: float = 0.05  # its start scale
+
+
+def velocities(measurements, t, half=RefineConfig.velocity_half_window):
+    """(dp_m/dt, dz/dt) (T, 3) each at every step, z = R_m e_z, by central differences
+    over ``half`` steps each side (one-sided at the ends): the tip's velocity is
+    dp_m/dt + c dz/dt, for the sliding friction's direction."""
+    t = np.asarray(t, dtype=float)
+    if t.shape != (len(measurements),):
+        raise ValueError(f"t has shape {t.shape}, not ({len(measurements)},)")
+    P = np.array([m.p_m for m in measurements])
+    Z = np.array([m.R_m[:, 2] for m in measurements])
+    k = np.arange(t.size)
+    a, b = np.maximum(k - half, 0), np.minimum(k + half, t.size - 1)
+    dt = np.where(b > a, t[b] - t[a], 1.0)[:, None]
+    return (P[b] - P[a]) / dt, (Z[b] - Z[a]) / dt
+
+
+def samples_log_lik(prior, const, measurements, steps, name, params, c, mu=None, vel=None):
+    """Summed log-likelihood of object ``name`` with ``params``, probe length c and
+    friction mu (default the noise model's) over the measurements of ``steps`` (thinned
+    to 1,500); with ``vel`` (``velocities``' pair over every step) under the sliding
+    friction model, else the filter's cone."""
+    j = prior.names.index(name)
+    steps = steps[np.round(np.linspace(0, steps.size - 1, min(steps.size, 1500))).astype(int)]
+    batch = Batch.stack([measurements[k] for k in steps], np.ones(steps.size), const)
+    args = geometry(np.array([KINDS[prior.objects[j - 1].kind].code]), params_row(params)[None]) + (np.array([c]),)
+    mu = const.mu if mu is None else mu
+    if vel is not None:
+        return float(sliding_log_lik_sum(*args, batch, vel[0][steps], vel[1][steps], const, np.array([mu]))[0])
+    return float(log_lik_sum(*args, batch, const, mu=np.array([mu]))[0])
 
 
 def attribute(prob, names, min_prob=RefineConfig.min_prob):
@@ -70,33 +128,49 @@ def start_from_environment(prior: Prior, objects, probe_length):
 
 @dataclass
 class _Object:
-    """One object's share of the problem: its samples and its active columns."""
+    """One object's share of the problem: its samples, its active columns and its
+    friction coefficient; its rows are (theta_active, mu, c)."""
     j: int
     cols: np.ndarray  # active columns of PARAMS
-    lo: np.ndarray  # their box
+    lo: np.ndarray  # the box of (theta_active, mu)
     hi: np.ndarray
     base: np.ndarray  # (9,) row: the active columns at the current estimate, the held at their value
+    mu: float  # the friction coefficient at the current estimate
     code: int
     steps: np.ndarray  # the step indices used
     meas: list
     batch: Batch
     weight: float
-    at: np.ndarray = None  # indices of (theta_active, c) in the joint vector
+    vel: tuple = None  # (dp_m/dt, dz/dt) (H, 3) each: the sliding model's; None: the cone's
+    at: np.ndarray = None  # indices of (theta_active, mu, c) in the joint vector
 
     def geometry(self, Y):
-        """Rows Y (P, d + 1) = (theta_active, c) -> log_lik_sum's particle arguments."""
+        """Rows Y (P, d + 2) = (theta_active, mu, c) -> log_lik_sum's particle arguments."""
         theta = np.repeat(self.base[None], Y.shape[0], axis=0)
-        theta[:, self.cols] = Y[:, :-1]
+        theta[:, self.cols] = Y[:, :-2]
         return geometry(np.full(Y.shape[0], self.code, dtype=np.int64), theta) + (np.ascontiguousarray(Y[:, -1]),)
 
     def nll(self, Y, const):
         """-sum_h w_h log L(z_h | row) for every row of Y."""
-        return -log_lik_sum(*self.geometry(Y), self.batch, const)
+        if self.vel is not None:
+            return -sliding_log_lik_sum(*self.geometry(Y), self.batch, *self.vel, const, Y[:, -2])
+        return -log_lik_sum(*self.geometry(Y), self.batch, const, mu=Y[:, -2])
 
     def sample_ll(self, y, const):
         """log L(z_h | y) of each sample (H,), unweighted."""
         args = self.geometry(y[None])
+        if self.vel is not None:
+            return sliding_log_lik_each(*args, self.batch, *self.vel, const, float(y[-2]))
+        const = replace(const, mu=float(y[-2]))
         return np.array([log_lik(*args, m, const)[0][0] for m in self.meas])
+
+    def drop(self, bad, const):
+        """Remove the samples ``bad`` (H,) bool."""
+        keep = ~bad
+        self.steps, self.meas = self.steps[keep], [m for m, k in zip(self.meas, keep) if k]
+        self.batch = Batch.stack(self.meas, np.full(self.steps.size, self.weight), const)
+        if self.vel is not None:
+            self.vel = (self.vel[0][keep], self.vel[1][keep])
 
 
 def _stencil(m):
@@ -129,13 +203,13 @@ def _derivatives(obj, y, h, const):
 
 
 class _Problem:
-    """The joint vector x = (theta_1_active, ..., theta_J_active, c) over ``objs``."""
+    """The joint vector x = (theta_1_active, mu_1, ..., theta_J_active, mu_J, c) over ``objs``."""
 
     def __init__(self, objs, c_box, const):
         self.objs, self.const = objs, const
         off = 0
         for o in objs:
-            d = o.cols.size
+            d = o.cols.size + 1
             o.at = np.append(np.arange(off, off + d), -1)
             off += d
         self.n = off + 1
@@ -147,7 +221,11 @@ class _Problem:
         self.prior_prec = 12.0 / self.w**2  # the uniform prior's variance w^2 / 12
 
     def f(self, x):
-        return sum(float(o.nll(x[o.at][None], self.const)[0]) for o in self.objs)
+        return float(self.f_rows(x[None])[0])
+
+    def f_rows(self, X):
+        """-log L at each row of X (K, n), one log_lik_sum call per object."""
+        return sum(o.nll(X[:, o.at], self.const) for o in self.objs)
 
     def derivatives(self, x, s, cfg):
         """Joint f, gradient and Hessian (the arrow: object blocks joined through c)."""
@@ -224,13 +302,72 @@ def _fit(prob: _Problem, x, s, cfg):
     return x, f, H, it, converged
 
 
+def _sample(prob: _Problem, x, f, Sigma, cfg):
+    """Adaptive random-walk Metropolis on exp(-f) inside the box, ``cfg.chains`` chains
+    started from Laplace draws about the optimum x. The proposal is N(0, s^2 C): C the
+    Laplace covariance, then (every 25 steps after 50) the pooled covariance of the
+    chains' second halves so far; s^2 starts at 2.38^2 / n and follows the acceptance
+    towards 0.25. Returns (the post-burn-in samples (M, n), the acceptance rate)."""
+    rng = np.random.default_rng(cfg.seed)
+    K, n = cfg.chains, prob.n
+
+    def chol(C):
+        C = 0.5 * (C + C.T) + 1e-12 * np.diag(np.diag(C) + 1e-30)
+        e, V = np.linalg.eigh(C)
+        return V * np.sqrt(np.maximum(e, 0.0))
+
+    Lc, scale = chol(Sigma), 2.38**2 / n
+    X = np.clip(x + rng.standard_normal((K, n)) @ Lc.T, prob.lo, prob.hi)
+    F = prob.f_rows(X)
+    F = np.where(np.isfinite(F), F, np.inf)
+    X[~np.isfinite(F)], F[~np.isfinite(F)] = x, f
+    keep, accepted, proposed = [], 0, 0
+    for t in range(cfg.sample_steps):
+        Y = X + np.sqrt(scale) * rng.standard_normal((K, n)) @ Lc.T
+        inside = np.all((Y >= prob.lo) & (Y <= prob.hi), axis=1)
+        G = np.full(K, np.inf)
+        if inside.any():
+            G[inside] = prob.f_rows(Y[inside])
+        G = np.where(np.isfinite(G), G, np.inf)
+        take = np.log(rng.random(K)) < F - G  # the uniform prior cancels inside the box
+        X[take], F[take] = Y[take], G[take]
+        accepted, proposed = accepted + int(take.sum()), proposed + K
+        scale *= np.exp(0.5 * (take.mean() - 0.25))
+        if t >= cfg.sample_steps // 2:
+            keep.append(X.copy())
+        if t >= 50 and t % 25 == 0:
+            pool = np.concatenate(keep) if len(keep) > 10 else X
+            if pool.shape[0] > 2 * n:
+                Lc = chol(np.cov(pool, rowvar=False))
+    return np.concatenate(keep), accepted / max(proposed, 1)
+
+
+def _spread(Sigma, x, samples):
+    """The reported covariance: in the frame that whitens the Laplace covariance, the
+    samples' second moment about x with its eigenvalues floored at 1. So every direction
+    keeps the larger of the two variances, and the Laplace structure (a contact point
+    known to a tenth of a millimetre along an undetermined line) where they agree."""
+    D = samples - x
+    M = D.T @ D / D.shape[0]
+    e, V = np.linalg.eigh(0.5 * (Sigma + Sigma.T))
+    half = (V * np.sqrt(np.maximum(e, 1e-300))) @ V.T
+    inv_half = (V / np.sqrt(np.maximum(e, 1e-300))) @ V.T
+    w, U = np.linalg.eigh(inv_half @ M @ inv_half)
+    W = (U * np.maximum(w, 1.0)) @ U.T
+    out = half @ W @ half
+    return 0.5 * (out + out.T)
+
+
 def _edge(x, lo, hi):
     return np.minimum(x - lo, hi - x) <= 1e-9 * (hi - lo)
 
 
 def refine(prior: Prior, const: Constants, measurements, prob, start_objects, start_c,
-           config: RefineConfig = RefineConfig()):
+           config: RefineConfig = RefineConfig(), t=None):
     """Maximise the joint posterior of c and every touched object's active parameters.
+
+    ``t`` (T,): the steps' times, for the sliding friction model's velocities; without
+    them (or with ``friction_model="cone"``) the filter's cone model is used.
 
     ``measurements``: one Measurement per step; ``prob`` (T, 1 + n_obj): the filter's
     P(O_k = j); ``start_objects``: {j: (theta_row (9,), std_row (9,))}, the online estimate
@@ -240,17 +377,25 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
 
     Returns a dict:
       ``objects``: {j: {name, kind, refined, columns (active PARAMS names), x, x_std,
-        cov ((d+1, d+1) over (x, c)), params, std (prior-file names, as ``environment()``),
-        at_edge (names fitted to the box edge), n_samples, n_dropped, dropped_steps}};
+        cov ((d+2, d+2) over (x, mu, c)), params, std (prior-file names, as ``environment()``),
+        at_edge (names fitted to the box edge), friction {mean, std, at_edge, fitted: the
+        object's fitted mu, or the noise model's when not refined}, n_samples, n_dropped,
+        dropped_steps}};
         an object with fewer than d + 1 samples keeps its online estimate (refined False);
       ``probe_length``: {mean, std, at_edge, refined};
-      ``labels``, ``cov``: the joint vector's (j, name) labels and its Laplace covariance;
+      ``labels``, ``cov``: the joint vector's (j, name) labels and its covariance (the
+        Laplace's widened by the posterior samples, module docstring); ``spread``: how
+        (method, chains, steps, acceptance, seconds);
       ``iterations``, ``fits``, ``converged``, ``log_posterior``, ``seconds``.
     """
     t0 = time.perf_counter()
     if len(measurements) != len(prob):
         raise ValueError(f"{len(measurements)} measurements but {len(prob)} rows of prob")
     owned = attribute(prob, prior.names, config.min_prob)
+    if config.friction_model not in ("sliding", "cone"):
+        raise ValueError(f"friction_model must be 'sliding' or 'cone', not {config.friction_model!r}")
+    vel = (velocities(measurements, t, config.velocity_half_window)
+           if config.friction_model == "sliding" and t is not None else None)
     c_box = np.array(prior.probe_length, dtype=float)
     c_start = (float(start_c[0]), float(start_c[1]))
     objs, info = [], {}
@@ -265,14 +410,18 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
         theta = np.clip(np.asarray(theta, dtype=float), lo9, hi9)
         info[j] = dict(name=o.name, kind=kind, lo9=lo9, cols=cols, start=theta, std=np.asarray(std, dtype=float),
                        n_samples=int(steps.size), dropped=np.array([], dtype=np.int64))
-        if steps.size < cols.size + 1:
+        if steps.size < cols.size + 2:
             continue  # too few samples: the online estimate stays
         # Thinned evenly beyond max_samples, each kept sample standing for `stride` steps.
         stride = max(1.0, steps.size / config.max_samples)
         steps = steps[np.round(np.linspace(0, steps.size - 1, min(steps.size, config.max_samples))).astype(int)]
         meas = [measurements[k] for k in steps]
-        objs.append(_Object(j, cols, lo9[cols], hi9[cols], theta, kind.code, steps, meas,
-                            Batch.stack(meas, np.full(steps.size, stride), const), stride))
+        mu0 = float(np.clip(const.mu, 0.0, config.friction_max))
+        mu_box = (0.0, config.friction_max) if config.fit_friction else (mu0, mu0 + 1e-12)  # held: a null width
+        objs.append(_Object(j, cols, np.append(lo9[cols], mu_box[0]), np.append(hi9[cols], mu_box[1]),
+                            theta, mu0, kind.code, steps, meas,
+                            Batch.stack(meas, np.full(steps.size, stride), const), stride,
+                            None if vel is None else (vel[0][steps], vel[1][steps])))
 
     iterations, fits, converged, problem = 0, 0, False, None
     x = np.array([c_start[0]])
@@ -282,27 +431,36 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
         problem = _Problem(objs, c_box, const)
         x0, s = np.empty(problem.n), np.empty(problem.n)
         for o in objs:  # the start, then the previous fit's optimum
-            x0[o.at[:-1]], s[o.at[:-1]] = o.base[o.cols], info[o.j]["std"][o.cols]
+            x0[o.at[:-2]], s[o.at[:-2]] = o.base[o.cols], info[o.j]["std"][o.cols]
+            x0[o.at[-2]], s[o.at[-2]] = o.mu, config.friction_std if config.fit_friction else 1e-12
         x0[-1], s[-1] = x[-1], c_start[1]
         s = np.where(np.isfinite(s) & (s > 0), s, 5e-3 * problem.w)  # unknown: fd steps 1e-3 of the box
         x, f, H, it, converged = _fit(problem, np.clip(x0, problem.lo, problem.hi), s, config)
         iterations, fits = iterations + it, fits + 1
         for o in objs:
             o.base = o.base.copy()
-            o.base[o.cols] = x[o.at[:-1]]
+            o.base[o.cols], o.mu = x[o.at[:-2]], float(x[o.at[-2]])
         if rnd == config.outlier_rounds or not _drop_outliers(objs, x, info, const, config):
             break
         for o in objs:
             info[o.j]["n_samples"] = int(o.steps.size)
-        objs = [o for o in objs if o.steps.size >= o.cols.size + 1]
+        objs = [o for o in objs if o.steps.size >= o.cols.size + 2]
 
     refined = {o.j: o for o in objs}
     if objs:
         Sigma, edge = problem.laplace(H), _edge(x, problem.lo, problem.hi)
+        if config.chains > 0 and config.sample_steps > 0:
+            t_s = time.perf_counter()
+            samples, acceptance = _sample(problem, x, f, Sigma, config)
+            Sigma = _spread(Sigma, x, samples)
+            spread = dict(method="laplace+metropolis", chains=config.chains, steps=config.sample_steps,
+                          acceptance=float(acceptance), seconds=time.perf_counter() - t_s)
+        else:
+            spread = dict(method="laplace")
         log_post = -f - float(np.sum(np.log(problem.w)))  # the uniform prior's density
         probe = dict(mean=float(x[-1]), std=float(np.sqrt(Sigma[-1, -1])), at_edge=bool(edge[-1]), refined=True)
     else:
-        Sigma, log_post = np.zeros((0, 0)), float("nan")
+        Sigma, log_post, spread = np.zeros((0, 0)), float("nan"), dict(method="none")
         probe = dict(mean=c_start[0], std=c_start[1], at_edge=False, refined=False)
     out, labels = {}, []
     for j, d in info.items():
@@ -312,14 +470,16 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
                      n_samples=d["n_samples"], n_dropped=int(d["dropped"].size), dropped_steps=d["dropped"])
         if j in refined:
             o = refined[j]
-            xj, cov = x[o.at[:-1]], Sigma[np.ix_(o.at, o.at)]
-            std = np.sqrt(np.diag(cov))[:-1]
-            entry.update(at_edge=tuple(n for n, e in zip(names, edge[o.at[:-1]]) if e), n_samples=int(o.steps.size))
-            labels += [(j, n) for n in names]
+            xj, cov = x[o.at[:-2]], Sigma[np.ix_(o.at, o.at)]
+            std = np.sqrt(np.diag(cov))[:-2]
+            entry.update(at_edge=tuple(n for n, e in zip(names, edge[o.at[:-2]]) if e), n_samples=int(o.steps.size),
+                         friction=dict(mean=float(x[o.at[-2]]), std=float(np.sqrt(cov[-2, -2])),
+                                       at_edge=bool(edge[o.at[-2]]), fitted=config.fit_friction))
+            labels += [(j, n) for n in names] + [(j, "mu")]
         else:  # too few samples: the online estimate
             xj, std = d["start"][cols], d["std"][cols]
-            cov = np.diag(np.append(std, c_start[1]) ** 2)
-            entry.update(at_edge=())
+            cov = np.diag(np.append(std, [0.0, c_start[1]]) ** 2)
+            entry.update(at_edge=(), friction=dict(mean=float(const.mu), std=0.0, at_edge=False, fitted=False))
         val = dict(zip(cols, zip(xj, std)))
         row = [val.get(c, (d["lo9"][c], 0.0)) for c in kind.columns]  # held ones at their value
         entry.update(x=xj, x_std=std, cov=cov, params={p: float(v) for p, (v, _) in zip(kind.params, row)},
@@ -327,7 +487,8 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
         out[j] = entry
     if objs:
         labels.append((0, "c"))
-    return {"objects": out, "probe_length": probe, "labels": labels, "cov": Sigma,
+    return {"objects": out, "probe_length": probe, "labels": labels, "cov": Sigma, "spread": spread,
+            "friction_model": "sliding" if vel is not None else "cone", "velocities": vel,
             "iterations": iterations, "fits": fits, "converged": bool(converged),
             "log_posterior": float(log_post), "seconds": time.perf_counter() - t0}
 
@@ -347,6 +508,5 @@ def _drop_outliers(objs, x, info, const, cfg):
         if bad.any():
             d = info[o.j]
             d["dropped"] = np.sort(np.append(d["dropped"], o.steps[bad]))
-            o.steps, o.meas = o.steps[~bad], [m for m, b in zip(o.meas, bad) if not b]
-            o.batch = Batch.stack(o.meas, np.full(o.steps.size, o.weight), const)
+            o.drop(bad, const)
     return True
