@@ -11,7 +11,8 @@ SIMULATOR ?= verilator
 BOARD   ?= ulx3s-85f
 # The top-level design built by `make bitstream` (TOP=hdl.smoke:SmokeTop: the flow's smoke design).
 TOP     ?= hdl.top:make_top
-# PRIOR=file.json: build the lane for that prior's noise model (the driver checks it).
+# PRIOR=file.json: check that prior's noise model against the datapath's ranges (the noise
+# model is run-time data: one bitstream serves every prior within them).
 PRIOR   ?=
 
 .PHONY: venv test test-fast lint sim demo bench accept scenes clean bitstream

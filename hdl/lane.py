@@ -12,7 +12,9 @@ its guard, are ORed into an overflow flag as they appear.
 
 Backpressure stalls the whole pipeline: ``en = ~o.valid | o.ready`` clocks every
 register and memory and is ``i.ready``. The measurement (``meas``) is a plain input
-that must hold while particles of that measurement are in flight.
+that must hold while particles of that measurement are in flight. A loadable table
+(the cone normaliser's) is a block RAM per lane, all written through one ``table``
+port while no particle is in flight.
 """
 from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
@@ -41,6 +43,25 @@ def particle_layout(graph):
 def meas_layout(graph):
     return data.StructLayout({n: shape_of(x.fmt) for n, x in graph.inputs.items()
                               if x.attrs["scope"] == "meas"})
+
+
+def table_entry_layout(graph):
+    """A SET_TABLE entry: one value of the loadable table's format (None: no table)."""
+    tables = list(graph.tables.values())
+    return data.StructLayout({"value": shape_of(tables[0].fmt)}) if tables else None
+
+
+def table_signature(graph):
+    """The write port of the graph's loadable table (one entry per cycle while ``en``),
+    or None when it has none."""
+    tables = list(graph.tables.values())
+    if not tables:
+        return None
+    if len(tables) > 1:
+        raise ValueError(f"the lane serves one loadable table, not {len(tables)}")
+    n = tables[0]
+    return wiring.Signature({"addr": Out(range(len(n.attrs["table"]))), "data": Out(shape_of(n.fmt)),
+                             "en": Out(1)})
 
 
 def result_layout(graph):
@@ -83,6 +104,8 @@ class Lanes(wiring.Component):
     i : In(stream.Signature(ArrayLayout(particle_layout(graph), lanes)))
     meas : In(meas_layout(graph))
     o : Out(stream.Signature(ArrayLayout(result_layout(graph), lanes)))
+    table : In(table_signature(graph))
+        Only when the graph has a loadable table: written into every lane's copy.
     """
 
     def __init__(self, graph, lanes=1, digits=2, deep=False):
@@ -96,11 +119,14 @@ class Lanes(wiring.Component):
             raise ValueError(f"the graph has no output {sorted(missing)}")
         self.graph, self.lanes = graph, lanes
         self._time = schedule(graph, digits, self.deep)
-        super().__init__({
+        members = {
             "i": In(stream.Signature(data.ArrayLayout(particle_layout(graph), lanes))),
             "meas": In(meas_layout(graph)),
             "o": Out(stream.Signature(data.ArrayLayout(result_layout(graph), lanes))),
-        })
+        }
+        if table_signature(graph) is not None:
+            members["table"] = In(table_signature(graph))
+        super().__init__(members)
 
     @property
     def latency(self):
@@ -119,15 +145,16 @@ class Lanes(wiring.Component):
             valid = v
         for lane in range(self.lanes):
             _LaneBuilder(m, en, self.graph, self._time, self.i.payload[lane], self.meas,
-                         self.o.payload[lane], f"l{lane}", self.digits, self.deep).build(self.latency - 1)
+                         self.o.payload[lane], f"l{lane}", self.digits, self.deep,
+                         getattr(self, "table", None)).build(self.latency - 1)
         return m
 
 
 class _LaneBuilder:
     """Builds one lane of the graph into module ``m``: registers, delay lines, flags."""
 
-    def __init__(self, m, en, graph, time, p_in, meas, out, prefix, digits, deep):
-        self.digits, self.deep = digits, deep
+    def __init__(self, m, en, graph, time, p_in, meas, out, prefix, digits, deep, table=None):
+        self.digits, self.deep, self.table = digits, deep, table
         self.m, self.en, self.g, self.t = m, en, graph, time
         self.p_in, self.meas, self.out, self.prefix = p_in, meas, out, prefix
         self.sig = {}  # node index -> signal at its own time
@@ -309,6 +336,10 @@ class _LaneBuilder:
             table = n.attrs["table"]
             mem = Memory(shape=shape_of(n.fmt), depth=len(table), init=table)
             m.submodules[f"{self.prefix}_{name}_rom"] = mem
+            if n.attrs["loadable"]:
+                wp = mem.write_port()
+                m.d.comb += [wp.addr.eq(self.table.addr), wp.data.eq(self.table.data),
+                             wp.en.eq(self.table.en)]
             rp = mem.read_port()
             s = n.attrs["shift"]
             idx = Signal(signed(fmts[0].width + 2), name=f"{self.prefix}_{name}_idx")

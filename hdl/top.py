@@ -21,8 +21,9 @@ pe0..pe2, c, rad s26.22), a measurement 76 bytes (605 bits) and a result 8 bytes
 s24.10 at bit 0, r s26.22 at bit 24, flags u8 at bit 50); STATUS reports the sizes and
 a graph id, so a host built from other formats is caught.
 
-Timing: a run of n particles takes about ``ceil(n / lanes) + latency + 6`` clock cycles,
-far less than one STATUS exchange over the UART.
+Timing: a run of n particles takes about ``ceil(n / lanes) + latency + 8 + log2(lanes)``
+clock cycles (the store's read and the summaries are pipelined too), far less than one
+STATUS exchange over the UART.
 """
 import math
 
@@ -30,13 +31,12 @@ from amaranth.hdl import EnableInserter, Module, Signal
 from amaranth.lib import io, stream, wiring
 from amaranth.lib.wiring import In, Out, connect, flipped
 
-from golden.fixed.datapath import build_lane
-from golden.model.prior import Noise
+from golden.fixed.datapath import build_lane, check_noise
 
 from .engine import Controller, ParticleStore, Responder, ResultCollector, Sequencer, Summaries
 from .engine.store import check_geometry
 from .framing import FrameReceiver
-from .lane import Lanes
+from .lane import Lanes, table_signature
 from .uart import UARTRx, UARTTx, uart_divisor
 from .util import check_int, saturating_increment
 from .wire import (
@@ -112,7 +112,7 @@ class ParticleEngine(wiring.Component):
             raise ValueError("the graph has no particle input 'kind'")
         # the controller checks max_payload against the records and the arguments
         self.controller = Controller(self.p_layout, self.m_layout, self.r_layout, capacity,
-                                     max_payload)
+                                     max_payload, table_signature(graph))
         check_int("timeout", timeout, 1)
         self.particle_bytes = self.controller.particle_bytes
         self.meas_bytes = self.controller.meas_bytes
@@ -148,7 +148,11 @@ class ParticleEngine(wiring.Component):
         m.submodules.store = store = ParticleStore(pl, L, cap)
         m.submodules.sequencer = seq = Sequencer(pl, L, cap)
         dp = self.datapath
-        m.submodules.datapath = EnableInserter(seq.busy)(dp) if self.freeze_idle else dp
+        if self.freeze_idle:  # clocked while a run is in progress or a table entry is written
+            awake = seq.busy | ctrl.table.en if hasattr(dp, "table") else seq.busy
+            m.submodules.datapath = EnableInserter(awake)(dp)
+        else:
+            m.submodules.datapath = dp
         m.submodules.collector = col = ResultCollector(rl, kw, L, cap)
         m.submodules.summaries = summ = Summaries(rl, kw, L, cap)
         m.submodules.responder = resp = Responder(self.result_bytes, cap, self.max_read,
@@ -172,8 +176,10 @@ class ParticleEngine(wiring.Component):
                      seq.rd_data.eq(store.rd_data), dp.meas.eq(ctrl.meas),
                      store.kind_addr.eq(col.kind_addr), col.kind_data.eq(store.kind_data),
                      col.run_count.eq(seq.run_count), col.last_beat.eq(seq.last_beat),
-                     seq.done.eq(col.done)]
+                     summ.last.eq(col.done), seq.done.eq(summ.done)]  # ends with the summaries
         connect(m, seq.o, dp.i)
+        if hasattr(dp, "table"):  # SET_TABLE writes the datapath's loadable table
+            connect(m, ctrl.table, dp.table)
         connect(m, dp.o, col.i)
         connect(m, col.o, summ.i)
 
@@ -251,7 +257,7 @@ class BoardTop(wiring.Component):
                  max_payload=DEFAULT_MAX_PAYLOAD, baud=DEFAULT_BAUD,
                  timeout_s=DEFAULT_TIMEOUT_S):
         self.board = board
-        self.graph = graph if graph is not None else build_lane(Noise(), general=False)
+        self.graph = graph if graph is not None else build_lane(general=False)
         self.baud = baud
         self.clock_hz = float(board.sync_hz)
         self.divisor = uart_divisor(self.clock_hz, baud)
@@ -302,9 +308,9 @@ class BoardTop(wiring.Component):
 
 
 def make_top(board, noise=None):
-    """The ``hdl.build`` factory: ``BoardTop(board)`` with the defaults; with ``noise``
-    (``quadpf.bitstream --prior`` reads it from a prior file) the lane is built for that
-    noise model, which the host's driver checks through the graph id."""
-    if noise is None:
-        return BoardTop(board)
-    return BoardTop(board, graph=build_lane(noise, general=False))
+    """The ``hdl.build`` factory: ``BoardTop(board)`` with the defaults. The noise model
+    is run-time data (the host loads it), so ``noise`` (``quadpf.bitstream --prior``) is
+    only checked against the formats' ranges: the same design serves every prior."""
+    if noise is not None:
+        check_noise(noise)
+    return BoardTop(board)

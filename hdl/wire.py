@@ -31,7 +31,7 @@ offsets, each field two's complement, the first field at bit 0) as one little-en
 integer of ``ceil(size / 8)`` bytes (:func:`record_bytes`), the pad bits at the top zero
 (ignored on input).  Particles, the measurement and results are the lane graph's
 layouts (:func:`particle_layout`, :func:`meas_layout`, :func:`result_layout` of
-``hdl.lane``): on the fast lane 45, 76 and 8 bytes (``P``, ``M``, ``R`` below).
+``hdl.lane``): on the fast lane 45, 81 and 8 bytes (``P``, ``M``, ``R`` below).
 
 Commands
 --------
@@ -58,9 +58,18 @@ READ_RESULTS        :data:`ReadArgsLayout`       count result records of the    
 READ_SUMMARY        (none)                       :data:`SummaryHeaderLayout`,   len = 0 (BAD_LENGTH); not busy
 (0x06)                                           then N_KINDS records of        (BUSY)
                                                  :data:`SummaryKindLayout`
+SET_TABLE (0x07)    :data:`LoadHeaderLayout`,    (none)                         len = 4 + k T (BAD_LENGTH); not
+                    then k >= 1 entries of the                                  busy (BUSY); start + k <= the
+                    loadable table                                              table's size (BAD_ARGUMENT)
+                    (:func:`table_entry_layout`,
+                    T bytes)
 ==================  ===========================  =============================  =================================
 
-Any other cmd: UNKNOWN_CMD.  The summary is the last run's: per kind code 0..15 (15: no
+SET_TABLE writes entries start.. of the lane's loadable table (the cone normaliser's,
+``golden.fixed.datapath.cone_table``: 512 entries of 3 bytes) into every lane; the
+noise constants travel in each measurement record. So the noise model is run-time
+data: the host loads the table for its noise model after connecting. Any other cmd:
+UNKNOWN_CMD.  The summary is the last run's: per kind code 0..15 (15: no
 contact) the largest ll of its particles (in ll's units, 2**-10; -2**23 when there are
 none), their count, and the counts of those with flag bit 0 (degenerate), 1
 (overflow), 2 (far), 3 (unsupported) set.  Padding particles (the last beat's unused
@@ -72,13 +81,14 @@ import numpy as np
 from amaranth.hdl import Shape, signed
 from amaranth.lib import data, enum
 
-from .lane import meas_layout, particle_layout, result_layout
+from .lane import meas_layout, particle_layout, result_layout, table_entry_layout
 
 __all__ = [
     "SYNC", "RESPONSE_FLAG", "ERROR_CMD", "MAX_PAYLOAD", "OVERHEAD", "VERSION", "N_KINDS",
     "N_FLAGS", "FEATURE_GENERAL", "Command", "Status", "FrameHeader", "StatusLayout",
     "SummaryHeaderLayout", "SummaryKindLayout", "LoadHeaderLayout", "RunArgsLayout",
     "ReadArgsLayout", "CountLayout", "particle_layout", "meas_layout", "result_layout",
+    "table_entry_layout",
     "record_bytes", "response_cmd", "graph_id", "pack_records", "unpack_records",
     "pack_record", "unpack_record", "pack_words", "unpack_words", "describe",
     "STATUS_BYTES", "SUMMARY_HEADER_BYTES", "SUMMARY_KIND_BYTES", "SUMMARY_BYTES",
@@ -90,7 +100,7 @@ RESPONSE_FLAG = 0x80
 ERROR_CMD = 0xFF          # the response to a frame that could not be parsed
 MAX_PAYLOAD = 0xFFFF      # the most a u16 len can say
 OVERHEAD = 6              # sync, cmd, len (2), crc (2)
-VERSION = 1               # the status record's protocol version
+VERSION = 2               # the status record's protocol version (2: SET_TABLE)
 N_KINDS = 16              # kind codes 0..15 (15: no contact)
 N_FLAGS = 4               # flag bits counted per kind: degenerate, overflow, far, unsupported
 FEATURE_GENERAL = 1 << 0  # features: the general-quadric (bisection) lane
@@ -104,6 +114,7 @@ class Command(enum.Enum, shape=8):
     RUN = 0x04
     READ_RESULTS = 0x05
     READ_SUMMARY = 0x06
+    SET_TABLE = 0x07
 
 
 class Status(enum.Enum, shape=8):
@@ -134,7 +145,7 @@ StatusLayout = data.StructLayout({
     "latency": 16,        # datapath cycles from a particle to its result
     "busy": 8,            # 1 while a run is in progress
     "reserved": 8,        # 0
-    "graph_id": 32,       # graph_id(): CRC-32 of the lane graph, LUT included
+    "graph_id": 32,       # graph_id(): CRC-32 of the lane graph (not the loadable table's contents)
     "evaluations": 64,    # particles evaluated by completed runs since reset
     "rx_errors": 16,      # receiver faults: bad CRC, bad length, truncated (saturating)
     "rx_dropped": 16,     # bytes dropped while a frame was pending (saturating)
@@ -184,13 +195,17 @@ def response_cmd(request_cmd):
 
 def graph_id(graph):
     """CRC-32 of a canonical description of ``graph`` (every node's operation, format,
-    operands, guard and attributes, the LUT contents included; the outputs): the host
+    operands, guard and attributes, a fixed LUT's contents included, a loadable one's
+    size only; the outputs): the host
     checks it against the board's to know both evaluate the same datapath."""
-    def attr(v):
+    def attr(n, k):
+        v = n.attrs[k]
+        if k == "table" and n.attrs.get("loadable"):
+            return f"loadable[{len(v)}]"  # run-time contents: only the size is the design's
         return repr(v.tolist() if hasattr(v, "tolist") else v)
     lines = []
     for n in graph.nodes:
-        attrs = ",".join(f"{k}={attr(n.attrs[k])}" for k in sorted(n.attrs))
+        attrs = ",".join(f"{k}={attr(n, k)}" for k in sorted(n.attrs))
         guard = -1 if n.guard is None else n.guard.index
         lines.append(f"{n.index}:{n.op}:{n.fmt!r}:{[a.index for a in n.args]}:{guard}:"
                      f"{n.name}:{int(n.saturates)}:{attrs}")

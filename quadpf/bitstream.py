@@ -1,6 +1,6 @@
 """``python -m quadpf.bitstream`` (``make bitstream``): ``hdl.build``'s command line plus
-``--prior FILE``, whose noise model the board's lane is built for (the host's driver
-checks it through the graph id)."""
+``--prior FILE``, whose noise model is checked against the datapath's ranges (the noise
+model is run-time data: the same bitstream serves every prior within them)."""
 import sys
 from pathlib import Path
 
@@ -12,8 +12,8 @@ from .io import InputError, read_prior
 def main(argv=None):
     parser = hb.make_parser(prog="python -m quadpf.bitstream")
     parser.add_argument("--prior", type=Path, default=None,
-                        help="prior JSON file whose noise model the lane is built for "
-                             "(passed to the top as noise=; hdl.top:make_top takes it)")
+                        help="prior JSON file whose noise model is checked against the "
+                             "datapath's ranges (the same bitstream serves every such prior)")
     args = parser.parse_args(argv)
     options = {}
     if args.prior is not None:
@@ -22,7 +22,13 @@ def main(argv=None):
         except (InputError, OSError) as e:
             print(f"quadpf.bitstream: error: --prior: {e}", file=sys.stderr)
             return 2
-    return hb.run(args, options, prog="quadpf.bitstream")
+    try:
+        return hb.run(args, options, prog="quadpf.bitstream")
+    except ValueError as e:  # DatapathInputError: the prior's noise is outside the ranges
+        if "noise model" not in str(e):
+            raise
+        print(f"quadpf.bitstream: error: --prior: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -54,11 +54,22 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
     from golden.fixed.datapath import GENERAL_CODES, FixedModel
     from golden.model.kinds import KINDS
     general = any(KINDS[o.kind].code in GENERAL_CODES for o in prior.objects)
+    from golden.fixed.datapath import DatapathInputError, check_noise
+    try:
+        check_noise(prior.noise)
+    except DatapathInputError as e:
+        raise UsageError(f"{name} backend: {e}") from None
     if name == "fixed":  # the closed forms alone give the same numbers, faster
         return FixedModel(prior.noise, general=general)
     if name == "board" and port is not None:
-        from .driver import Driver, SerialTransport
-        return Driver(SerialTransport(port, baud), noise=prior.noise)
+        from .driver import Driver, LinkError, SerialTransport
+        board = Driver(SerialTransport(port, baud), noise=prior.noise)
+        try:
+            board.check_kinds(prior)
+        except LinkError as e:
+            board.close()
+            raise UsageError(str(e)) from None
+        return board
     from sim.harness import HarnessError
     from sim.verilator import ToolMissing
     try:
@@ -72,18 +83,25 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
 
 
 def _simulated_board(prior, simulator, baud):
-    """The ULX3S-85F's engine (``hdl.top.BoardTop``, the lane built for the prior's
-    noise) in a simulator behind its UART pair at ``baud``, through the ``Driver``."""
+    """The ULX3S-85F's engine (``hdl.top.BoardTop``, its closed-form lane) in a simulator
+    behind its UART pair at ``baud``, through the ``Driver`` (which loads the prior's
+    noise model)."""
     from golden.fixed.datapath import build_lane
     from hdl.build import load_board
     from hdl.top import BoardTop
     from sim.transport import SimTransport
 
-    from .driver import Driver
-    top = BoardTop(load_board("ulx3s-85f"), graph=build_lane(prior.noise, general=False), baud=baud)
+    from .driver import Driver, LinkError
+    top = BoardTop(load_board("ulx3s-85f"), graph=build_lane(general=False), baud=baud)
     top._MustUse__silence = True  # its engine is simulated, not the pins around it
     transport = SimTransport(top.engine, uart_divisor=top.divisor, simulator=simulator)
-    return Driver(transport, noise=prior.noise)
+    board = Driver(transport, noise=prior.noise)
+    try:
+        board.check_kinds(prior)
+    except LinkError as e:
+        board.close()
+        raise UsageError(str(e)) from None
+    return board
 
 
 def _cmd_run(args):

@@ -151,9 +151,13 @@ class Driver:
     ----------
     transport : SerialTransport, sim.transport.SimTransport or alike
         ``write(bytes)``, ``read(n) -> bytes`` (fewer on a timeout), ``discard_input()``.
-    noise, steps, general :
-        The lane the board was built with (``golden.fixed.datapath.build_lane``); checked
-        against the board's graph id when ``check`` is true.
+    noise :
+        The noise model: run-time data, loaded into the board (``set_noise``: its cone
+        table; its constants travel in each measurement). Default ``Noise()``.
+    steps, general :
+        The lane the board was built with (``golden.fixed.datapath.build_lane``; general
+        None: the board's, from its features); checked against the board's graph id
+        when ``check`` is true.
     cache : bool
         Remember the particle records on the board and send only those that changed.
     poll_limit : int
@@ -161,26 +165,25 @@ class Driver:
     """
     name = "board"
 
-    def __init__(self, transport, noise=None, steps=None, general=False, *, check=True,
+    def __init__(self, transport, noise=None, steps=None, general=None, *, check=True,
                  cache=True, poll_limit=10000):
         from golden.fixed.datapath import build_lane
         from golden.fixed.formats import BISECTION_STEPS
         from golden.model.prior import Noise
         self.transport = transport
-        self.noise = noise if noise is not None else Noise()
+        self.poll_limit = poll_limit
+        self.frames = 0  # requests sent
+        st = self.status()
         self.steps = steps if steps is not None else BISECTION_STEPS
-        self.general = bool(general)
-        self.graph = build_lane(self.noise, self.steps, self.general)
+        self.general = bool(st.features & W.FEATURE_GENERAL) if general is None else bool(general)
+        self.graph = build_lane(self.steps, self.general)
         self.p_layout = W.particle_layout(self.graph)
         self.m_layout = W.meas_layout(self.graph)
         self.r_layout = W.result_layout(self.graph)
         self.particle_bytes = W.record_bytes(self.p_layout)
         self.meas_bytes = W.record_bytes(self.m_layout)
         self.result_bytes = W.record_bytes(self.r_layout)
-        self.poll_limit = poll_limit
         self.cache = cache
-        self.frames = 0  # requests sent
-        st = self.status()
         if check:
             mine = W.graph_id(self.graph)
             sizes = (self.particle_bytes, self.meas_bytes, self.result_bytes)
@@ -198,6 +201,37 @@ class Driver:
             raise LinkError(f"the board's max_payload ({self.max_payload}) is too small")
         self._evaluations = st.evaluations
         self.invalidate()
+        self.set_noise(noise if noise is not None else Noise())
+
+    def set_noise(self, noise):
+        """Make ``noise`` the board's noise model: its cone table over SET_TABLE (the
+        constants 1/sigma go with each measurement). A noise model outside the formats'
+        ranges is refused (``golden.fixed.datapath.DatapathInputError``) before anything
+        is sent."""
+        from golden.fixed.datapath import cone_table
+        table = cone_table(noise)
+        layout = W.table_entry_layout(self.graph)
+        per = (self.max_payload - W.LOAD_HEADER_BYTES) // W.record_bytes(layout)
+        for s in range(0, table.size, per):
+            chunk = table[s:s + per]
+            payload = (pack_record(W.LoadHeaderLayout, {"start": s})
+                       + pack_records(layout, {"value": chunk}, chunk.size))
+            self.call(P.CMD_SET_TABLE, payload, expect=0)
+        self.noise = noise
+        self._host_model = None
+
+    def check_kinds(self, prior):
+        """A LinkError naming the objects of ``prior`` whose kinds this board's lane does
+        not carry (a general quadric on the closed-form configuration)."""
+        from golden.fixed.datapath import GENERAL_CODES
+        from golden.model.kinds import KINDS
+        if self.general:
+            return
+        bad = [f"{o.name} ({o.kind})" for o in prior.objects if KINDS[o.kind].code in GENERAL_CODES]
+        if bad:
+            raise LinkError(f"{transport_name(self.transport)}: the board's lane is the closed-form "
+                            f"one (plane, sphere, cylinder) and cannot evaluate {', '.join(bad)}: "
+                            f"use a board built with `make bitstream LANE=general`, or another backend")
 
     # -- framing --------------------------------------------------------------------------
     def _read_exact(self, n, cmd):
@@ -371,7 +405,7 @@ class Driver:
 
     def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):
         """The resample-move's history sum: the host's bit-equal model (``FixedModel``)."""
-        if not hasattr(self, "_host_model"):
+        if self._host_model is None:
             from golden.fixed.datapath import FixedModel
             self._host_model = FixedModel(self.noise, self.steps, self.general)
         return self._host_model.log_lik_sum(kind, R_e, p_e, l, delta, c, batch, const)

@@ -50,7 +50,7 @@ from hdl.wire import ERROR_CMD, MAX_PAYLOAD, OVERHEAD, RESPONSE_FLAG, SYNC, Comm
 __all__ = [
     "SYNC", "RESPONSE_FLAG", "ERROR_CMD", "MAX_PAYLOAD", "OVERHEAD",
     "CMD_STATUS", "CMD_LOAD_PARTICLES", "CMD_SET_MEASUREMENT", "CMD_RUN",
-    "CMD_READ_RESULTS", "CMD_READ_SUMMARY", "CMD_NAMES",
+    "CMD_READ_RESULTS", "CMD_READ_SUMMARY", "CMD_SET_TABLE", "CMD_NAMES",
     "STATUS_OK", "STATUS_BAD_CRC", "STATUS_BAD_LENGTH", "STATUS_TRUNCATED",
     "STATUS_UNKNOWN_CMD", "STATUS_BAD_ARGUMENT", "STATUS_BUSY", "STATUS_NAMES",
     "ProtocolError", "Frame", "crc16", "encode_frame", "decode_frame", "FrameDecoder",
@@ -64,6 +64,7 @@ CMD_SET_MEASUREMENT = Command.SET_MEASUREMENT.value
 CMD_RUN = Command.RUN.value
 CMD_READ_RESULTS = Command.READ_RESULTS.value
 CMD_READ_SUMMARY = Command.READ_SUMMARY.value
+CMD_SET_TABLE = Command.SET_TABLE.value
 CMD_NAMES = {c.value: c.name for c in Command}
 
 STATUS_OK = Status.OK.value

@@ -82,7 +82,7 @@ class RtlDatapath:
     or ``"verilator"`` (compiled; built once per design and cached, ``sim.verilator``)."""
 
     def __init__(self, graph, lanes=1, stall=0.0, seed=0, vcd=None, digits=2, deep=False,
-                 simulator="amaranth"):
+                 simulator="amaranth", tables=None):
         if not 0.0 <= stall < 1.0:
             raise HarnessError(f"stall must be in [0, 1), not {stall!r}")
         check_simulator(simulator, vcd)
@@ -95,7 +95,7 @@ class RtlDatapath:
         self._r_width = self._r_layout.size
         self._r_mask = (1 << self._r_width) - 1
         self._closed = self._bench_done = False
-        self.cycles = 0  # simulated clock cycles so far
+        self.cycles = self._bench_cycles = 0  # simulated clock cycles so far (batches')
         self.evaluations = 0
         self.seconds = 0.0  # wall time in the batches (the clock loop and the packing)
         if simulator == "verilator":
@@ -105,10 +105,34 @@ class RtlDatapath:
             self._o_bits = self.dut.o.payload.as_value()
             self._job = None
             self.sim, self._vcd = start_simulator(self.dut, self._bench, vcd)
+        for name, values in (tables or {}).items():
+            self.load_table(name, values)
 
     @property
     def latency(self):
         return self.dut.latency
+
+    def load_table(self, name, values):
+        """Write the loadable table ``name``'s contents (int array) into every lane, one
+        entry a cycle, between batches (its cycles are not a batch's)."""
+        if self._closed:
+            raise HarnessError("the simulation is closed")
+        try:
+            index, = self.graph.check_tables({name: values})
+        except ValueError as e:
+            raise HarnessError(str(e)) from None
+        v = np.asarray(values, dtype=np.int64)
+        raw = (v & ((1 << self.graph.nodes[index].fmt.width) - 1)).astype(np.uint32)
+        if self.simulator == "verilator":
+            raw = np.ascontiguousarray(raw)
+            if self._so.qpf_table(self._handle, raw.ctypes.data, raw.size) != 0:
+                raise HarnessError("this design has no table port")
+            return
+        job = _TableJob([int(x) for x in v])  # (the port is signed)
+        self._job = job
+        while not job.finished:
+            self.sim.advance()
+        self._job = None
 
     def close(self):
         """End the simulation (and write out the VCD)."""
@@ -206,6 +230,21 @@ class RtlDatapath:
         dut = self.dut
         while not self._closed:
             job = self._job
+            if isinstance(job, _TableJob):
+                if not job.finished:
+                    ctx.set(dut.i.valid, 0)
+                    ctx.set(dut.o.ready, 0)
+                    ctx.set(dut.table.addr, job.sent)
+                    ctx.set(dut.table.data, job.values[job.sent])
+                    ctx.set(dut.table.en, 1)
+                    await ctx.tick()
+                    self._bench_cycles += 1
+                    job.sent += 1
+                    if job.sent == len(job.values):
+                        ctx.set(dut.table.en, 0)
+                        job.finished = True
+                    continue
+                job = None
             if job is None or job.done:
                 ctx.set(dut.i.valid, 0)
                 ctx.set(dut.o.ready, 0)
@@ -280,6 +319,11 @@ class RtlDatapath:
         return out, cycles.value
 
 
+class _TableJob:
+    def __init__(self, values):
+        self.values, self.sent, self.finished = values, 0, False
+
+
 class _Job:
     def __init__(self, payloads, meas):
         self.payloads, self.meas = payloads, meas
@@ -304,7 +348,7 @@ class RtlModel(FixedModel):
     def __post_init__(self):
         super().__post_init__()
         self.rtl = RtlDatapath(self.graph, self.lanes, self.stall, vcd=self.vcd, digits=self.digits,
-                               deep=self.deep, simulator=self.simulator)
+                               deep=self.deep, simulator=self.simulator, tables=self.tables)
 
     def evaluate_regs(self, particle, meas_regs):
         ll, r, flags, _ = self.rtl.run(particle, meas_regs)

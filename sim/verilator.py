@@ -203,6 +203,9 @@ def load(lib):
     if hasattr(so, "qpf_run"):
         so.qpf_run.argtypes = [p, p, p, i64, p, p, i64, i64, p64, p64]
         so.qpf_run.restype = ctypes.c_int
+    if hasattr(so, "qpf_table"):
+        so.qpf_table.argtypes = [p, p, i64]
+        so.qpf_table.restype = ctypes.c_int
     if hasattr(so, "qpf_link"):
         so.qpf_link.argtypes = [p, p, i64, p64, p64, p, i64, p64, i64, i64, p64]
         so.qpf_link.restype = None
@@ -224,12 +227,18 @@ class FlatLane(Elaboratable):
         self.in_data, self.meas = Signal(w_in, name="in_data"), Signal(w_m, name="meas")
         self.out_valid, self.out_ready = Signal(name="out_valid"), Signal(name="out_ready")
         self.out_data = Signal(w_out, name="out_data")
-        self.defines = {"IN_WORDS": words(w_in), "OUT_WORDS": words(w_out), "MEAS_WORDS": words(w_m)}
+        self.defines = {"IN_WORDS": words(w_in), "OUT_WORDS": words(w_out), "MEAS_WORDS": words(w_m),
+                        "HAS_TABLE": int(hasattr(dut, "table"))}
+        if hasattr(dut, "table"):
+            self.table_addr = Signal(len(dut.table.addr), name="table_addr")
+            self.table_data = Signal(len(dut.table.data), name="table_data")
+            self.table_en = Signal(name="table_en")
 
     @property
     def ports(self):
+        table = [self.table_addr, self.table_data, self.table_en] if hasattr(self.dut, "table") else []
         return [self.in_valid, self.in_ready, self.in_data, self.meas, self.out_valid,
-                self.out_ready, self.out_data]
+                self.out_ready, self.out_data] + table
 
     def elaborate(self, platform):
         m = Module()
@@ -238,6 +247,9 @@ class FlatLane(Elaboratable):
                      d.meas.eq(self.meas), d.o.ready.eq(self.out_ready),
                      self.in_ready.eq(d.i.ready), self.out_valid.eq(d.o.valid),
                      self.out_data.eq(d.o.payload)]
+        if hasattr(d, "table"):
+            m.d.comb += [d.table.addr.eq(self.table_addr), d.table.data.eq(self.table_data),
+                         d.table.en.eq(self.table_en)]
         return m
 
 

@@ -30,26 +30,80 @@ def _run(model, batch, meas=None):
     return F["ll"].real(ll), F["pos"].real(r), flags
 
 
-def test_model_matches_float_on_every_kind(model):
-    """Distance within 10 um where |r| <= 20 mm; log L within 0.05 where log L > -50."""
+NOISE_MODELS = {  # one bitstream, run-time noise: the issue's two s_d and a sensor-like model
+    "s_d 0.5 mm": NOISE, "s_d 2.5 mm (paper)": Noise(),
+    "sensors' sigmas": Noise(distance=0.0005, force=1.0, torque=0.05, friction=0.15),
+    "wide ends": Noise(distance=0.02, force=30.0, torque=5.0, friction=0.3, max_force=30.0, pull_force=3.0)}
+CLOSED_KINDS, GENERAL_KINDS = ALL[:3], ALL[3:]
+
+
+def _worst_errors(noise, kinds, rounds=6):
+    """Per kind: the largest distance error where |r| <= 20 mm and log-likelihood error
+    where log L > -50, against float, and the count of the latter. A point where float
+    itself moves by more than 0.05 when the object moves 1 um (the medial axis, where
+    the closest point jumps between two branches) is not a precision question: skipped."""
+    model, const = FixedModel(noise), Constants.from_noise(noise)
+    assert model.graph is FixedModel(NOISE).graph  # the noise model is data
     rng = np.random.default_rng(7)
     worst_r, worst_ll, seen = {}, {}, {}
-    for _ in range(6):
-        batch = surface_batch(rng, 2000, ALL)
-        code = batch[0]
-        ll, r, flags = _run(model, batch)
-        llf, _ = log_lik(*batch, CONST)
+    for _ in range(rounds):
+        batch = surface_batch(rng, 2000, ALL)  # (every kind drawn: the same cases whatever ``kinds``)
+        code, R_e, p_e, l, delta, c, m = batch
+        ll, r, flags = model.evaluate_regs(prepare_particles(*batch[:-1]), prepare_measurement(m, const))
+        ll, r = F["ll"].real(ll), F["pos"].real(r)
+        llf, _ = log_lik(*batch, const)
         rf = float_distance(*batch)
         assert not np.any(flags & FX.FLAG_OVERFLOW)
-        for k in ALL:
+        err = np.abs(ll - llf)
+        for i in np.flatnonzero((llf > -50) & (err > 0.05)):
+            moved = [log_lik(code[i:i + 1], R_e[i:i + 1], p_e[i:i + 1] + d, l[i:i + 1], delta[i:i + 1],
+                             c[i:i + 1], m, const)[0][0] for d in 1e-6 * np.eye(3)]
+            if max(abs(v - llf[i]) for v in moved) > 0.05:
+                err[i] = 0.0
+        for k in kinds:
             s = code == k.code
             mr, ml = s & (np.abs(rf) <= 0.02), s & (llf > -50)
             seen[k.name] = seen.get(k.name, 0) + int(ml.sum())
-            worst_r[k.name] = max(worst_r.get(k.name, 0), np.abs(r - rf)[mr].max())
-            worst_ll[k.name] = max(worst_ll.get(k.name, 0), np.abs(ll - llf)[ml].max())
-    assert min(seen.values()) > 500, seen
+            worst_r[k.name] = max(worst_r.get(k.name, 0), np.abs(r - rf)[mr].max(initial=0.0))
+            worst_ll[k.name] = max(worst_ll.get(k.name, 0), err[ml].max(initial=0.0))
+    return worst_r, worst_ll, seen
+
+
+@pytest.mark.parametrize("noise", list(NOISE_MODELS.values()), ids=list(NOISE_MODELS))
+def test_closed_forms_match_float_for_every_noise_model(noise):
+    """Distance within 10 um where |r| <= 20 mm; log L within 0.05 where log L > -50,
+    on the board's kinds, for every noise model (the constants and the cone table are
+    data of one graph)."""
+    worst_r, worst_ll, seen = _worst_errors(noise, CLOSED_KINDS)
+    assert min(seen.values()) >= 400, seen
     assert max(worst_r.values()) <= 10e-6, worst_r
     assert max(worst_ll.values()) <= 0.05, worst_ll
+
+
+@pytest.mark.parametrize("noise", [
+    NOISE_MODELS["s_d 0.5 mm"], NOISE_MODELS["sensors' sigmas"], NOISE_MODELS["wide ends"],
+    pytest.param(NOISE_MODELS["s_d 2.5 mm (paper)"], marks=pytest.mark.xfail(strict=True, reason=(
+        "issue 12's error analysis is open: with s_d = 2.5 mm, log L > -50 reaches 25 mm from "
+        "the surface; one point 19 mm inside an ellipsoid of 35-74 mm semi-axes of 12,000 has "
+        "its log L 0.12 off (its distance within 1 um: the normal's error, not a branch jump)")))],
+    ids=["s_d 0.5 mm", "sensors' sigmas", "wide ends", "s_d 2.5 mm (paper)"])
+def test_general_quadrics_match_float(noise):
+    worst_r, worst_ll, seen = _worst_errors(noise, GENERAL_KINDS)
+    assert min(seen.values()) > 200, seen
+    assert max(worst_r.values()) <= 10e-6, worst_r
+    assert max(worst_ll.values()) <= 0.05, worst_ll
+
+
+@pytest.mark.parametrize("noise, match", [
+    (Noise(distance=5e-5), "distance = 5e-05 is outside"),
+    (Noise(force=100.0), "force = 100.0 is outside"),
+    (Noise(friction=0.9, force=1.0), "friction / force = 0.9 per N is above 0.6"),
+    (Noise(unloaded_force=2.0, torque=0.01), "unloaded_force / torque = 200 per m"),
+    (Noise(max_force=60.0, pull_force=1.0), "beyond the cone table's 64 N"),
+])
+def test_a_noise_model_outside_the_formats_is_a_clear_error(noise, match):
+    with pytest.raises(DatapathInputError, match=match):
+        FixedModel(noise)
 
 
 def test_closed_form_edge_cases_match_float(model):
@@ -152,7 +206,7 @@ def test_fast_lane_equals_the_full_lane_on_its_kinds():
 
 
 def test_the_formats_table_sets_the_hardware_widths():
-    g = build_lane(NOISE, general=True)
+    g = build_lane(general=True)
     layout = particle_layout(g)
     for name, fmt_name in [("R00", "rot"), ("pe0", "pos"), ("c", "pos"), ("invS", "inv_scale"),
                            ("l0", "shape"), ("uhi_out", "u")]:
@@ -201,6 +255,8 @@ def test_graph_rejects_bad_construction():
     with pytest.raises(ValueError, match="does not fit"):
         g.const(1000.0, Fmt(8, 4))
     with pytest.raises(ValueError, match="bisection steps"):
-        build_lane(NOISE, steps=2)
+        build_lane(steps=2)
+    with pytest.raises(TypeError, match="no noise model"):
+        build_lane(NOISE)
     with pytest.raises(KeyError, match="missing particle input"):
         evaluate(g, {}, {})

@@ -139,9 +139,10 @@ def test_board_errors_name_the_command_and_status():
 
 
 def test_a_different_datapath_is_refused():
+    """Another lane (the bisection's steps) is refused; another noise model is not (data)."""
     engine = ParticleEngine(MODEL.graph, 1, 8, 128, 64, freeze_idle=True)
     with pytest.raises(LinkError, match="graph id"):
-        Driver(SimTransport(engine), noise=Noise(friction=0.5))
+        Driver(SimTransport(engine), noise=NOISE, general=True, steps=20)
 
 
 class _Silent:
@@ -173,3 +174,61 @@ def test_serial_port_that_does_not_exist():
     with pytest.raises(LinkError, match="/dev/quadpf-no-such-port") as e:
         SerialTransport("/dev/quadpf-no-such-port", 115200, timeout=0.1)
     assert "cannot open serial port" in str(e.value)
+
+
+# -- the noise model is run-time data ---------------------------------------------------------
+def test_one_board_serves_two_noise_models():
+    """Two priors of different sigmas, friction and force (so another cone table) on one
+    simulated board, and back: each time the numbers of that noise model's bit-accurate
+    model; a noise model outside the formats' ranges is refused before anything is sent."""
+    from golden.fixed.datapath import DatapathInputError
+    engine = ParticleEngine(MODEL.graph, 1, 32, 128, 64, freeze_idle=True)
+    sharp = Noise(distance=0.0005)
+    wide = Noise(distance=0.0025, force=1.0, torque=0.05, friction=0.15)
+    drv = Driver(SimTransport(engine), noise=sharp)
+    geo, meas = geometry(3, 24)
+    got = {}
+    for name, noise in (("sharp", sharp), ("wide", wide), ("sharp again", sharp)):
+        drv.set_noise(noise)
+        const = Constants.from_noise(noise)
+        want = FixedModel(noise, general=False).log_lik(*geo, meas, const)
+        got[name] = drv.log_lik(*geo, meas, const)
+        assert all(np.array_equal(a, b) for a, b in zip(got[name], want)), name
+    assert not np.array_equal(got["sharp"][0], got["wide"][0])
+    assert np.array_equal(got["sharp"][0], got["sharp again"][0])
+    frames = drv.frames
+    with pytest.raises(DatapathInputError, match="distance = 1e-05 is outside"):
+        drv.set_noise(Noise(distance=1e-5))
+    assert drv.frames == frames and drv.noise == sharp
+
+
+def test_set_table_frames_are_checked():
+    """SET_TABLE: a length that is not 4 + 3k, or entries beyond the table's 512, are
+    rejected (and change nothing); a partial write lands at its start."""
+    from golden.fixed.datapath import cone_table
+    from hdl.wire import LoadHeaderLayout, pack_record
+    drv = sim_driver()
+    entry = lambda values: pack_records(_table_layout(), {"value": np.asarray(values)}, len(values))  # noqa: E731
+    head = lambda start: pack_record(LoadHeaderLayout, {"start": start})  # noqa: E731
+    assert drv.request(p.CMD_SET_TABLE, head(0) + entry([1, 2])[:5])[0] == p.STATUS_BAD_LENGTH
+    assert drv.request(p.CMD_SET_TABLE, head(0))[0] == p.STATUS_BAD_LENGTH
+    assert drv.request(p.CMD_SET_TABLE, head(511) + entry([1, 2]))[0] == p.STATUS_BAD_ARGUMENT
+    # the numbers still those of the driver's noise model
+    geo, meas = geometry(4, 12)
+    want = MODEL.log_lik(*geo, meas, CONST)
+    assert all(np.array_equal(a, b) for a, b in zip(drv.log_lik(*geo, meas, CONST), want))
+    # the whole table replaced by zeros: the cone normaliser's term leaves log L
+    zeros = np.zeros(512, np.int64)
+    for s in range(0, 512, 40):
+        assert drv.request(p.CMD_SET_TABLE, head(s) + entry(zeros[s:s + 40]))[0] == p.STATUS_OK
+    ll, _ = drv.log_lik(*geo, meas, CONST)
+    table = cone_table(NOISE)
+    assert not np.array_equal(ll, want[0]) and np.isfinite(ll).all()
+    drv.set_noise(NOISE)
+    assert np.array_equal(drv.log_lik(*geo, meas, CONST)[0], want[0])
+    assert table.size == 512
+
+
+def _table_layout():
+    from hdl.wire import table_entry_layout
+    return table_entry_layout(MODEL.graph)

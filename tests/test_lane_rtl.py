@@ -14,7 +14,7 @@ from golden.model.prior import Noise
 from hdl.lane import Lanes
 from sim.harness import HarnessError, RtlDatapath
 
-NOISE = Noise(distance=0.0005)
+NOISE = Noise(distance=0.0005, force=1.0, friction=0.15)  # a cone table other than the default
 CONST = Constants.from_noise(NOISE)
 ALL = list(KINDS.values())
 CLOSED = ALL[:3]
@@ -45,7 +45,7 @@ def _check_equal(general, lanes, stall, n_surface, n_edge_rounds, seed, simulato
     cycles = {}
     for simulator in simulators:
         with RtlDatapath(model.graph, lanes=lanes, stall=stall, seed=seed, simulator=simulator,
-                         **dut) as rtl:
+                         tables=model.tables, **dut) as rtl:
             cycles[simulator] = _compare(model, rtl, batches)
     first = cycles[simulators[0]]
     for simulator, c in cycles.items():
@@ -190,3 +190,24 @@ def test_board_lane_multipliers_fit_the_dsp_budget():
     assert len(widths) == 58 and all(a <= 18 and b <= 18 for a, b in widths)
     shallow = rtlil.convert(Lanes(graph, digits=2))
     assert len(re.findall(r"cell \$mul ", shallow)) == 46  # whole products, 2-4 tiles each
+
+
+@pytest.mark.parametrize("simulator", ["amaranth", "verilator"])
+def test_the_loaded_table_is_the_one_evaluated(simulator):
+    """The cone table is run-time data: a lane left with its default (Noise()'s) differs
+    from the model of another friction and force; loaded with that model's, it equals it."""
+    model = FixedModel(NOISE, general=False)
+    rng = np.random.default_rng(13)
+    code, *geo, meas = surface_batch(rng, 200, CLOSED)
+    regs, mregs = prepare_particles(code, *geo, general=False), prepare_measurement(meas, CONST)
+    want = model.evaluate_regs(regs, mregs)[0]
+    with RtlDatapath(model.graph, simulator=simulator) as rtl:
+        default = rtl.run(regs, mregs)[0]
+        rtl.load_table("cone_norm", model.tables["cone_norm"])
+        loaded = rtl.run(regs, mregs)[0]
+        with pytest.raises(HarnessError, match="table 'cone_norm' must be 512"):
+            rtl.load_table("cone_norm", model.tables["cone_norm"][:10])
+        with pytest.raises(HarnessError, match="no loadable table 'x'"):
+            rtl.load_table("x", model.tables["cone_norm"])
+    assert np.count_nonzero(default != want) > 100
+    assert np.array_equal(loaded, want)

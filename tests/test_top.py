@@ -127,9 +127,10 @@ def test_signature_and_parameters():
 
 def test_graph_id_tells_lanes_apart():
     assert graph_id(MODEL.graph) == graph_id(FixedModel(NOISE, general=False).graph)
-    # the noise reaches the graph through the cone normaliser's table (friction, force)
-    assert graph_id(MODEL.graph) != graph_id(FixedModel(Noise(friction=0.5), general=False).graph)
+    # the noise model is run-time data (the constants, the loadable cone table): one lane
+    assert graph_id(MODEL.graph) == graph_id(FixedModel(Noise(friction=0.5), general=False).graph)
     assert graph_id(MODEL.graph) != graph_id(FixedModel(NOISE, general=True).graph)
+    assert graph_id(FixedModel(NOISE).graph) != graph_id(build_lane(steps=20))
 
 
 def test_board_top_report_fields():
@@ -151,12 +152,15 @@ def test_board_top_report_fields():
 
 
 def test_make_top_with_a_noise_model():
-    """noise=: the board's lane is the one the driver expects for that noise model."""
+    """noise=: only checked (the noise model is run-time data): the same design; a noise
+    model outside the formats' ranges is refused."""
+    from golden.fixed.datapath import DatapathInputError
     from golden.scenes.demo import PRIOR
     board = load_board("ulx3s-85f")
     top = make_top(board, noise=PRIOR.noise)
-    assert top.engine.graph_id == graph_id(build_lane(PRIOR.noise, general=False))
-    assert top.engine.graph_id != make_top(board).engine.graph_id
+    assert top.engine.graph_id == graph_id(build_lane(general=False)) == make_top(board).engine.graph_id
+    with pytest.raises(DatapathInputError, match="distance = 0.05 is outside"):
+        make_top(board, noise=Noise(distance=0.05))
 
 
 def test_bitstream_prior_option(tmp_path, capsys, monkeypatch):
@@ -187,7 +191,7 @@ def test_end_to_end_equals_model(lanes, freeze_idle):
     measurement replaces them.  lanes 2 with an odd count pads the last beat."""
     drv = make_driver(lanes, freeze_idle)
     st = drv.status()
-    assert (st.version, st.lanes, st.capacity, st.stored, st.busy) == (1, lanes, CAPACITY, 0,
+    assert (st.version, st.lanes, st.capacity, st.stored, st.busy) == (2, lanes, CAPACITY, 0,
                                                                         False)
     assert st.latency == Lanes(MODEL.graph, lanes).latency
     assert st.max_payload == MAXP and st.features == 0
@@ -380,3 +384,57 @@ def test_commands_while_busy(board):
     drv.run(n, wait=False)
     t.idle(n + latency)
     assert not drv.status().busy
+
+
+def test_busy_falls_only_with_the_summary_final(monkeypatch):
+    """The host reads READ_SUMMARY as soon as STATUS says not busy, so busy falls only
+    once the pipelined summaries are final: in a run whose last particle holds its kind's
+    largest ll, the records at the cycle busy falls are already READ_SUMMARY's."""
+    import hdl.top
+    from hdl import wire as W
+
+    watched = []
+
+    class Watched(hdl.top.Summaries):
+        def __init__(self, *args):
+            super().__init__(*args)
+            watched.append(self)
+
+    monkeypatch.setattr(hdl.top, "Summaries", Watched)
+    lanes, n = 2, 41  # an odd count: the last beat is padded
+    engine = ParticleEngine(MODEL.graph, lanes, CAPACITY, MAXP, TIMEOUT, freeze_idle=True)
+    transport = SimTransport(engine)
+    summ, = watched
+    assert summ.latency == 3
+    at_fall = []
+
+    async def monitor(ctx):
+        was = False
+        while True:
+            await ctx.tick()
+            busy = ctx.get(engine.busy)
+            if was and not busy:
+                at_fall.append(ctx.get(summ.records.as_value()))
+            was = busy
+
+    transport.sim.add_testbench(monitor, background=True)
+    drv = Driver(transport, noise=NOISE)
+    regs, mregs, _ = batch_and_meas(60, n)
+    ll = MODEL.evaluate_regs(regs, mregs)[0]
+    kind = regs["kind"]
+    k = int(np.bincount(kind[kind < 3]).argmax())
+    members = np.flatnonzero(kind == k)
+    top = members[np.argmax(ll[members])]
+    assert np.sum(ll[members] == ll[top]) == 1  # a maximum only the last particle reaches
+    order = np.r_[np.delete(np.arange(n), top), top]
+    drv.load_particles({name: v[order] for name, v in regs.items()})
+    drv.set_measurement(mregs)
+    drv.run(n)
+    s = drv.read_summary()
+    assert s.max_ll[k] == ll[top] and s.count[k] == members.size
+    size = W.SummaryKindLayout.size
+    rec = W.unpack_words(W.SummaryKindLayout,
+                         [at_fall[-1] >> (size * j) for j in range(N_KINDS)])
+    assert len(at_fall) == 1
+    assert np.array_equal(rec["max_ll"], s.max_ll) and np.array_equal(rec["count"], s.count)
+    assert np.array_equal(rec["flag_count"], s.flag_count)

@@ -25,7 +25,7 @@ MODEL = FixedModel(Noise(distance=0.0005), general=False)
 def test_codes():
     assert [(c.name, c.value) for c in W.Command] == [
         ("STATUS", 1), ("LOAD_PARTICLES", 2), ("SET_MEASUREMENT", 3), ("RUN", 4),
-        ("READ_RESULTS", 5), ("READ_SUMMARY", 6)]
+        ("READ_RESULTS", 5), ("READ_SUMMARY", 6), ("SET_TABLE", 7)]
     assert {s.value: s.name for s in W.Status} == {
         0: "OK", 1: "BAD_CRC", 2: "BAD_LENGTH", 3: "TRUNCATED", 4: "UNKNOWN_CMD",
         5: "BAD_ARGUMENT", 6: "BUSY"}
@@ -60,7 +60,8 @@ def test_layouts_have_the_documented_offsets():
     assert W.FrameHeader.size == 24
     g = MODEL.graph
     assert [W.record_bytes(f(g)) for f in (W.particle_layout, W.meas_layout, W.result_layout)] \
-        == [45, 76, 8]
+        == [45, 81, 8]
+    assert W.record_bytes(W.table_entry_layout(g)) == 3  # a SET_TABLE entry: ll's 24 bits
 
 
 def test_frame_crc_is_the_catalogue_one():

@@ -64,6 +64,7 @@ def _source(graph):
     p_inputs = [n for n, x in graph.inputs.items() if x.attrs["scope"] == "particle"]
     m_inputs = [n for n, x in graph.inputs.items() if x.attrs["scope"] == "meas"]
     tables, body = [], []
+    table_nodes = []  # the node index of each table argument
     for n in graph.nodes:
         k, op, f = n.index, n.op, [x.fmt for x in n.args]
         a = [f"v{x.index}" for x in n.args]
@@ -125,6 +126,7 @@ def _source(graph):
         elif op == "lut":
             t = f"T{len(tables)}"
             tables.append(np.array(n.attrs["table"], dtype=np.int64))
+            table_nodes.append(n.index)
             s, lo = n.attrs["shift"], n.attrs["lo"]
             rnd = f" + {1 << (s - 1)}" if s > 0 else ""
             body += [f"j = ({a[0]} - {lo}{rnd}) >> {s}",
@@ -147,18 +149,19 @@ def _source(graph):
            "@njit(cache=True, nogil=True)", f"def kernel({args}):",
            "    for i in range(P.shape[1]):", "        ovf = False"]
     src += ["        " + line for line in body]
-    return "\n".join(src) + "\n", p_inputs, m_inputs, [name for name, _ in outs], tables
+    return "\n".join(src) + "\n", p_inputs, m_inputs, [name for name, _ in outs], tables, table_nodes
 
 
 def compile_graph(graph):
-    """``run(particle, meas) -> (outputs, overflow)`` for the graph, or None when an
+    """``run(particle, meas, tables=None) -> (outputs, overflow)`` for the graph (``tables``:
+    {lut node index: int64 array}, ``Graph.check_tables``'), or None when an
     intermediate does not fit int64.  Compiled once per graph and process (the machine
     code is cached on disk by Numba)."""
     key = id(graph)
     if key in _KERNELS:
         return _KERNELS[key][1]
     try:
-        src, p_in, m_in, outs, tables = _source(graph)
+        src, p_in, m_in, outs, tables, table_nodes = _source(graph)
     except _TooWide:
         _KERNELS[key] = (graph, None)
         return None
@@ -176,7 +179,7 @@ def compile_graph(graph):
     spec.loader.exec_module(module)
     kernel = module.kernel
 
-    def run(particle, meas):
+    def run(particle, meas, override=None):
         n = np.asarray(particle[p_in[0]]).shape[0]
         P = np.empty((len(p_in), n), np.int64)
         for j, name in enumerate(p_in):
@@ -186,7 +189,8 @@ def compile_graph(graph):
             M[j] = meas[name]
         OUT = np.empty((len(outs), n), np.int64)
         OVF = np.empty(n, np.bool_)
-        kernel(P, M, OUT, OVF, *tables)
+        args = tables if not override else [override.get(i, t) for i, t in zip(table_nodes, tables)]
+        kernel(P, M, OUT, OVF, *args)
         return {name: OUT[j] for j, name in enumerate(outs)}, OVF
 
     _KERNELS[key] = (graph, run)  # the graph kept alive: its id stays its own

@@ -213,16 +213,43 @@ class Graph:
     def not_(self, a, name=""):
         return self._add("not", (a,), BOOL, name)
 
-    def lut(self, a, table, fmt, lo, step_log2, name=""):
+    def lut(self, a, table, fmt, lo, step_log2, name="", loadable=False):
         """``table[clamp(round((a - lo) / 2**step_log2), 0, len - 1)]``; ``table`` holds
         reals (quantised to ``fmt``), ``lo`` a real multiple of a's LSB, the step a power
-        of two not finer than a's LSB."""
+        of two not finer than a's LSB. ``loadable``: the contents are run-time data
+        (``evaluate``'s ``tables``, the hardware's table port), ``table`` their default."""
         shift = a.fmt.frac + step_log2
         if shift < 1:
             raise ValueError(f"lut {name}: step 2**{step_log2} is finer than {a.fmt}")
+        if loadable and not name:
+            raise ValueError("a loadable lut needs a name (the tables' key)")
         table = fmt.quantise(np.asarray(table, dtype=float), f"lut {name} table")
         return self._add("lut", (a,), fmt, name, table=tuple(int(v) for v in table),
-                         lo=int(a.fmt.quantise(lo)), shift=shift)
+                         lo=int(a.fmt.quantise(lo)), shift=shift, loadable=bool(loadable))
+
+    @property
+    def tables(self):
+        """The loadable luts by name."""
+        return {n.name: n for n in self.nodes if n.op == "lut" and n.attrs["loadable"]}
+
+    def check_tables(self, tables):
+        """``tables`` (name -> int array) for the loadable luts, checked: every name a
+        loadable lut, each of its length and within its format. Returns {node index:
+        int64 array}; a missing table is the lut's default."""
+        known = self.tables
+        out = {}
+        for name, values in (tables or {}).items():
+            if name not in known:
+                raise ValueError(f"no loadable table {name!r} (the graph's: {sorted(known) or 'none'})")
+            n = known[name]
+            v = np.asarray(values)
+            if not np.issubdtype(v.dtype, np.integer) or v.shape != (len(n.attrs["table"]),):
+                raise ValueError(f"table {name!r} must be {len(n.attrs['table'])} integers, not "
+                                 f"{v.dtype} of shape {v.shape}")
+            if np.any((v < n.fmt.lo) | (v > n.fmt.hi)):
+                raise ValueError(f"table {name!r} has values outside {n.fmt}")
+            out[n.index] = v.astype(np.int64)
+        return out
 
     # -- helpers built from the primitives ---------------------------------------
     def zero(self, fmt):
@@ -337,7 +364,7 @@ def sqrt_int(x, a, fmt):
     return cast_int(r, Fmt(root_bits(a, fmt) + 1, fmt.frac), fmt)
 
 
-def _eval_node(n, vals):
+def _eval_node(n, vals, tables=None):
     a = [vals[x.index] for x in n.args]
     f = [x.fmt for x in n.args]
     op = n.op
@@ -372,7 +399,8 @@ def _eval_node(n, vals):
     if op == "not":
         return 1 - a[0], None
     if op == "lut":
-        table = np.array(n.attrs["table"], dtype=np.int64)
+        table = tables.get(n.index) if tables else None
+        table = np.array(n.attrs["table"], dtype=np.int64) if table is None else table
         s = n.attrs["shift"]
         idx = (a[0] - n.attrs["lo"] + (1 << (s - 1))) >> s
         return table[np.clip(idx, 0, len(table) - 1)], None
@@ -387,14 +415,16 @@ def _check_input(node, src):
     return v
 
 
-def evaluate(graph, particle, meas, masked=True, clips=None):
+def evaluate(graph, particle, meas, masked=True, clips=None, tables=None):
     """Run the graph on N particles: ``particle`` and ``meas`` map input names to int
     arrays (N,) and scalars. Returns (outputs dict of int64 arrays, overflow bool (N,)).
 
     ``masked``: evaluate a guarded node only where its guard holds (fast); False
     evaluates every node on every row, as the HDL does (a test checks both agree).
     ``clips``: a dict that receives, per saturating node that clipped, its clip count
-    (the tool for choosing formats)."""
+    (the tool for choosing formats). ``tables``: the loadable luts' contents by name
+    (``Graph.check_tables``); a lut not named keeps its default."""
+    lut_tables = graph.check_tables(tables)
     n_rows = None
     for name, node in graph.inputs.items():
         src = particle if node.attrs["scope"] == "particle" else meas
@@ -410,7 +440,7 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
         if run is not None:
             for node in graph.inputs.values():
                 _check_input(node, particle if node.attrs["scope"] == "particle" else meas)
-            return run(particle, meas)
+            return run(particle, meas, lut_tables)
     vals, ovf = {}, np.zeros(n_rows, dtype=bool)
     zero = np.zeros(n_rows, dtype=np.int64)  # the value of a node no row uses (shared)
     zero.setflags(write=False)
@@ -430,7 +460,7 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
                 rows_of[n.guard.index] = None if gv.all() else np.flatnonzero(gv)
             rows = rows_of[n.guard.index]
         if rows is None:
-            v, clipped = _eval_node(n, vals)
+            v, clipped = _eval_node(n, vals, lut_tables)
             if clipped is not None and n.saturates:
                 clipped = clipped if n.guard is None else clipped & vals[n.guard.index].astype(bool)
                 ovf |= clipped
@@ -438,7 +468,7 @@ def evaluate(graph, particle, meas, masked=True, clips=None):
             v, clipped = zero, None
         else:
             sub = {x.index: vals[x.index][rows] for x in n.args}
-            v_rows, clipped = _eval_node(n, sub)
+            v_rows, clipped = _eval_node(n, sub, lut_tables)
             v = np.zeros(n_rows, dtype=np.int64)
             v[rows] = v_rows
             if clipped is not None and n.saturates:

@@ -9,7 +9,9 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
   that pole's axis (``prepare_particles``);
 - once per measurement, on the host: p_m, the probe axis z = R_m[:, 2], the world
   wrench f, m, u = z x f, |f|^2, the no-contact log-likelihood and the noise constants
-  (``prepare_measurement``);
+  (``prepare_measurement``), so the noise model is run-time data, as is the cone
+  normaliser's table (``cone_table``, a loadable lut); ``check_noise`` names a sigma
+  outside the formats' ranges;
 - per particle and measurement, in the datapath (``build_lane``):
   1. X = p_m + c z, d = X - p_e, q = R_e^T d;
   2. plane: r = q_3, n_e = e_z;
@@ -50,7 +52,10 @@ GENERAL_INPUTS = (["invS", "S", "l0", "l1", "l2", "cone", "unsup"]
                   + [f"{n}_{s}" for s in ("out", "in") for n in ("uhi", "pk", "rl")])
 
 
-def _phi_table(noise):
+CONE_TABLE = "cone_norm"  # the loadable table's name
+
+
+def _cone_table_reals(noise):
     """log pi((mu phi)^2 + sqrt(2 pi) mu phi s_F + 2 s_F^2) at phi = i * step."""
     phi = np.arange(FX.PHI_LUT_SIZE) * 2.0**FX.PHI_LUT_STEP_LOG2
     cone = noise.friction * phi
@@ -58,16 +63,50 @@ def _phi_table(noise):
     return np.log(math.pi * (cone * cone + math.sqrt(2 * math.pi) * cone * s + 2 * s * s))
 
 
-def build_lane(noise: Noise = Noise(), steps: int = FX.BISECTION_STEPS, general: bool = True):
+def cone_table(noise):
+    """The cone normaliser's table for ``noise`` (int64, ll's format): the contents of the
+    loadable lut ``CONE_TABLE`` (``evaluate``'s tables, the board's SET_TABLE)."""
+    check_noise(noise)
+    return F["ll"].quantise(_cone_table_reals(noise), "cone table")
+
+
+def check_noise(noise):
+    """A DatapathInputError naming every sigma of ``noise`` outside the formats' ranges
+    (formats.NOISE_RANGES), the tip moment's correction beyond its format, or a cone the
+    table's step cannot serve; else None."""
+    bad = [f"{k} = {getattr(noise, k)} is outside [{lo}, {hi}]" for k, (lo, hi) in FX.NOISE_RANGES.items()
+           if not lo <= getattr(noise, k) <= hi]
+    if not bad:
+        corr_max = FX.NOISE_FORMATS["corr_c"].hi * 2.0**-FX.NOISE_FORMATS["corr_c"].frac / math.sqrt(2.0)
+        if noise.unloaded_force / noise.torque > corr_max:
+            bad.append(f"unloaded_force / torque = {noise.unloaded_force / noise.torque:.4g} per m is "
+                       f"above {corr_max:.4g}")
+        if noise.friction / noise.force > FX.CONE_SLOPE_MAX:
+            bad.append(f"friction / force = {noise.friction / noise.force:.4g} per N is above "
+                       f"{FX.CONE_SLOPE_MAX} (the cone table's step)")
+        top = FX.PHI_LUT_SIZE * 2.0**FX.PHI_LUT_STEP_LOG2
+        if noise.max_force + 10 * noise.pull_force > top:
+            bad.append(f"max_force + 10 pull_force = {noise.max_force + 10 * noise.pull_force:.4g} N "
+                       f"is beyond the cone table's {top:g} N")
+    if bad:
+        raise DatapathInputError("the noise model is outside the fixed-point datapath's ranges: "
+                                 + "; ".join(bad))
+
+
+def build_lane(steps: int = FX.BISECTION_STEPS, general: bool = True):
     """The datapath of one lane as a graph (inputs: PARTICLE_INPUTS, GENERAL_INPUTS if
-    ``general``, and the measurement's; outputs ``ll``, ``r``, ``flags``)."""
-    if not isinstance(steps, int) or not 4 <= steps <= 40:
+    ``general``, and the measurement's; outputs ``ll``, ``r``, ``flags``). The noise
+    model is not the graph's: its constants are measurement registers and its cone
+    table the loadable lut ``CONE_TABLE`` (default: ``Noise()``'s)."""
+    if isinstance(steps, Noise):
+        raise TypeError("build_lane takes no noise model (run-time data: FixedModel, the driver)")
+    if not isinstance(steps, int) or isinstance(steps, bool) or not 4 <= steps <= 40:
         raise ValueError(f"bisection steps must be an integer in [4, 40], not {steps!r}")
-    return _build_lane(noise, steps, bool(general))
+    return _build_lane(steps, bool(general))
 
 
 @lru_cache(maxsize=16)
-def _build_lane(noise, steps, general):
+def _build_lane(steps, general):
     g = Graph()
     g.bisection_steps = steps if general else 0  # (the closed forms have no bisection)
     pos, rot, force, ll = F["pos"], F["rot"], F["force"], F["ll"]
@@ -89,7 +128,7 @@ def _build_lane(noise, steps, general):
         ("f0", force), ("f1", force), ("f2", force), ("m0", F["moment"]), ("m1", F["moment"]),
         ("m2", F["moment"]), ("u0", force), ("u1", force), ("u2", force), ("ff", F["force2"]),
         ("ll_none", ll), ("log_norm", ll), ("fmax", force), ("mu", F["coef"])]
-        + [(k, FX.inv_sigma_format(v)) for k, v in inv_sigmas(Constants.from_noise(noise)).items()]}
+        + list(FX.NOISE_FORMATS.items())}
 
     is_plane, is_sph, is_cyl = g.eq(kind, PLANE), g.eq(kind, SPHERE), g.eq(kind, CYLINDER)
     is_round = g.or_(is_sph, is_cyl)
@@ -185,7 +224,8 @@ def _build_lane(noise, steps, general):
         z_c = g.mul(c, m["corr_c"], F["zscore"], "z_c")
         half_sq = g.sub(chi2, g.mul(z_c, z_c, z2, "zz_c"), z2, "chi2")
         half_sq = g.shr(half_sq, 1, "half_chi2")
-        lut = g.lut(phi, _phi_table(noise), ll, 0.0, FX.PHI_LUT_STEP_LOG2, "cone_norm")
+        lut = g.lut(phi, _cone_table_reals(Noise()), ll, 0.0, FX.PHI_LUT_STEP_LOG2, CONE_TABLE,
+                    loadable=True)
         ll_c = g.sub(g.sub(m["log_norm"], g.cast(half_sq, ll), ll), lut, ll, "ll_contact")
         floor = g.const(FX.LL_FLOOR, ll)
         far = _any(g, fars + [g.lt(ll_c, floor)])
@@ -410,10 +450,17 @@ def prepare_measurement(meas, const: Constants):
     regs["ll_none"] = int(_q("ll", ll_none, "no-contact log-likelihood"))
     regs["log_norm"] = int(_q("ll", const.log_norm_contact + const.log_p_phi, "log_norm"))
     for k, v in inv_sigmas(const).items():
-        regs[k] = int(FX.inv_sigma_format(v).quantise(v, k))
+        regs[k] = int(_q_noise(k, v))
     regs["fmax"] = int(_q("force", const.f_max, "F_max"))
     regs["mu"] = int(_q("coef", const.mu, "friction"))
     return regs
+
+
+def _q_noise(name, v):
+    try:
+        return FX.NOISE_FORMATS[name].quantise(v, name)
+    except ValueError as e:
+        raise DatapathInputError(f"{e} (a noise constant: formats.NOISE_RANGES)") from None
 
 
 def inv_sigmas(const):
@@ -443,11 +490,12 @@ class FixedModel:
     name = "fixed"
 
     def __post_init__(self):
-        self.graph = build_lane(self.noise, self.steps, self.general)
+        self.graph = build_lane(self.steps, self.general)
+        self.tables = {CONE_TABLE: cone_table(self.noise)}  # (checks the noise model)
 
     def evaluate_regs(self, particle, meas_regs):
         """Integer registers in, integer outputs (ll, r) and flags out."""
-        out, ovf = evaluate(self.graph, particle, meas_regs)
+        out, ovf = evaluate(self.graph, particle, meas_regs, tables=self.tables)
         return out["ll"], out["r"], flags_of(out, ovf)
 
     def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
@@ -468,5 +516,5 @@ class FixedModel:
         # one evaluation over the n x H (particle, measurement) pairs
         tiled = {k: np.tile(v, H) for k, v in regs.items()}
         meas = {k: np.repeat(np.array([m[k] for m in metas], dtype=np.int64), n) for k in metas[0]}
-        out, _ = evaluate(self.graph, tiled, meas)
+        out, _ = evaluate(self.graph, tiled, meas, tables=self.tables)
         return F["ll"].real(out["ll"]).reshape(H, n).T @ batch.weight

@@ -12,8 +12,16 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
 - Force and moment: 18 fractional bits (4 uN); the pull tail's slope (1/s_phi**2 = 100
   per N) is the binding one. Normalised residues (z-scores: r/s_d, t/s_M, ...) are
   clamped at +-Z_CLAMP by a compare-and-select, not a saturation, so far particles are
-  floored and flagged FAR, not counted as overflows. They and the noise constants
-  1/sigma are 18 bits, so squaring and scaling take one or two 18x18 tiles.
+  floored and flagged FAR, not counted as overflows. They are 18 bits, so squaring
+  takes one 18x18 tile.
+- Noise constants (1/sigma, NOISE_FORMATS): run-time registers of the measurement, so
+  one bitstream serves every noise model within NOISE_RANGES. Each format holds its
+  range's largest value with 2**-14.6 (4e-5) relative precision or better at its
+  smallest, so a z-score of 10 (log L = -50) is off by at most 4e-3 in z^2/2. 26 bits:
+  the scaling product takes one tile and a logic product per z-score.
+- The cone normaliser's table (PHI_LUT_*) is loadable (a SET_TABLE frame); its step
+  keeps the rounding error below 0.05 while mu / s_F <= CONE_SLOPE_MAX (the table's
+  slope, 1.25 mu / s_F per N, at most, times half a step).
 - General quadrics (bisection): the shape is normalised by its smallest semi-axis S
   (|l'| <= 1), the point q' = q / S, and the root parameter u in [0, 1) (mu = u/(1-u),
   lam = mu S**2 ...); every factor T = 1 + u w lies in (0, 3], so products of three
@@ -23,8 +31,6 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   issue 4's lever).
 - Log-likelihood: 10 fractional bits (1e-3) over +-8192; the floor is LL_FLOOR.
 """
-import math
-
 from ..model.likelihood import FLAG_DEGENERATE  # noqa: F401 (bit 0 of the flags)
 from .dataflow import BOOL, Fmt
 
@@ -41,7 +47,6 @@ FORMATS = {
     "dot": Fmt(38, 20),      # n . f
     "normal2": Fmt(44, 30),  # |n|^2
     # normalised residues and the log-likelihood
-    # 1/s_d, 1/s_M, 1/s_F, 1/s_phi: 18 bits, the fraction set by inv_sigma_format
     "zscore_wide": Fmt(32, 12),  # r/s_d etc. before the clamp
     "zscore": Fmt(18, 12),   # ... clamped to +-Z_CLAMP (one 18x18 tile to square)
     "zscore2": Fmt(28, 12),  # the sum of their squares
@@ -68,14 +73,18 @@ FORMATS = {
 
 
 
-def inv_sigma_format(value):
-    """An 18-bit format for a noise constant 1/sigma (one 18x18 tile's operand): as many
-    fractional bits as its integer part leaves, so its relative precision is 2**-17
-    whatever the sigma (the noise model is fixed per build, like the cone's table)."""
-    if not 0 < value < 2.0**16:
-        raise ValueError(f"1/sigma = {value} is outside (0, 65536)")
-    int_bits = max(0, math.floor(math.log2(value)) + 1)
-    return Fmt(18, 17 - int_bits)
+#: The noise constants' formats (measurement registers), and the sigmas they cover.
+NOISE_FORMATS = {
+    "inv_sd": Fmt(26, 11),    # 1 / s_d, per m: 50 .. 10,000
+    "inv_sm": Fmt(26, 17),    # 1 / s_M, per Nm: 0.2 .. 200
+    "inv_sf": Fmt(26, 20),    # 1 / s_F, per N: 1/30 .. 20
+    "inv_sphi": Fmt(26, 18),  # 1 / pull_force, per N: 0.1 .. 100
+    "corr_c": Fmt(26, 18),    # sqrt(2) s_n / s_M, per m (the tip moment's correction): < 128
+}
+#: (low, high) of each noise-model sigma (the prior file's ``noise`` keys) the formats
+#: take; ``golden.fixed.datapath.check_noise`` names any that falls outside.
+NOISE_RANGES = {"distance": (1e-4, 0.02), "torque": (5e-3, 5.0), "force": (0.05, 30.0),
+                "pull_force": (0.01, 10.0), "friction": (0.0, 1.0)}
 
 
 Z_CLAMP = 30.0         # |z-score| beyond this: the particle is FAR (0.5 z^2 > 450)
@@ -85,6 +94,7 @@ ASPECT_MAX = 8.0       # largest/smallest semi-axis of a general quadric
 FILL_BELOW = 2.0**-3   # the hard case: fill p'_k from the surface when T_k is below this
 PHI_LUT_STEP_LOG2 = -3  # the cone normaliser's table: phi in steps of 1/8 N
 PHI_LUT_SIZE = 512      # ... over [0, 64) N
+CONE_SLOPE_MAX = 0.6    # largest friction / s_F (per N) the table's step serves
 BISECTION_STEPS = 30   # default number of bisection steps (u to 2**-30)
 
 # Flag bits of every evaluation; bit 0 is the float model's FLAG_DEGENERATE.

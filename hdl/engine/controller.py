@@ -1,7 +1,7 @@
 """The command controller: requests in, checks, loads, runs, responses out."""
 from contextlib import contextmanager
 
-from amaranth.hdl import Cat, Module, Mux, Signal
+from amaranth.hdl import Cat, Module, Mux, Shape, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -38,6 +38,7 @@ length_tests_layout = data.StructLayout({
     "read_args": 1,    # len = ReadArgsLayout's bytes: READ_RESULTS
     "measurement": 1,  # len = M: SET_MEASUREMENT
     "load": 1,         # len >= LoadHeaderLayout's bytes + P: LOAD_PARTICLES (at least one)
+    "table": 1,        # len >= LoadHeaderLayout's bytes + T: SET_TABLE (at least one)
 })
 
 
@@ -63,6 +64,9 @@ class Controller(wiring.Component):
         Particles the store holds.
     max_payload : int
         The receiver's buffer (the largest request payload).
+    table : wiring.Signature or None
+        The datapath's loadable-table port (``hdl.lane.table_signature``): SET_TABLE
+        writes it; None: SET_TABLE is an unknown command.
 
     Members
     -------
@@ -87,9 +91,11 @@ class Controller(wiring.Component):
     rejected : Out(16)
     response : Out(stream.Signature(response_layout(capacity, max_read)))
     header_sent : In(1)
+    table : Out(table)
+        Only with a table: one entry a cycle while SET_TABLE writes.
     """
 
-    def __init__(self, p_layout, m_layout, r_layout, capacity, max_payload):
+    def __init__(self, p_layout, m_layout, r_layout, capacity, max_payload, table=None):
         self.p_layout, self.m_layout, self.r_layout = p_layout, m_layout, r_layout
         self.particle_bytes = record_bytes(p_layout)
         self.meas_bytes = record_bytes(m_layout)
@@ -100,7 +106,13 @@ class Controller(wiring.Component):
         check_int("max_payload", max_payload, need, MAX_PAYLOAD)
         self.capacity, self.max_payload = capacity, max_payload
         self.max_read = (max_payload - 1) // self.result_bytes
-        super().__init__({
+        self.table_sig = table
+        if table is not None:
+            self.table_bytes = -(-Shape.cast(table.members["data"].shape).width // 8)
+            self.table_size = 1 << Shape.cast(table.members["addr"].shape).width
+            if LOAD_HEADER_BYTES + self.table_bytes > max_payload:
+                raise ValueError(f"max_payload {max_payload} cannot hold one table entry")
+        members = {
             "frame": In(stream.Signature(FrameHeader)),
             "error": In(stream.Signature(8)),
             "rd_addr": Out(range(max_payload)),
@@ -117,11 +129,16 @@ class Controller(wiring.Component):
             "rejected": Out(16),
             "response": Out(stream.Signature(response_layout(capacity, self.max_read))),
             "header_sent": In(1),
-        })
+        }
+        if table is not None:
+            members["table"] = Out(table)
+        super().__init__(members)
 
     def elaborate(self, platform):
         m = Module()
         PB, MB, RB = self.particle_bytes, self.meas_bytes, self.result_bytes
+        has_table = self.table_sig is not None
+        TB = self.table_bytes if has_table else 1
         cap = self.capacity
         busy, stored = self.busy, self.stored
         resp = self.response.payload
@@ -138,6 +155,7 @@ class Controller(wiring.Component):
         widx = Signal(range(cap + 1))
         bcnt = Signal(range(PB))
         rec_buf = Signal(8 * PB, reset_less=True)   # data registers: no reset (fan-out)
+        ntab = Signal(range((self.max_payload - LOAD_HEADER_BYTES) // TB + 2))
         meas_sr = Signal(8 * MB, reset_less=True)
         m.d.comb += self.meas.eq(meas_sr[:self.m_layout.size])
         m.d.sync += self.run_start.eq(0)      # a pulse
@@ -202,7 +220,8 @@ class Controller(wiring.Component):
                                  len_is.run_args.eq(flen == RUN_ARGS_BYTES),
                                  len_is.read_args.eq(flen == READ_ARGS_BYTES),
                                  len_is.measurement.eq(flen == MB),
-                                 len_is.load.eq(flen >= LOAD_HEADER_BYTES + PB)]
+                                 len_is.load.eq(flen >= LOAD_HEADER_BYTES + PB),
+                                 len_is.table.eq(flen >= LOAD_HEADER_BYTES + TB)]
                     m.next = "DECODE"
 
             with m.State("DECODE"):
@@ -226,6 +245,11 @@ class Controller(wiring.Component):
                     with m.Case(Command.READ_SUMMARY):
                         with checked(len_is.empty):
                             respond(ok, Source.SUMMARY, SUMMARY_BYTES, N_KINDS + 1)
+                    if has_table:
+                        with m.Case(Command.SET_TABLE):
+                            with checked(len_is.table, idle=False):  # BUSY after the count, as LOAD's
+                                m.d.sync += [rem.eq(length - LOAD_HEADER_BYTES), ntab.eq(0)]
+                                m.next = "TABLE_COUNT"
                     with m.Default():
                         respond(Status.UNKNOWN_CMD)
 
@@ -273,6 +297,10 @@ class Controller(wiring.Component):
                         m.d.sync += stored.eq(load_end)
                     respond(ok, Source.COUNT, record_bytes(CountLayout))
 
+            if has_table:
+                self._table_states(m, reader, start_read, respond, args_state, rem, ntab, byte, rv,
+                                   last_byte, load_start, length, TB, busy)
+
             with m.State("MEAS_READ"):
                 reader()
                 with m.If(rv):
@@ -311,6 +339,52 @@ class Controller(wiring.Component):
                     m.d.sync += self.response.valid.eq(0)
                     m.next = "IDLE"
 
+        return self._release(m, take_frame, resp)
+
+    def _table_states(self, m, reader, start_read, respond, args_state, rem, ntab, byte, rv, last_byte,
+                      load_start, length, TB, busy):
+        """SET_TABLE: k = (len - 4) / T by subtraction, then start, then the entries."""
+        size = self.table_size
+        tab_end = Signal(33)
+        taddr = Signal(range(size + 1))
+        tcnt = Signal(range(TB))
+        tab_buf = Signal(8 * TB, reset_less=True)
+        entry = Cat(tab_buf[8:], byte)
+        width = Shape.cast(self.table_sig.members["data"].shape).width
+        m.d.comb += [self.table.addr.eq(taddr), self.table.data.eq(entry[:width])]
+        with m.State("TABLE_COUNT"):
+            with m.If(rem >= TB):
+                m.d.sync += [rem.eq(rem - TB), ntab.eq(ntab + 1)]
+            with m.Elif(rem != 0):
+                respond(Status.BAD_LENGTH)
+            with m.Elif(busy):
+                respond(Status.BUSY)
+            with m.Else():
+                start_read(0, LOAD_HEADER_BYTES)
+                m.next = "TABLE_ARGS"
+        args_state("TABLE_ARGS", "TABLE_CHECK")
+        with m.State("TABLE_CHECK"):
+            m.d.sync += [tab_end.eq(load_start + ntab), taddr.eq(load_start), tcnt.eq(0)]
+            m.next = "TABLE_GO"
+        with m.State("TABLE_GO"):
+            with m.If(tab_end > size):
+                respond(Status.BAD_ARGUMENT)
+            with m.Else():
+                start_read(LOAD_HEADER_BYTES, length)
+                m.next = "TABLE_WRITE"
+        with m.State("TABLE_WRITE"):
+            reader()
+            with m.If(rv):  # the entry's bytes, low first, as a particle record's
+                m.d.sync += tab_buf.eq(entry)
+                with m.If(tcnt == TB - 1):
+                    m.d.comb += self.table.en.eq(1)
+                    m.d.sync += [tcnt.eq(0), taddr.eq(taddr + 1)]
+                with m.Else():
+                    m.d.sync += tcnt.eq(tcnt + 1)
+            with m.If(last_byte):
+                respond(Status.OK)
+
+    def _release(self, m, take_frame, resp):
         with m.If(self.header_sent):
             # the request's payload has been read: release the receiver
             m.d.comb += self.frame.ready.eq(take_frame)

@@ -5,18 +5,19 @@ from amaranth.lib.wiring import In, Out
 
 from golden.fixed.datapath import KIND_NONE
 
-from .store import check_geometry
+from .store import READ_LATENCY, check_geometry
 
 __all__ = ["Sequencer"]
 
 
 class Sequencer(wiring.Component):
     """Runs: ``start`` (a registered pulse) takes ``count`` and raises ``busy``; the
-    beats 0 .. ceil(count / lanes) - 1 are read from the store (``rd_*``) into a
-    register and offered on ``o`` (the datapath's input) at one beat per cycle while
-    ``o`` moves; the unused lanes of the last beat get the kind ``KIND_NONE``.  ``done``
-    (the collector has stored the last beat's results) ends the run: ``busy`` falls
-    and ``evaluations`` grows by the run's count.
+    beats 0 .. ceil(count / lanes) - 1 are read from the store (``rd_*``, a pipeline of
+    ``READ_LATENCY`` stages) into a register and offered on ``o`` (the datapath's input)
+    at one beat per cycle while ``o`` moves (the read pipeline and ``o`` move together:
+    where ``o`` holds, all hold); the unused lanes of the last beat get the kind
+    ``KIND_NONE``.  ``done`` (the results of the last beat are stored and summarised)
+    ends the run: ``busy`` falls and ``evaluations`` grows by the run's count.
 
     Parameters
     ----------
@@ -79,12 +80,13 @@ class Sequencer(wiring.Component):
             m.d.sync += [busy.eq(1), run_count.eq(self.count), beats.eq(beats_new),
                          self.last_beat.eq(beats_new - 1)]
 
-        # memories -> register -> datapath
+        # memories (READ_LATENCY stages) -> register -> datapath; valid and padding
+        # travel beside the read
         ib = Signal(range(depth + 1))        # beats issued
         advance = Signal()
         issuing = Signal()
-        a_valid = Signal()
-        a_pad = Signal(L)
+        r_valid = [Signal(name=f"rd_valid{s}") for s in range(READ_LATENCY)]
+        r_pad = [Signal(L, name=f"rd_pad{s}") for s in range(READ_LATENCY)]
         i_bits = Signal(L * self.p_layout.size, reset_less=True)  # data: no reset (fan-out)
         m.d.comb += [advance.eq(~self.o.valid | self.o.ready),
                      issuing.eq(busy & (ib < beats)),
@@ -93,14 +95,17 @@ class Sequencer(wiring.Component):
         padded = []
         for j in range(L):
             rec = self.rd_data[j]
-            kind = Mux(a_pad[j], KIND_NONE, rec[koff:koff + kw])
+            kind = Mux(r_pad[-1][j], KIND_NONE, rec[koff:koff + kw])
             padded.append(Cat(rec[:koff], kind, rec[koff + kw:]))
         with m.If(self.start):
             m.d.sync += ib.eq(0)
-        with m.Elif(advance):
-            m.d.sync += [a_valid.eq(issuing), self.o.valid.eq(a_valid), i_bits.eq(Cat(*padded)),
-                         a_pad.eq(Cat(*[Cat(Const(j, lg), ib) >= run_count if lg else
-                                        Const(0, 1) for j in range(L)]))]
-            with m.If(issuing):
-                m.d.sync += ib.eq(ib + 1)
+        with m.Elif(advance & issuing):
+            m.d.sync += ib.eq(ib + 1)
+        with m.If(advance):
+            m.d.sync += [r_valid[0].eq(issuing),
+                         r_pad[0].eq(Cat(*[Cat(Const(j, lg), ib) >= run_count if lg else
+                                           Const(0, 1) for j in range(L)])),
+                         *[r_valid[s].eq(r_valid[s - 1]) for s in range(1, READ_LATENCY)],
+                         *[r_pad[s].eq(r_pad[s - 1]) for s in range(1, READ_LATENCY)],
+                         self.o.valid.eq(r_valid[-1]), i_bits.eq(Cat(*padded))]
         return m

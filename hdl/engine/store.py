@@ -1,12 +1,17 @@
 """The particle store: particle records and, apart, their kinds, in block RAM."""
-from amaranth.hdl import Module, unsigned
+from amaranth.hdl import Cat, Module, Mux, Signal, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
 from ..util import check_int
 
-__all__ = ["ParticleStore", "check_geometry"]
+__all__ = ["ParticleStore", "check_geometry", "read_slices", "READ_LATENCY"]
+
+#: Cycles (with ``rd_en``) from ``ParticleStore.rd_addr`` to ``rd_data``.
+READ_LATENCY = 2
+EBR_BITS = 18 * 1024  # an ECP5 DP16KD
+EBRS_PER_COPY = 8     # block RAMs one copy of an address drives, about
 
 
 def check_geometry(lanes, capacity):
@@ -21,10 +26,36 @@ def check_geometry(lanes, capacity):
     return lanes.bit_length() - 1
 
 
+def read_slices(width, depth):
+    """The column slices ``(lo, hi)`` a lane's particle memory (``width`` bits,
+    ``depth`` rows) is split into, each with its own copy of the addresses: about
+    ``EBRS_PER_COPY`` block RAMs each, whole multiples of 36 bits (every ECP5 block RAM
+    width divides 36, so the split costs no block RAM)."""
+    per = max(36, EBRS_PER_COPY * EBR_BITS // depth // 36 * 36)
+    return [(lo, min(lo + per, width)) for lo in range(0, width, per)]
+
+
+def _copies(m, name, shape, n, value, en=1):
+    """``n`` equal registers (all start at 0) taking ``value`` where ``en``, to share
+    out its fan-out.  Synthesis merges identical registers, so each also XORs in itself
+    and its neighbour (equal: the XOR is 0), which keeps them apart without a select
+    net shared by all (a reset or an enable would be one)."""
+    regs = [Signal(shape, name=f"{name}{g}", reset_less=True) for g in range(n)]
+    for g, r in enumerate(regs):
+        new = Mux(en, value, r)
+        m.d.sync += r.eq(new if n == 1 else new ^ r ^ regs[(g + 1) % n])
+    return regs
+
+
 class ParticleStore(wiring.Component):
     """``capacity`` particle records in ``lanes`` memories (particle i in memory
     ``i % lanes`` at address ``i // lanes``), read a beat (``lanes`` records) at a time;
     the kinds again in memories of their own, read by the result pipeline.
+
+    For timing the particle memories are split by columns (``read_slices``), each slice
+    with its own registered copy of the read address and of the write port, so that no
+    register drives all the block RAMs across the die: reads take ``READ_LATENCY``
+    (2) cycles, writes land a cycle after ``wr_en``.
 
     Parameters
     ----------
@@ -40,8 +71,8 @@ class ParticleStore(wiring.Component):
     wr_data : In(p_layout.size)
     wr_en : In(1)
     rd_addr : In(range(capacity // lanes))
-        The beat read when ``rd_en`` (1-cycle latency): ``rd_data[j]`` is particle
-        ``lanes * rd_addr + j``.
+        The beat read (a pipeline of ``READ_LATENCY`` stages that moves where
+        ``rd_en``): ``rd_data[j]`` is particle ``lanes * rd_addr + j``.
     rd_en : In(1)
     rd_data : Out(data.ArrayLayout(p_layout.size, lanes))
     kind_addr : In(range(capacity // lanes))
@@ -55,6 +86,7 @@ class ParticleStore(wiring.Component):
             raise ValueError("the particle layout has no field 'kind'")
         self.p_layout, self.lanes, self.capacity = p_layout, lanes, capacity
         self.depth = capacity // lanes
+        self.slices = read_slices(p_layout.size, self.depth)
         kind = p_layout["kind"]
         self.kind_offset, self.kind_width = kind.offset, kind.width
         super().__init__({
@@ -70,20 +102,32 @@ class ParticleStore(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        lg, ko, kw = self.lg, self.kind_offset, self.kind_width
-        for j in range(self.lanes):
-            pmem = Memory(shape=unsigned(self.p_layout.size), depth=self.depth, init=[])
-            kmem = Memory(shape=unsigned(kw), depth=self.depth, init=[])
-            m.submodules[f"particles{j}"], m.submodules[f"kinds{j}"] = pmem, kmem
-            p_wr, p_rd = pmem.write_port(), pmem.read_port()
-            k_wr, k_rd = kmem.write_port(), kmem.read_port()
+        L, lg, ko, kw = self.lanes, self.lg, self.kind_offset, self.kind_width
+        S, addr = len(self.slices), range(self.depth)
+        # one copy of each address per slice of each lane; the data once
+        rd_addr = _copies(m, "rd_addr_c", addr, L * S, self.rd_addr, self.rd_en)
+        wr_addr = _copies(m, "wr_addr_c", addr, L * S, self.wr_index[lg:])
+        wr_data = Signal(self.p_layout.size, reset_less=True)
+        m.d.sync += wr_data.eq(self.wr_data)
+        for j in range(L):
             bank = (self.wr_index[:lg] == j) if lg else 1
-            m.d.comb += [p_wr.addr.eq(self.wr_index[lg:]), p_wr.data.eq(self.wr_data),
-                         p_wr.en.eq(self.wr_en & bank),
-                         k_wr.addr.eq(self.wr_index[lg:]), k_wr.data.eq(self.wr_data[ko:ko + kw]),
-                         k_wr.en.eq(self.wr_en & bank),
-                         p_rd.addr.eq(self.rd_addr), p_rd.en.eq(self.rd_en),
-                         self.rd_data[j].eq(p_rd.data),
+            wr_en = _copies(m, f"wr_en_l{j}_c", 1, S, self.wr_en & bank)
+            reads = []
+            for s, (lo, hi) in enumerate(self.slices):
+                mem = Memory(shape=unsigned(hi - lo), depth=self.depth, init=[])
+                m.submodules[f"particles{j}" + (f"_{s}" if S > 1 else "")] = mem
+                wr, rd = mem.write_port(), mem.read_port()
+                g = j * S + s
+                m.d.comb += [wr.addr.eq(wr_addr[g]), wr.data.eq(wr_data[lo:hi]),
+                             wr.en.eq(wr_en[s]), rd.addr.eq(rd_addr[g]), rd.en.eq(self.rd_en)]
+                reads.append(rd.data)
+            m.d.comb += self.rd_data[j].eq(Cat(*reads))
+
+            kmem = Memory(shape=unsigned(kw), depth=self.depth, init=[])
+            m.submodules[f"kinds{j}"] = kmem
+            k_wr, k_rd = kmem.write_port(), kmem.read_port()
+            m.d.comb += [k_wr.addr.eq(wr_addr[j * S]), k_wr.data.eq(wr_data[ko:ko + kw]),
+                         k_wr.en.eq(wr_en[0]),
                          k_rd.addr.eq(self.kind_addr), k_rd.en.eq(1),
                          self.kind_data[j].eq(k_rd.data)]
         return m

@@ -21,6 +21,29 @@ void* qpf_new() { return new Lane(); }
 void qpf_free(void* h) { delete static_cast<Lane*>(h); }
 int qpf_widths(int* w) { w[0] = IN_WORDS; w[1] = OUT_WORDS; w[2] = MEAS_WORDS; return 0; }
 
+// Writes a loadable table's n entries (raw two's complement words), one a cycle, as
+// RtlDatapath's testbench does (the idle cycle before it too, after a batch); returns
+// 1 when the design has no table.
+int qpf_table(void* h, const uint32_t* values, int64_t n) {
+#if HAS_TABLE
+    Lane& s = *static_cast<Lane*>(h);
+    Vtop* t = s.top;
+    if (s.batches++ > 0) {
+        t->in_valid = 0; t->out_ready = 0; t->table_en = 0; t->eval(); s.tick();
+    }
+    t->in_valid = 0; t->out_ready = 0;
+    for (int64_t i = 0; i < n; i++) {
+        t->table_addr = i; t->table_data = values[i]; t->table_en = 1;
+        t->eval(); s.tick();
+    }
+    t->table_en = 0; t->eval();
+    return 0;
+#else
+    (void)h; (void)values; (void)n;
+    return 1;
+#endif
+}
+
 // Returns 0 when every result is in, 1 when `limit` cycles passed first, 2 when the
 // host's ready bits ran out; `cycles` and `used` (ready bits consumed) are set either way.
 int qpf_run(void* h, const uint32_t* meas, const uint32_t* in, int64_t beats, uint32_t* out,
