@@ -291,3 +291,23 @@ def test_the_posterior_samples_widen_a_curved_ridge_only():
         assert np.all(o["x_std"] >= s_lap * (1 - 1e-9))
         assert np.all(o["x_std"] < 1.3 * s_lap), (o["name"], o["x_std"] / s_lap)
         assert np.all(np.abs(_z(mc, j)) < 3.0)
+
+
+def test_an_online_estimate_that_is_off_is_refined_not_emptied():
+    """The filter's estimate of the ball 2 cm off (its samples all unexplained by it):
+    they stay the ball's, and the refinement finds it (it used to drop every sample and
+    keep the estimate that was off)."""
+    from golden.model.filter import refine_environment
+    objects, probe = [], {"mean": C_TRUE + 1e-3, "std": 2e-3}
+    for j, o in enumerate(DEMO.truth["objects"], start=1):
+        params = dict(o["params"])
+        if o["name"] == "ball":
+            params["pz"] += 0.02
+        objects.append({"name": o["name"], "kind": o["kind"], "params": params,
+                        "std": {p: 3e-3 for p in params}})
+    out, probe_out, summary, _ = refine_environment(DEMO.prior, CONST, MEAS, _prob(), objects, probe, DEMO.t)
+    ball = next(o for o in out if o["name"] == "ball")
+    truth = next(o for o in DEMO.truth["objects"] if o["name"] == "ball")["params"]
+    assert summary["samples"]["ball"] == np.count_nonzero(LABELS == "ball")
+    assert all(abs(ball["params"][p] - v) < 3 * ball["std"][p] for p, v in truth.items()), ball
+    assert abs(ball["params"]["pz"] - truth["pz"]) < 1e-3

@@ -360,6 +360,9 @@ class ParticleFilter:
         return objects, {"mean": float(c_mean), "std": float(c_std)}
 
 
+UNEXPLAINED_MAX = 0.5  # beyond this share of its samples unexplained, the online estimate is off, not they
+
+
 def _unimodal_std(laplace, mode, mean):
     """The reported std of a refined parameter: the Laplace std, but at least |mean -
     mode| / sqrt(3), the least std a unimodal density with that mean and mode can have
@@ -418,11 +421,12 @@ def refine_environment(prior, const, measurements, prob, objects, probe, t=None)
     prob = np.where([n in listed for n in prior.names], prob, 0.0)  # the objects the filter reports
     start = start_from_environment(prior, objects, probe)
     owned = attribute(prob, prior.names)
-    for o in objects:  # the samples the online estimate cannot explain are not the object's
+    for o in objects:  # the samples the online estimate cannot explain are not the object's ...
         j = prior.names.index(o["name"])
         bad = owned[j][_samples_excess(prior, const, measurements, owned[j], o, probe["mean"])
                        > RefineConfig.outlier_chi2]
-        prob[bad, j] = 0.0
+        if bad.size <= UNEXPLAINED_MAX * owned[j].size:  # ... unless it is the estimate that is off
+            prob[bad, j] = 0.0
     owned = attribute(prob, prior.names)
     ref = refine(prior, const, measurements, prob, *start, t=t)
     if not _explains(prior, const, measurements, owned, objects, probe, ref):
