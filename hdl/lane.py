@@ -202,10 +202,16 @@ class _LaneBuilder:
             prev = t
 
     def _memory_delay(self, members, srcs, t0, d):
-        """A circular buffer of depth d (d - 1 and an output register when deep: the
-        block RAM's clock-to-out then starts a cycle of its own)."""
+        """A circular buffer of depth d (when deep: an input register, d - 2 and an output
+        register: the memory's write data and its clock-to-out each get a cycle of their
+        own, so neither spans the die)."""
         if self.deep:
-            outs = self._memory_delay_raw(members, srcs, t0, d - 1)
+            staged = []
+            for i, src in zip(members, srcs):
+                r = self._reg(src.shape(), f"n{i}_dlyin{t0 + 1}")
+                self._sync(r.eq(src))
+                staged.append(r)
+            outs = self._memory_delay_raw(members, staged, t0 + 1, d - 2)
             regs = []
             for i, o in zip(members, outs):
                 r = self._reg(o.shape(), f"n{i}_dly{t0 + d}")
