@@ -62,14 +62,8 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
     if name == "fixed":  # the closed forms alone give the same numbers, faster
         return FixedModel(prior.noise, general=general)
     if name == "board" and port is not None:
-        from .driver import Driver, LinkError, SerialTransport
-        board = Driver(SerialTransport(port, baud), noise=prior.noise)
-        try:
-            board.check_kinds(prior)
-        except LinkError as e:
-            board.close()
-            raise UsageError(str(e)) from None
-        return board
+        from .driver import Driver, SerialTransport
+        return _carrying(Driver(SerialTransport(port, baud), noise=prior.noise), prior)
     from sim.harness import HarnessError
     from sim.verilator import ToolMissing
     try:
@@ -91,11 +85,16 @@ def _simulated_board(prior, simulator, baud):
     from hdl.top import BoardTop
     from sim.transport import SimTransport
 
-    from .driver import Driver, LinkError
+    from .driver import Driver
     top = BoardTop(load_board("ulx3s-85f"), graph=build_lane(general=False), baud=baud)
     top._MustUse__silence = True  # its engine is simulated, not the pins around it
     transport = SimTransport(top.engine, uart_divisor=top.divisor, simulator=simulator)
-    board = Driver(transport, noise=prior.noise)
+    return _carrying(Driver(transport, noise=prior.noise), prior)
+
+
+def _carrying(board, prior):
+    """``board`` if its lane carries every kind of ``prior``, else a UsageError naming them."""
+    from .driver import LinkError
     try:
         board.check_kinds(prior)
     except LinkError as e:

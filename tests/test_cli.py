@@ -169,6 +169,28 @@ def test_simulated_board_through_its_uart_is_identical_to_fixed(demo_files, tmp_
     assert res["board"] == res["fixed"]
 
 
+@pytest.mark.slow
+def test_the_board_refuses_kinds_it_does_not_carry_and_takes_any_noise_in_range(tmp_path, capsys):
+    """The simulated closed-form board: a prior with an ellipsoid, a cone and a hyperboloid
+    is refused, naming them, and nothing is written; a noise model outside the formats'
+    ranges is refused before any board is built."""
+    from pathlib import Path
+    scene = Path(__file__).parent.parent / "examples" / "scene.json"
+    csv, prior = tmp_path / "scene.csv", tmp_path / "prior.json"
+    assert main(["synth", str(scene), str(csv), "--prior-out", str(prior), "--seed", "2"]) == 0
+    out = tmp_path / "r.json"
+    board = ["--backend", "board", "--simulator", "verilator", "--baud", "3000000"]
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), *board, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "closed-form" in err and "dome (ellipsoid)" in err and "LANE=general" in err
+    assert not out.exists()
+    data = json.loads(prior.read_text())
+    data["noise"] = {**data.get("noise", {}), "distance": 0.05}
+    prior.write_text(json.dumps(data))
+    assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), *board, "--quiet"]) == 2
+    assert "distance = 0.05 is outside" in capsys.readouterr().err and not out.exists()
+
+
 def test_board_backend_without_a_board_is_a_clear_error(demo_files, tmp_path, capsys):
     csv, prior = demo_files
     out = tmp_path / "r.json"
