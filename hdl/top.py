@@ -17,11 +17,11 @@ is ``quadpf/driver.py``.
 
 On the fast lane (``build_lane(general=False)``) of ``golden/fixed/formats.py`` as it
 stands a particle record is 45 bytes (359 bits: kind u4 at bit 0, R00..R22 s25.23,
-pe0..pe2, c, rad s26.22), a measurement 76 bytes (605 bits) and a result 8 bytes (ll
+pe0..pe2, c, rad s26.22), a measurement 81 bytes (645 bits) and a result 8 bytes (ll
 s24.10 at bit 0, r s26.22 at bit 24, flags u8 at bit 50); STATUS reports the sizes and
 a graph id, so a host built from other formats is caught.
 
-Timing: a run of n particles takes about ``ceil(n / lanes) + latency + 8 + log2(lanes)``
+Timing: a run of n particles takes about ``ceil(n / lanes) + latency + 9 + log2(lanes)``
 clock cycles (the store's read and the summaries are pipelined too), far less than one
 STATUS exchange over the UART.
 """

@@ -444,7 +444,7 @@ def test_summaries_pipeline_equals_the_model(lanes):
     before the records include the beat flagged ``last``."""
     capacity = 1024
     dut = Summaries(R_LAYOUT, 4, lanes, capacity)
-    assert dut.latency == 2 + {1: 0, 2: 1, 4: 2}[lanes]
+    assert dut.latency == 3 + {1: 0, 2: 1, 4: 2}[lanes]
     rng = np.random.default_rng(40 + lanes)
     n = 400
     res, cols = records(rng, R_LAYOUT, n * lanes)

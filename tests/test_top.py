@@ -405,7 +405,7 @@ def test_busy_falls_only_with_the_summary_final(monkeypatch):
     engine = ParticleEngine(MODEL.graph, lanes, CAPACITY, MAXP, TIMEOUT, freeze_idle=True)
     transport = SimTransport(engine)
     summ, = watched
-    assert summ.latency == 3
+    assert summ.latency == 4  # (3 + log2 lanes)
     at_fall = []
 
     async def monitor(ctx):

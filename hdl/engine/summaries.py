@@ -69,8 +69,9 @@ class Summaries(wiring.Component):
     @property
     def latency(self):
         """Cycles from a beat accepted on ``i`` to ``records`` including it: the beat's
-        register, one per level of the lane tree (log2(lanes)), the accumulators."""
-        return 2 + self.lg
+        register, the per-kind candidates', one per level of the lane tree
+        (log2(lanes)), the accumulators."""
+        return 3 + self.lg
 
     def elaborate(self, platform):
         m = Module()
@@ -89,11 +90,27 @@ class Summaries(wiring.Component):
             for k in range(N_KINDS):
                 m.d.sync += hit[k][j].eq(self.i.valid & beat.ok[j] & (beat.kinds[j] == k))
 
-        # per kind: the candidates (hit, ll) and the counts (all, then per flag bit)
-        best = [[(hit[k][j], ll[j]) for j in range(L)] for k in range(N_KINDS)]
-        counts = [[[hit[k][j] for j in range(L)]]
-                  + [[hit[k][j] & fl[j][b] for j in range(L)] for b in range(N_FLAGS)]
-                  for k in range(N_KINDS)]
+        # stage 1, per kind: the candidates (hit, ll or the floor: a register of each kind's
+        # own, so no ll bit fans out to every kind's comparator) and the count bits (all,
+        # then per flag bit)
+        ll_min = self.ll_floor
+        best, counts = [], []
+        for k in range(N_KINDS):
+            row, bits = [], [[] for _ in range(1 + N_FLAGS)]
+            for j in range(L):
+                h = Signal(name=f"cand_hit_k{k}_l{j}")
+                v = Signal(signed(llw), name=f"cand_k{k}_l{j}", reset_less=True)
+                m.d.sync += [h.eq(hit[k][j]), v.eq(Mux(hit[k][j], ll[j], ll_min))]
+                row.append((h, v))
+                for c in range(1 + N_FLAGS):
+                    b = Signal(name=f"cbit{c}_k{k}_l{j}")
+                    m.d.sync += b.eq(hit[k][j] if c == 0 else hit[k][j] & fl[j][c - 1])
+                    bits[c].append(b)
+            best.append(row)
+            counts.append(bits)
+        start_1, last_1 = Signal(name="start_s1"), Signal(name="last_s1")
+        m.d.sync += [start_1.eq(start), last_1.eq(last)]
+        start, last = start_1, last_1
         level = 0
         while len(best[0]) > 1:  # the tree: pairs of lanes, one register level each
             level += 1
@@ -107,13 +124,12 @@ class Summaries(wiring.Component):
                         m.d.sync += s.eq(a + b)
                         sums.append(s)
                     counts[k][c] = sums
-            start_n, last_n = Signal(name=f"start_s{level}"), Signal(name=f"last_s{level}")
+            start_n, last_n = Signal(name=f"start_t{level}"), Signal(name=f"last_t{level}")
             m.d.sync += [start_n.eq(start), last_n.eq(last)]
             start, last = start_n, last_n
         m.d.comb += self.done.eq(last)
 
         # the accumulators: start (as it arrives) clears them
-        ll_min = self.ll_floor
         for k in range(N_KINDS):
             mx = Signal(signed(llw), init=ll_min, name=f"max_ll_k{k}")
             cnt = [Signal(range(cap + 1), name=f"count_k{k}" if c == 0 else f"flag{c - 1}_k{k}")
