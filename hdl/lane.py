@@ -28,7 +28,7 @@ from .arith import divider_stages, sqrt_stages
 from .schedule import latency, schedule
 
 MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
-LUT_TILE_MAX = 9      # deep: a partial product with an operand this narrow is built in logic
+LUT_TILE_MAX = 8      # deep: a partial product with an operand this narrow is built in logic
 
 
 def shape_of(fmt):

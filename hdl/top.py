@@ -16,8 +16,8 @@ machine (``Controller``) and the serialiser of its responses (``Responder``).
 is ``quadpf/driver.py``.
 
 On the fast lane (``build_lane(general=False)``) of ``golden/fixed/formats.py`` as it
-stands a particle record is 45 bytes (359 bits: kind u4 at bit 0, R00..R22 s25.23,
-pe0..pe2, c, rad s26.22), a measurement 81 bytes (645 bits) and a result 8 bytes (ll
+stands a particle record is 40 bytes (317 bits: kind u4 at bit 0, R00..R22 s21.19,
+pe0..pe2 s26.22, c, rad s23.22), a measurement 80 bytes (633 bits) and a result 8 bytes (ll
 s24.10 at bit 0, r s26.22 at bit 24, flags u8 at bit 50); STATUS reports the sizes and
 a graph id, so a host built from other formats is caught.
 
@@ -239,7 +239,7 @@ class SerialEngine(wiring.Component):
 
 # -- the board ---------------------------------------------------------------------------
 DEFAULT_CAPACITY = 4096   # with the fast lane: 96 of the 208 DP16KD (8192: 189, routes far worse)
-DEFAULT_MAX_PAYLOAD = 2029  # 4 + 45 records of 45 bytes; one 2k x 9 DP16KD
+DEFAULT_MAX_PAYLOAD = 2029  # 4 + 50 records of 40 bytes and more; one 2k x 9 DP16KD
 DEFAULT_BAUD = 115200
 DEFAULT_TIMEOUT_S = 0.02  # inter-byte timeout inside a frame (USB adapters pause)
 
@@ -307,10 +307,11 @@ class BoardTop(wiring.Component):
         return m
 
 
-def make_top(board, noise=None):
-    """The ``hdl.build`` factory: ``BoardTop(board)`` with the defaults. The noise model
-    is run-time data (the host loads it), so ``noise`` (``quadpf.bitstream --prior``) is
-    only checked against the formats' ranges: the same design serves every prior."""
+def make_top(board, noise=None, lanes=1):
+    """The ``hdl.build`` factory: ``BoardTop(board, lanes=lanes)`` with the defaults. The
+    noise model is run-time data (the host loads it), so ``noise`` (``quadpf.bitstream
+    --prior``) is only checked against the formats' ranges: the same design serves every
+    prior."""
     if noise is not None:
         check_noise(noise)
-    return BoardTop(board)
+    return BoardTop(board, lanes=lanes)

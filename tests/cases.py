@@ -7,8 +7,13 @@ from golden.model.contact import closest_point
 from golden.model.frames import rotvec_to_R
 from golden.model.kinds import KINDS, shape_terms
 from golden.model.likelihood import Measurement
+from golden.model.prior import Noise
 
 GENERAL = [k for k in KINDS.values() if k.code > 2]
+NOISE_MODELS = {  # one bitstream, run-time noise: the issue's two s_d and a sensor-like model
+    "s_d 0.5 mm": Noise(distance=0.0005), "s_d 2.5 mm (paper)": Noise(),
+    "sensors' sigmas": Noise(distance=0.0005, force=1.0, torque=0.05, friction=0.15),
+    "wide ends": Noise(distance=0.02, force=30.0, torque=5.0, friction=0.3, max_force=30.0, pull_force=3.0)}
 
 
 def random_rotation(rng, n):
@@ -131,3 +136,41 @@ def saturating_measurement(meas):
     """The same tool pose with a force and moment at the edge of their formats."""
     from golden.model.likelihood import Measurement as M
     return M(meas.R_m, meas.p_m, np.array([127.0, -127.0, 127.0]), np.array([120.0, -120.0, 3.0]))
+
+
+def worst_errors(noise, kinds, rounds=6, seed=7, n=2000):
+    """The fixed-point model against float on ``rounds`` batches of ``surface_batch``
+    (every kind drawn, so the cases do not depend on ``kinds``), p_e re-anchored at p_m as
+    the backends do. Per kind: the largest distance error where |r| <= 20 mm, the
+    largest log-likelihood error where log L > -50, and the count of the latter. A
+    point where float itself moves by more than 0.05 when the object moves 1 um (the
+    medial axis, where the closest point jumps between two branches) is not a precision
+    question: skipped."""
+    from golden.fixed import formats as FX
+    from golden.fixed.datapath import FixedModel, anchor_point, prepare_measurement, prepare_particles
+    from golden.model.likelihood import Constants, log_lik
+    model, const, F = FixedModel(noise), Constants.from_noise(noise), FX.FORMATS
+    rng = np.random.default_rng(seed)
+    worst_r, worst_ll, seen = {}, {}, {}
+    for _ in range(rounds):
+        batch = surface_batch(rng, n, list(KINDS.values()))
+        code, R_e, p_e, l, delta, c, m = batch
+        regs = prepare_particles(*batch[:-1], anchor=anchor_point(m.p_m))
+        ll, r, flags = model.evaluate_regs(regs, prepare_measurement(m, const))
+        ll, r = F["ll"].real(ll), F["pos"].real(r)
+        llf, _ = log_lik(*batch, const)
+        rf = float_distance(*batch)
+        assert not np.any(flags & FX.FLAG_OVERFLOW)
+        err = np.abs(ll - llf)
+        for i in np.flatnonzero((llf > -50) & (err > 0.05)):
+            moved = [log_lik(code[i:i + 1], R_e[i:i + 1], p_e[i:i + 1] + d, l[i:i + 1], delta[i:i + 1],
+                             c[i:i + 1], m, const)[0][0] for d in 1e-6 * np.eye(3)]
+            if max(abs(v - llf[i]) for v in moved) > 0.05:
+                err[i] = 0.0
+        for k in kinds:
+            s = code == k.code
+            mr, ml = s & (np.abs(rf) <= 0.02), s & (llf > -50)
+            seen[k.name] = seen.get(k.name, 0) + int(ml.sum())
+            worst_r[k.name] = max(worst_r.get(k.name, 0), np.abs(r - rf)[mr].max(initial=0.0))
+            worst_ll[k.name] = max(worst_ll.get(k.name, 0), err[ml].max(initial=0.0))
+    return worst_r, worst_ll, seen

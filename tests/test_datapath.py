@@ -2,11 +2,18 @@
 flags, saturation and input checks."""
 import numpy as np
 import pytest
-from cases import edge_batch, float_distance, saturating_measurement, surface_batch
+from cases import NOISE_MODELS, edge_batch, float_distance, saturating_measurement, surface_batch, worst_errors
 
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, Graph, evaluate
-from golden.fixed.datapath import DatapathInputError, FixedModel, build_lane, prepare_measurement, prepare_particles
+from golden.fixed.datapath import (
+    DatapathInputError,
+    FixedModel,
+    anchor_point,
+    build_lane,
+    prepare_measurement,
+    prepare_particles,
+)
 from golden.fixed.formats import FORMATS as F
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, log_lik
@@ -30,43 +37,12 @@ def _run(model, batch, meas=None):
     return F["ll"].real(ll), F["pos"].real(r), flags
 
 
-NOISE_MODELS = {  # one bitstream, run-time noise: the issue's two s_d and a sensor-like model
-    "s_d 0.5 mm": NOISE, "s_d 2.5 mm (paper)": Noise(),
-    "sensors' sigmas": Noise(distance=0.0005, force=1.0, torque=0.05, friction=0.15),
-    "wide ends": Noise(distance=0.02, force=30.0, torque=5.0, friction=0.3, max_force=30.0, pull_force=3.0)}
 CLOSED_KINDS, GENERAL_KINDS = ALL[:3], ALL[3:]
 
 
 def _worst_errors(noise, kinds, rounds=6):
-    """Per kind: the largest distance error where |r| <= 20 mm and log-likelihood error
-    where log L > -50, against float, and the count of the latter. A point where float
-    itself moves by more than 0.05 when the object moves 1 um (the medial axis, where
-    the closest point jumps between two branches) is not a precision question: skipped."""
-    model, const = FixedModel(noise), Constants.from_noise(noise)
-    assert model.graph is FixedModel(NOISE).graph  # the noise model is data
-    rng = np.random.default_rng(7)
-    worst_r, worst_ll, seen = {}, {}, {}
-    for _ in range(rounds):
-        batch = surface_batch(rng, 2000, ALL)  # (every kind drawn: the same cases whatever ``kinds``)
-        code, R_e, p_e, l, delta, c, m = batch
-        ll, r, flags = model.evaluate_regs(prepare_particles(*batch[:-1]), prepare_measurement(m, const))
-        ll, r = F["ll"].real(ll), F["pos"].real(r)
-        llf, _ = log_lik(*batch, const)
-        rf = float_distance(*batch)
-        assert not np.any(flags & FX.FLAG_OVERFLOW)
-        err = np.abs(ll - llf)
-        for i in np.flatnonzero((llf > -50) & (err > 0.05)):
-            moved = [log_lik(code[i:i + 1], R_e[i:i + 1], p_e[i:i + 1] + d, l[i:i + 1], delta[i:i + 1],
-                             c[i:i + 1], m, const)[0][0] for d in 1e-6 * np.eye(3)]
-            if max(abs(v - llf[i]) for v in moved) > 0.05:
-                err[i] = 0.0
-        for k in kinds:
-            s = code == k.code
-            mr, ml = s & (np.abs(rf) <= 0.02), s & (llf > -50)
-            seen[k.name] = seen.get(k.name, 0) + int(ml.sum())
-            worst_r[k.name] = max(worst_r.get(k.name, 0), np.abs(r - rf)[mr].max(initial=0.0))
-            worst_ll[k.name] = max(worst_ll.get(k.name, 0), err[ml].max(initial=0.0))
-    return worst_r, worst_ll, seen
+    assert FixedModel(noise).graph is FixedModel(NOISE).graph  # the noise model is data
+    return worst_errors(noise, kinds, rounds)
 
 
 @pytest.mark.parametrize("noise", list(NOISE_MODELS.values()), ids=list(NOISE_MODELS))
@@ -208,7 +184,7 @@ def test_fast_lane_equals_the_full_lane_on_its_kinds():
 def test_the_formats_table_sets_the_hardware_widths():
     g = build_lane(general=True)
     layout = particle_layout(g)
-    for name, fmt_name in [("R00", "rot"), ("pe0", "pos"), ("c", "pos"), ("invS", "inv_scale"),
+    for name, fmt_name in [("R00", "rot"), ("pe0", "pos"), ("c", "local"), ("rad", "local"), ("invS", "inv_scale"),
                            ("l0", "shape"), ("uhi_out", "u")]:
         assert layout[name].width == F[fmt_name].width
     assert g.outputs["ll"].fmt == F["ll"] and g.outputs["r"].fmt == F["pos"]
@@ -260,3 +236,44 @@ def test_graph_rejects_bad_construction():
         build_lane(NOISE)
     with pytest.raises(KeyError, match="missing particle input"):
         evaluate(g, {}, {})
+
+
+def test_planes_and_cylinders_are_reanchored_at_the_measurement(model):
+    """p_e 3 m away along a plane's or a cylinder's invariant axes: the same surface for
+    float; the datapath's local range holds it only re-anchored (``anchor_point``), and
+    then it matches float as closely as the surface's own cases; without, it is FAR."""
+    rng = np.random.default_rng(5)
+    code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 600, [KINDS["plane"], KINDS["cylinder"]])
+    plane = (code == KINDS["plane"].code)[:, None]
+    far = p_e + 3.0 * np.where(plane, R_e[:, :, 0] - R_e[:, :, 1], R_e[:, :, 1])
+    llf, _ = log_lik(code, R_e, p_e, l, delta, c, meas, CONST)
+    llf_far, _ = log_lik(code, R_e, far, l, delta, c, meas, CONST)
+    assert np.allclose(llf, llf_far, atol=1e-6)
+    mregs = prepare_measurement(meas, CONST)
+    ll, _, flags = model.evaluate_regs(
+        prepare_particles(code, R_e, far, l, delta, c, anchor=anchor_point(meas.p_m)), mregs)
+    ok = llf > -50
+    assert ok.sum() > 200 and not np.any(flags[ok] & FX.FLAG_FAR)
+    assert not np.any(flags & FX.FLAG_OVERFLOW)
+    assert np.max(np.abs(F["ll"].real(ll) - llf)[ok]) <= 0.05
+    ll, _, flags = model.evaluate_regs(prepare_particles(code, R_e, far, l, delta, c), mregs)
+    assert np.all(flags & FX.FLAG_FAR) and not np.any(flags & FX.FLAG_OVERFLOW)
+    assert np.all(F["ll"].real(ll) == FX.LL_FLOOR)
+
+
+def test_a_sphere_beyond_the_local_range_is_far_not_an_overflow(model):
+    """The tip on a sphere of radius 0.45 m, then 0.55 m: |X - p_e| beyond LOCAL_MAX on
+    an axis is clamped by a compare, floored and flagged FAR (the local range's limit,
+    not an overflow); within it, the contact is served."""
+    rng = np.random.default_rng(6)
+    code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 50, [KINDS["sphere"]])
+    tip = meas.p_m + c[:, None] * meas.R_m[:, 2]
+    for radius in (0.45, 0.55):
+        p_e, l = tip - [radius, 0.0, 0.0], np.full_like(l, radius**-2)
+        ll, _, flags = model.evaluate_regs(prepare_particles(code, R_e, p_e, l, delta, c,
+                                                             anchor=anchor_point(meas.p_m)),
+                                           prepare_measurement(meas, CONST))
+        far = radius > FX.LOCAL_MAX
+        assert not np.any(flags & FX.FLAG_OVERFLOW)
+        assert np.all(((flags & FX.FLAG_FAR) != 0) == far)
+        assert np.all((F["ll"].real(ll) == FX.LL_FLOOR) == far)

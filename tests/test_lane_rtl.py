@@ -176,9 +176,9 @@ def test_harness_rejects_bad_input():
 
 def test_board_lane_multipliers_fit_the_dsp_budget():
     """The board's deep lane: every remaining multiply fits one MULT18X18D, and the
-    tiles with a narrow operand are logic, leaving 58 (of the ECP5-85F's 156; with 144
-    the placement spread the DSPs across the die and timing failed; 2 of them are the tip
-    moment's noise correction, c sqrt(2) s_n / s_M squared)."""
+    tiles with an operand of 8 bits or less are logic, leaving 69, so two lanes fit the
+    ECP5-85F's 156 (the 9-bit tiles in logic cost a lane about 6,000 LUT4; 2 of the
+    tiles are the tip moment's noise correction, c sqrt(2) s_n / s_M squared)."""
     import re
 
     from amaranth.back import rtlil
@@ -187,9 +187,10 @@ def test_board_lane_multipliers_fit_the_dsp_budget():
     widths = [(int(a), int(b)) for a, b in re.findall(
         r"cell \$mul \S+\n(?:\s+parameter \\\w+ \d+\n)*?\s+parameter \\A_WIDTH (\d+)\n"
         r"(?:\s+parameter \\\w+ \d+\n)*?\s+parameter \\B_WIDTH (\d+)", text)]
-    assert len(widths) == 58 and all(a <= 18 and b <= 18 for a, b in widths)
+    assert len(widths) == 69 and all(a <= 18 and b <= 18 for a, b in widths)
+    assert 2 * len(widths) <= 156
     shallow = rtlil.convert(Lanes(graph, digits=2))
-    assert len(re.findall(r"cell \$mul ", shallow)) == 46  # whole products, 2-4 tiles each
+    assert len(re.findall(r"cell \$mul ", shallow)) == 40  # whole products, 1-4 tiles each
 
 
 @pytest.mark.parametrize("simulator", ["amaranth", "verilator"])

@@ -110,7 +110,7 @@ def test_signature_and_parameters():
     assert eng.signature.members["busy"] == Out(1)
     assert isinstance(eng, wiring.Component)
     assert eng.latency == Lanes(MODEL.graph, 2).latency
-    assert (eng.particle_bytes, eng.result_bytes) == (45, 8)  # 359 and 58 bits
+    assert (eng.particle_bytes, eng.result_bytes) == (40, 8)  # 317 and 58 bits
     assert eng.meas_bytes == -(-meas_layout(MODEL.graph).size // 8)
     assert eng.max_read == (256 - 1) // 8
     with pytest.raises(ValueError, match="power of two"):
@@ -118,7 +118,7 @@ def test_signature_and_parameters():
     with pytest.raises(ValueError, match="multiple of lanes"):
         ParticleEngine(MODEL.graph, 2, 63)
     with pytest.raises(ValueError, match="max_payload"):
-        ParticleEngine(MODEL.graph, 1, 64, max_payload=48)  # a record needs 4 + 45
+        ParticleEngine(MODEL.graph, 1, 64, max_payload=43)  # a record needs 4 + 40
     with pytest.raises(ValueError, match="max_payload"):  # the measurement must fit
         ParticleEngine(MODEL.graph, 1, 64, max_payload=eng.meas_bytes - 1)
     with pytest.raises(TypeError, match="capacity"):
@@ -266,7 +266,7 @@ def test_corrupted_and_malformed_frames_change_nothing(board):
     bad[1] ^= 0x01
     assert exchange(drv, bytes(bad)) == (p.ERROR_CMD, p.STATUS_BAD_CRC)
     # a payload that is not a whole number of records: BAD_LENGTH, from the engine
-    short = p.encode_frame(p.CMD_LOAD_PARTICLES, good[4:-2][:4 + 45 + 7])
+    short = p.encode_frame(p.CMD_LOAD_PARTICLES, good[4:-2][:4 + 40 + 7])
     assert exchange(drv, short, p.CMD_LOAD_PARTICLES) == (0x82, p.STATUS_BAD_LENGTH)
     assert exchange(drv, p.encode_frame(p.CMD_LOAD_PARTICLES, good[4:8]),
                     p.CMD_LOAD_PARTICLES) == (0x82, p.STATUS_BAD_LENGTH)

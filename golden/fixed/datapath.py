@@ -109,12 +109,12 @@ def build_lane(steps: int = FX.BISECTION_STEPS, general: bool = True):
 def _build_lane(steps, general):
     g = Graph()
     g.bisection_steps = steps if general else 0  # (the closed forms have no bisection)
-    pos, rot, force, ll = F["pos"], F["rot"], F["force"], F["ll"]
+    pos, loc, rot, force, ll = F["pos"], F["local"], F["rot"], F["force"], F["ll"]
     inp = g.input
     kind = inp("kind", F["kind"])
     R = [[inp(f"R{i}{j}", rot) for j in range(3)] for i in range(3)]
     pe = [inp(f"pe{i}", pos) for i in range(3)]
-    c, rad = inp("c", pos), inp("rad", pos)
+    c, rad = inp("c", loc), inp("rad", loc)
     if general:
         gi = {n: inp(n, fmt) for n, fmt in [
             ("invS", F["inv_scale"]), ("S", pos), ("l0", F["shape"]), ("l1", F["shape"]),
@@ -137,10 +137,15 @@ def _build_lane(steps, general):
     is_gen = g.not_(g.or_(g.or_(is_plane, is_round), is_none))
 
     with g.guard(is_contact):
-        # 1. contact point, object frame
-        X = [g.add(m[f"pm{i}"], g.mul(c, m[f"z{i}"], pos), pos, f"X{i}") for i in range(3)]
-        d = [g.sub(X[i], pe[i], pos, f"d{i}") for i in range(3)]
-        q = [g.dot([R[0][j], R[1][j], R[2][j]], d, pos, name=f"q{j}") for j in range(3)]
+        # 1. contact point, object frame: d = (p_m - p_e) + c z in world width, then
+        # local (the host re-anchors p_e along the surface's invariant axes)
+        d, far_d = [], []
+        for i in range(3):
+            dw = g.add(g.sub(m[f"pm{i}"], pe[i], pos), g.mul(c, m[f"z{i}"], loc), pos, f"dw{i}")
+            di, fi = _clamp(g, dw, FX.LOCAL_MAX, loc, f"d{i}")
+            d.append(di)
+            far_d.append(fi)
+        q = [g.dot([R[0][j], R[1][j], R[2][j]], d, loc, name=f"q{j}") for j in range(3)]
 
         # 2a. sphere / cylinder: rho^2 (the cylinder's axis is e_y)
         r2 = F["r2"]
@@ -162,34 +167,29 @@ def _build_lane(steps, general):
         if general:
             with g.guard(is_gen):
                 r_gen = g.mux(gen["outside"], root, g.sub(g.zero(pos), root, pos))
-            r = g.mux(is_plane, q[2], g.mux(is_round, r_round, r_gen), "r")
+            r = g.mux(is_plane, g.cast(q[2], pos), g.mux(is_round, r_round, r_gen), "r")
         else:
-            r = g.mux(is_plane, q[2], r_round, "r")
+            r = g.mux(is_plane, g.cast(q[2], pos), r_round, "r")
 
-        # normal in {e}: plane e_z; round q (axis dropped; e_z at the centre, as the
-        # float model's closed form); general l' p'
+        # 3. the world normal: the closed forms' R_e n_e without the rotation's nine
+        # products, as R_e R_e^T d = d: a sphere's d, a cylinder's d - q_2 R_e e_y (the
+        # axis dropped), a plane's R_e e_z (and at the centre, as the float model's closed
+        # form); |n| = 1 or rho, so the closed forms need no second root; a general
+        # quadric's R_e l' p' and its norm from a root
         at_centre = g.eq(rho2, 0)
-        one, zero_n = g.const(1.0, nrm), g.zero(nrm)
-        q_n = [g.cast(q[i], nrm) for i in range(3)]
-        ne_round = [g.mux(at_centre, zero_n, q_n[0]),
-                    g.mux(g.or_(at_centre, is_cyl), zero_n, q_n[1]),
-                    g.mux(at_centre, one, q_n[2])]
-        ne = []
-        for i in range(3):
-            alt = gen["ne"][i] if general else zero_n
-            plane_i = one if i == 2 else zero_n
-            ne.append(g.mux(is_plane, plane_i, g.mux(is_round, ne_round[i], alt), f"ne{i}"))
-
-        # 3. normal in the world, phi, tangential force, moment about the tip
-        n = [g.dot(R[i], ne, nrm, name=f"n{i}") for i in range(3)]
-        dot = g.dot(n, [m["f0"], m["f1"], m["f2"]], F["dot"], name="nf")
-        # |n|: a plane's is 1, a sphere's or cylinder's rho (|R_e n_e| = |n_e|), a general
-        # quadric's from a square root (so the closed forms need none)
-        nn = g.mux(g.or_(is_plane, at_centre), one, g.cast(root, nrm), "nn_closed")
+        nl = F["normal_local"]
+        q_ax = g.mux(is_cyl, q[1], g.zero(loc), "q_axis")
+        flat = g.or_(is_plane, at_centre)
+        n = [g.mux(flat, g.cast(R[i][2], nl), g.sub(d[i], g.mul(q_ax, R[i][1], loc), nl), f"n{i}")
+             for i in range(3)]
+        nn = g.mux(flat, g.const(1.0, nl), g.cast(root, nl), "nn_closed")
         if general:
             with g.guard(is_gen):
-                nn_gen = g.sqrt(g.dot(n, n, F["normal2"], name="nn2"), nrm, "nn_gen")
-            nn = g.mux(is_gen, nn_gen, nn, "nn")
+                n_gen = [g.dot(R[i], gen["ne"], nrm, name=f"n_gen{i}") for i in range(3)]
+                nn_gen = g.sqrt(g.dot(n_gen, n_gen, F["normal2"], name="nn2"), nrm, "nn_gen")
+            n = [g.mux(is_gen, n_gen[i], g.cast(n[i], nrm), f"n{i}") for i in range(3)]
+            nn = g.mux(is_gen, nn_gen, g.cast(nn, nrm), "nn")
+        dot = g.dot(n, [m["f0"], m["f1"], m["f2"]], F["dot"], name="nf")
         degenerate = g.eq(nn, 0)
         with g.guard(g.not_(degenerate)):
             phi_q = g.div(dot, nn, force, "phi_q")
@@ -204,7 +204,7 @@ def _build_lane(steps, general):
         zs = []
         z_r, far_r = _zscore(g, r, m["inv_sd"], "r")
         zs.append(z_r)
-        fars = [far_r]
+        fars = far_d + [far_r]
         for i in range(3):
             z, far = _zscore(g, t[i], m["inv_sm"], f"t{i}")
             zs.append(z)
@@ -253,14 +253,19 @@ def _any(g, xs):
     return out
 
 
+def _clamp(g, x, bound, fmt, name):
+    """x clamped to +-bound by a compare and select (not a saturation: whether it was
+    clamped is the FAR flag's), then cast to fmt."""
+    top, bot = g.const(bound, x.fmt), g.const(-bound, x.fmt)
+    hi, lo = g.lt(top, x), g.lt(x, bot)
+    x = g.mux(hi, top, g.mux(lo, bot, x))
+    return g.cast(x, fmt, name), g.or_(hi, lo)
+
+
 def _zscore(g, x, inv_sigma, name):
     """x / sigma clamped to +-Z_CLAMP (and whether it was clamped)."""
     z = g.mul(x, inv_sigma, F["zscore_wide"], f"z_{name}")
-    zmax = g.const(FX.Z_CLAMP, z.fmt)
-    zmin = g.const(-FX.Z_CLAMP, z.fmt)
-    hi, lo = g.lt(zmax, z), g.lt(z, zmin)
-    z = g.mux(hi, zmax, g.mux(lo, zmin, z))
-    return g.cast(z, F["zscore"], f"zc_{name}"), g.or_(hi, lo)
+    return _clamp(g, z, FX.Z_CLAMP, F["zscore"], f"zc_{name}")
 
 
 def _general(g, gi, q, steps, is_gen):
@@ -360,9 +365,41 @@ def _q(fmt_name, x, name):
         raise DatapathInputError(str(e)) from None
 
 
-def prepare_particles(kind, R_e, p_e, l, delta, c, general=True):
+def invariant_axes(kind, l):
+    """(N, 3) bool: the object-frame axes along which each surface is invariant (a
+    plane's e_x and e_y, a cylinder's axis: l_i = 0), so p_e may slide along them."""
+    ax = np.asarray(l) == 0
+    ax[np.asarray(kind) == PLANE, 2] = False
+    ax[np.asarray(kind) < 0] = False
+    return ax
+
+
+ANCHOR_GRID = 0.125  # m: the backends anchor at p_m rounded to this grid, so a board's
+# stored particles change only when the tool crosses a cell (and X - p_e stays within
+# LOCAL_MAX for probes up to LOCAL_MAX - sqrt(3) ANCHOR_GRID / 2 = 0.39 m long)
+
+
+def anchor_point(p_m):
+    """The re-anchoring point of a measurement at p_m (``ANCHOR_GRID``)."""
+    return np.round(np.asarray(p_m, dtype=float) / ANCHOR_GRID) * ANCHOR_GRID
+
+
+def reanchor(kind, R_e, p_e, l, anchor):
+    """p_e slid along each surface's invariant axes to the point nearest ``anchor``
+    (``anchor_point`` of the measurement's p_m): the same surface, and X - p_e stays
+    within the datapath's local range (formats.LOCAL_MAX) wherever the probe touches a
+    plane or a cylinder."""
+    ax = invariant_axes(kind, l)
+    off = np.einsum("nji,nj->ni", R_e, np.asarray(anchor, dtype=float) - p_e) * ax  # R_e^T (a - p_e)
+    return p_e + np.einsum("nij,nj->ni", R_e, off)
+
+
+def prepare_particles(kind, R_e, p_e, l, delta, c, general=True, anchor=None):
     """Particle registers (dict of int64 arrays) from the golden filter's per-particle
-    geometry. ``kind`` (N,) int codes (-1: no contact)."""
+    geometry. ``kind`` (N,) int codes (-1: no contact). ``anchor`` (3,), near the
+    measurement's p_m (``anchor_point``): p_e is re-anchored to it (``reanchor``);
+    without one, every contact must lie within LOCAL_MAX of p_e per axis (else the
+    particle is FAR)."""
     kind = _check("kind", kind, np.shape(kind), "i")
     if kind.ndim != 1:
         raise DatapathInputError(f"kind must be 1-D, not shape {kind.shape}")
@@ -381,6 +418,8 @@ def prepare_particles(kind, R_e, p_e, l, delta, c, general=True):
         i = int(np.flatnonzero(gen_rows)[0])
         raise DatapathInputError(f"kind[{i}] = {int(kind[i])} is a general quadric, which this "
                                  f"datapath (general=False) does not support")
+    if anchor is not None:
+        p_e = reanchor(kind, R_e, p_e, l, _check("anchor", anchor, (3,)))
     none = kind < 0
     regs = {"kind": np.where(none, KIND_NONE, kind).astype(np.int64)}
     for i in range(3):
@@ -388,10 +427,10 @@ def prepare_particles(kind, R_e, p_e, l, delta, c, general=True):
             regs[f"R{i}{j}"] = _q("rot", np.where(none, 0.0, R_e[:, i, j]), f"R_e[:, {i}, {j}]")
     for i in range(3):
         regs[f"pe{i}"] = _q("pos", np.where(none, 0.0, p_e[:, i]), f"p_e[:, {i}]")
-    regs["c"] = _q("pos", np.where(none, 0.0, c), "c")
+    regs["c"] = _q("local", np.where(none, 0.0, c), "c")
     round_ = (kind == SPHERE) | (kind == CYLINDER)
     rad = np.where(round_, 1.0 / np.sqrt(np.where(round_, l[:, 0], 1.0)), 0.0)
-    regs["rad"] = _q("pos", rad, "radius")
+    regs["rad"] = _q("local", rad, "radius")
     if general:
         regs.update(_prepare_general(l, delta, gen_rows))
     return regs
@@ -500,7 +539,8 @@ class FixedModel:
 
     def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
         """``golden.model.likelihood.log_lik`` through the datapath: (log L, flags)."""
-        regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
+        regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general,
+                                  anchor=anchor_point(meas.p_m))
         ll, _, flags = self.evaluate_regs(regs, prepare_measurement(meas, const))
         return F["ll"].real(ll), flags
 
@@ -510,11 +550,13 @@ class FixedModel:
         re-evaluations are the host's (bit-equal to the datapath, by test), so the
         simulated RTL computes every measurement update and the run fits its time."""
         n, H = kind.shape[0], batch.weight.shape[0]
-        regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
+        regs = [prepare_particles(kind, R_e, p_e, l, delta, c, self.general,
+                                  anchor=anchor_point(batch.p_m[h]))
+                for h in range(H)]
         metas = [prepare_measurement(Measurement(batch.R_m[h], batch.p_m[h], batch.force[h],
                                                  batch.torque[h]), const) for h in range(H)]
         # one evaluation over the n x H (particle, measurement) pairs
-        tiled = {k: np.tile(v, H) for k, v in regs.items()}
+        tiled = {k: np.concatenate([r[k] for r in regs]) for k in regs[0]}
         meas = {k: np.repeat(np.array([m[k] for m in metas], dtype=np.int64), n) for k in metas[0]}
         out, _ = evaluate(self.graph, tiled, meas, tables=self.tables)
         return F["ll"].real(out["ll"]).reshape(H, n).T @ batch.weight

@@ -4,11 +4,18 @@
 ``Fmt(width, frac)`` is a signed two's-complement number, value = int * 2**-frac.
 Why each width (README, "Fixed-point error analysis", has the measured errors):
 
-- Geometry (pos, rot): the log-likelihood target (0.05 where log L > -50) lets the
-  geometry chain add only about 2.5 um at the largest distances that matter (dll/dr =
-  r / s_d**2 = 2e4 per metre at 4.9 mm, s_d = 0.5 mm). Positions carry 0.24 um (22
-  fractional bits) over +-8 m, rotation entries 2**-23 (0.1 um of lever error at 1 m).
-  These do not fit an 18x18 multiplier: each geometry product takes 2-4 DSP tiles.
+- Geometry (pos, local, rot): the log-likelihood target (0.05 where log L > -50) lets
+  the geometry chain add only about 2.5 um at the largest distances that matter (dll/dr
+  = r / s_d**2 = 2e4 per metre at 4.9 mm, s_d = 0.5 mm). World positions (p_m, p_e) are
+  26 bits over +-8 m, but only their difference is used: the host slides p_e along the
+  surface's invariant axes to the point nearest p_m (``datapath.reanchor``: a plane's
+  in-plane position, a cylinder's along its axis), so X - p_e is within the probe's
+  reach of the object, and the lane works in ``local`` coordinates (+-LOCAL_MAX per
+  axis, farther is FAR) at the same 0.24 um. Rotation entries carry 2**-19 (1e-6 rad,
+  0.5 um of lever error at 0.5 m). So a geometry product is one 18 x 18 tile and a
+  4-6 bit remainder in logic, where the 26 x 25 bit products over +-8 m took one tile
+  and three 8-9 bit tiles of logic. The closed forms' world normal is R_e R_e^T d = d
+  less the cylinder's axis part, not R_e n_e (3 products instead of 9).
 - Force and moment: 18 fractional bits (4 uN); the pull tail's slope (1/s_phi**2 = 100
   per N) is the binding one. Normalised residues (z-scores: r/s_d, t/s_M, ...) are
   clamped at +-Z_CLAMP by a compare-and-select, not a saturation, so far particles are
@@ -18,7 +25,8 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   one bitstream serves every noise model within NOISE_RANGES. Each format holds its
   range's largest value with 2**-14.6 (4e-5) relative precision or better at its
   smallest, so a z-score of 10 (log L = -50) is off by at most 4e-3 in z^2/2. 26 bits:
-  the scaling product takes one tile and a logic product per z-score.
+  the scaling product takes three tiles and a 9 x 9 logic product per z-score (the
+  lever left: a mantissa and a run-time shift would make it one tile).
 - The cone normaliser's table (PHI_LUT_*) is loadable (a SET_TABLE frame); its step
   keeps the rounding error below 0.05 while mu / s_F <= CONE_SLOPE_MAX (the table's
   slope, 1.25 mu / s_F per N, at most, times half a step).
@@ -36,9 +44,11 @@ from .dataflow import BOOL, Fmt
 
 FORMATS = {
     # geometry, metres / unitless rotation entries
-    "pos": Fmt(26, 22),      # p_m, p_e, X, d = X - p_e, q, c, radius, r, S
-    "rot": Fmt(25, 23),      # R_e entries, probe axis z = R_m[:, 2]
-    "r2": Fmt(52, 44),       # squared distances (m^2), sqrt input
+    "pos": Fmt(26, 22),      # world positions p_m, p_e (re-anchored); p_m - p_e; r, S
+    "local": Fmt(23, 22),    # d = X - p_e (|d_i| <= LOCAL_MAX, else FAR), q, c, radius, c z
+    "normal_local": Fmt(24, 22),  # the closed forms' world normal d - q_2 R_e e_y or R_e e_z
+    "rot": Fmt(21, 19),      # R_e entries, probe axis z = R_m[:, 2]
+    "r2": Fmt(46, 44),       # squared distances (m^2, < 2), sqrt input
     # wrench, N and Nm; u = z x f (N)
     "force": Fmt(26, 18),    # f, u, phi, |f_t|, mu phi, F_max
     "force2": Fmt(36, 18),   # |f|^2, phi^2, |f_t|^2
@@ -87,6 +97,7 @@ NOISE_RANGES = {"distance": (1e-4, 0.02), "torque": (5e-3, 5.0), "force": (0.05,
                 "pull_force": (0.01, 10.0), "friction": (0.0, 1.0)}
 
 
+LOCAL_MAX = 0.5        # m: |X - p_e| per axis beyond this: the particle is FAR
 Z_CLAMP = 30.0         # |z-score| beyond this: the particle is FAR (0.5 z^2 > 450)
 LL_FLOOR = -1024.0     # the log-likelihood saturates here (flagged FAR)
 MIN_SCALE = 0.008      # m: smallest semi-axis a general quadric may have
