@@ -326,6 +326,8 @@ class _LaneBuilder:
         elif op == "cast":
             v, clip = _cast(m, args[0], fmts[0], n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
+        elif op == "shl":  # a barrel shifter by a measurement register
+            self._sync(out.eq(args[0] << args[1]))
         elif op == "shr":  # the combinational ones (hdl.schedule.COMBINATIONAL)
             out = args[0] >> n.attrs["k"]
         elif op == "eqk":

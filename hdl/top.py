@@ -17,7 +17,7 @@ is ``quadpf/driver.py``.
 
 On the fast lane (``build_lane(general=False)``) of ``golden/fixed/formats.py`` as it
 stands a particle record is 40 bytes (317 bits: kind u4 at bit 0, R00..R22 s21.19,
-pe0..pe2 s26.22, c, rad s23.22), a measurement 80 bytes (633 bits) and a result 8 bytes (ll
+pe0..pe2 s26.22, c, rad s23.22), a measurement 78 bytes (617 bits) and a result 8 bytes (ll
 s24.10 at bit 0, r s26.22 at bit 24, flags u8 at bit 50); STATUS reports the sizes and
 a graph id, so a host built from other formats is caught.
 

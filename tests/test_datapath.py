@@ -277,3 +277,16 @@ def test_a_sphere_beyond_the_local_range_is_far_not_an_overflow(model):
         assert not np.any(flags & FX.FLAG_OVERFLOW)
         assert np.all(((flags & FX.FLAG_FAR) != 0) == far)
         assert np.all((F["ll"].real(ll) == FX.LL_FLOOR) == far)
+
+
+def test_noise_constants_are_mantissa_and_exponent_over_their_ranges():
+    """Each 1/sigma = m 2**(k + e0), m in [1, 2) to 2**-17 relative, k within its 4 bits
+    at both ends of the sigma's range (NOISE_SCALES' e0 is floor(log2(1/high)))."""
+    from golden.fixed.datapath import _mantissa_exponent
+    for s, (sigma, e0) in FX.NOISE_SCALES.items():
+        lo, hi = FX.NOISE_RANGES[sigma]
+        assert e0 == int(np.floor(np.log2(1.0 / hi)))
+        for v in np.geomspace(1.0 / hi, 1.0 / lo, 200):
+            m, k = _mantissa_exponent(v, e0)
+            assert 1.0 <= m < 2.0 and 0 <= k <= 15, (s, v, m, k)
+            assert abs(m * 2.0**(k + e0) / v - 1) <= 2.0**-17

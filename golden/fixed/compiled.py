@@ -90,6 +90,9 @@ def _source(graph):
             _cast(body, k, a[0], f[0], n.fmt)
         elif op == "shr":
             body.append(f"v{k} = {a[0]} >> {n.attrs['k']}")
+        elif op == "shl":
+            _fits(n.fmt.width)
+            body.append(f"v{k} = {a[0]} << {a[1]}")
         elif op == "div":
             s = n.fmt.frac - f[0].frac + f[1].frac
             _fits(f[0].width + s)

@@ -11,6 +11,7 @@ The operations and their exact semantics (the HDL implements the same ones):
 ``cast``           to another format: shift left exactly, or right with round half up
                    (floor(x / 2**s + 1/2)); then saturate to the width (flagged)
 ``shr``            arithmetic right shift by a constant (floor), same format
+``shl``            exact left shift by an unsigned node (a run-time exponent), wider
 ``div``            trunc(a * 2**(fo - fa + fb) / b), saturated; b == 0 saturates to
                    the sign of a (flagged)
 ``sqrt``           floor(sqrt(a)) at the output's fraction (a < 0 counts as 0)
@@ -182,6 +183,15 @@ class Graph:
 
     def shr(self, a, k, name=""):
         return self._add("shr", (a,), a.fmt, name, k=int(k))
+
+    def shl(self, a, k, e0, name=""):
+        """a * 2**(k + e0), exact: a shifted left by the unsigned node k (a run-time
+        exponent: a measurement register), its format a's widened by k's largest value,
+        with e0 fewer fractional bits."""
+        if k.fmt.signed or k.fmt.frac:
+            raise ValueError(f"shl {name}: the shift must be an unsigned integer, not {k.fmt}")
+        return self._add("shl", (a, k), Fmt(a.fmt.width + 2**k.fmt.width - 1, a.fmt.frac - int(e0)),
+                         name, e0=int(e0))
 
     def div(self, a, b, fmt, name=""):
         if fmt.frac - a.fmt.frac + b.fmt.frac < 0:
@@ -379,6 +389,8 @@ def _eval_node(n, vals, tables=None):
         return cast_int(a[0], f[0], n.fmt)
     if op == "shr":
         return a[0] >> n.attrs["k"], None
+    if op == "shl":
+        return np.left_shift(_int(np.asarray(a[0]), n.fmt.width), np.asarray(a[1])), None
     if op == "div":
         return div_int(a[0], f[0], a[1], f[1], n.fmt)
     if op == "sqrt":

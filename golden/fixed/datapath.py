@@ -13,7 +13,8 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
   normaliser's table (``cone_table``, a loadable lut); ``check_noise`` names a sigma
   outside the formats' ranges;
 - per particle and measurement, in the datapath (``build_lane``):
-  1. X = p_m + c z, d = X - p_e, q = R_e^T d;
+  1. d = (p_m - p_e) + c z, clamped to the local range (p_e re-anchored by the host
+     along the surface's invariant axes, ``reanchor``), q = R_e^T d;
   2. plane: r = q_3, n_e = e_z;
      sphere / cylinder: rho = |q| (|(q_1, q_3)|), r = rho - a, n_e = q (its axis
      component dropped);
@@ -23,7 +24,8 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
      polynomial times (1-u)^6 > 0, lam = sigma u / (1-u) / (2 l_max)), a fixed number
      of steps; p'_i = q'_i (1-u) / T_i, or from the surface where T_k ~ 0 (the hard
      case); r = sigma S |q' - p'|, n_e = l' p';
-  3. n = R_e n_e, phi = n.f / |n| (eq. 6 about the contact point), |f_t| =
+  3. n = R_e n_e (the closed forms: d less the cylinder's axis part, or R_e e_z),
+     phi = n.f / |n| (eq. 6 about the contact point), |f_t| =
      sqrt(|f|^2 - phi^2), the moment about the tip t = m - c u;
   4. log L = log_norm - (r/s_d)^2/2 - (|t/s_M|^2 - 2 (c s_n/s_M)^2)/2 - ((|f_t| - mu phi)_+/s_F)^2/2
      - (pull tails of phi)^2/2 - log pi((mu phi)^2 + sqrt(2 pi) mu phi s_F + 2 s_F^2)
@@ -202,20 +204,20 @@ def _build_lane(steps, general):
 
         # 4. normalised residues (clamped: beyond Z_CLAMP the particle is FAR)
         zs = []
-        z_r, far_r = _zscore(g, r, m["inv_sd"], "r")
+        z_r, far_r = _zscore(g, r, m, "sd", "r")
         zs.append(z_r)
         fars = far_d + [far_r]
         for i in range(3):
-            z, far = _zscore(g, t[i], m["inv_sm"], f"t{i}")
+            z, far = _zscore(g, t[i], m, "sm", f"t{i}")
             zs.append(z)
             fars.append(far)
         cone = g.mul(m["mu"], g.max0(phi), force, "cone")
-        z_f, far_f = _zscore(g, g.max0(g.sub(ft, cone, force)), m["inv_sf"], "ft")
+        z_f, far_f = _zscore(g, g.max0(g.sub(ft, cone, force)), m, "sf", "ft")
         zs.append(z_f)
         fars.append(far_f)
         pull = g.mux(g.lt(phi, g.zero(force)), phi,
                      g.mux(g.lt(m["fmax"], phi), g.sub(phi, m["fmax"], force), g.zero(force)))
-        z_p, far_p = _zscore(g, pull, m["inv_sphi"], "pull")
+        z_p, far_p = _zscore(g, pull, m, "sphi", "pull")
         zs.append(z_p)
         fars.append(far_p)
         z2 = F["zscore2"]
@@ -262,10 +264,15 @@ def _clamp(g, x, bound, fmt, name):
     return g.cast(x, fmt, name), g.or_(hi, lo)
 
 
-def _zscore(g, x, inv_sigma, name):
-    """x / sigma clamped to +-Z_CLAMP (and whether it was clamped)."""
-    z = g.mul(x, inv_sigma, F["zscore_wide"], f"z_{name}")
-    return _clamp(g, z, FX.Z_CLAMP, F["zscore"], f"zc_{name}")
+def _zscore(g, x, meas, scale, name):
+    """x / sigma clamped to +-Z_CLAMP (and whether it was clamped): with 1/sigma =
+    m 2**(k + e0) (NOISE_SCALES), y = x 2**(k + e0) clamped (|y| > Z_CLAMP means
+    |z| > Z_CLAMP, as m >= 1), then y m."""
+    y, far_y = _clamp(g, g.shl(x, meas[f"k_{scale}"], FX.NOISE_SCALES[scale][1]), FX.Z_CLAMP,
+                      F["zscore_y"], f"y_{name}")
+    z = g.mul(y, meas[f"m_{scale}"], F["zscore_wide"], f"z_{name}")
+    z, far_z = _clamp(g, z, FX.Z_CLAMP, F["zscore"], f"zc_{name}")
+    return z, g.or_(far_y, far_z)
 
 
 def _general(g, gi, q, steps, is_gen):
@@ -488,8 +495,11 @@ def prepare_measurement(meas, const: Constants):
     ll_none = max(log_lik_none(meas, const), FX.LL_FLOOR)
     regs["ll_none"] = int(_q("ll", ll_none, "no-contact log-likelihood"))
     regs["log_norm"] = int(_q("ll", const.log_norm_contact + const.log_p_phi, "log_norm"))
-    for k, v in inv_sigmas(const).items():
-        regs[k] = int(_q_noise(k, v))
+    inv = inv_sigmas(const)
+    for s, (sigma, e0) in FX.NOISE_SCALES.items():
+        mant, k = _mantissa_exponent(inv[f"inv_{s}"], e0)
+        regs[f"m_{s}"], regs[f"k_{s}"] = int(_q_noise(f"m_{s}", mant)), int(_q_noise(f"k_{s}", k))
+    regs["corr_c"] = int(_q_noise("corr_c", inv["corr_c"]))
     regs["fmax"] = int(_q("force", const.f_max, "F_max"))
     regs["mu"] = int(_q("coef", const.mu, "friction"))
     return regs
@@ -500,6 +510,16 @@ def _q_noise(name, v):
         return FX.NOISE_FORMATS[name].quantise(v, name)
     except ValueError as e:
         raise DatapathInputError(f"{e} (a noise constant: formats.NOISE_RANGES)") from None
+
+
+def _mantissa_exponent(v, e0):
+    """(m, k): v = m 2**(k + e0), m in [1, 2) on NOISE_FORMATS' mantissa grid."""
+    frac = FX.NOISE_FORMATS["m_sd"].frac
+    e = math.floor(math.log2(v))
+    mi = round(v * 2.0**(frac - e))
+    if mi >= 2 << frac:  # rounded up to 2: the next exponent
+        e, mi = e + 1, 1 << frac
+    return mi * 2.0**-frac, e - e0
 
 
 def inv_sigmas(const):

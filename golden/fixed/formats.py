@@ -22,11 +22,11 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   floored and flagged FAR, not counted as overflows. They are 18 bits, so squaring
   takes one 18x18 tile.
 - Noise constants (1/sigma, NOISE_FORMATS): run-time registers of the measurement, so
-  one bitstream serves every noise model within NOISE_RANGES. Each format holds its
-  range's largest value with 2**-14.6 (4e-5) relative precision or better at its
-  smallest, so a z-score of 10 (log L = -50) is off by at most 4e-3 in z^2/2. 26 bits:
-  the scaling product takes three tiles and a 9 x 9 logic product per z-score (the
-  lever left: a mantissa and a run-time shift would make it one tile).
+  one bitstream serves every noise model within NOISE_RANGES. Each 1/sigma is an 18-bit
+  mantissa in [1, 2) (2**-17 relative) and a 4-bit exponent: the residue is shifted by
+  the exponent, clamped at +-Z_CLAMP (|y| > 30 means |z| > 30: FAR) to 18 bits, and
+  scaled by the mantissa in one tile, where a 26-bit constant took four. The shifted
+  residue's rounding (2**-13, times m < 2) adds at most 2.4e-3 to z^2/2 at z = 10.
 - The cone normaliser's table (PHI_LUT_*) is loadable (a SET_TABLE frame); its step
   keeps the rounding error below 0.05 while mu / s_F <= CONE_SLOPE_MAX (the table's
   slope, 1.25 mu / s_F per N, at most, times half a step).
@@ -57,6 +57,7 @@ FORMATS = {
     "dot": Fmt(38, 20),      # n . f
     "normal2": Fmt(44, 30),  # |n|^2
     # normalised residues and the log-likelihood
+    "zscore_y": Fmt(18, 12),  # a residue times 2**e (1/sigma = m 2**e), clamped to +-Z_CLAMP
     "zscore_wide": Fmt(32, 12),  # r/s_d etc. before the clamp
     "zscore": Fmt(18, 12),   # ... clamped to +-Z_CLAMP (one 18x18 tile to square)
     "zscore2": Fmt(28, 12),  # the sum of their squares
@@ -83,14 +84,18 @@ FORMATS = {
 
 
 
-#: The noise constants' formats (measurement registers), and the sigmas they cover.
+#: The noise constants' formats (measurement registers). Each 1/sigma that scales a
+#: residue is m 2**(k + e0): an 18-bit mantissa m in [1, 2) and a 4-bit exponent k
+#: (NOISE_SCALES' e0 per constant), so the residue is shifted by k (``Graph.shl``) and
+#: scaled in one 18 x 18 tile; 2**-17 relative.
 NOISE_FORMATS = {
-    "inv_sd": Fmt(26, 11),    # 1 / s_d, per m: 50 .. 10,000
-    "inv_sm": Fmt(26, 17),    # 1 / s_M, per Nm: 0.2 .. 200
-    "inv_sf": Fmt(26, 20),    # 1 / s_F, per N: 1/30 .. 20
-    "inv_sphi": Fmt(26, 18),  # 1 / pull_force, per N: 0.1 .. 100
+    **{f"m_{s}": Fmt(18, 16) for s in ("sd", "sm", "sf", "sphi")},
+    **{f"k_{s}": Fmt(4, 0, signed=False) for s in ("sd", "sm", "sf", "sphi")},
     "corr_c": Fmt(26, 18),    # sqrt(2) s_n / s_M, per m (the tip moment's correction): < 128
 }
+#: (noise-model sigma, e0) of each scaled constant: e0 = floor(log2(1 / sigma's high))
+NOISE_SCALES = {"sd": ("distance", 5), "sm": ("torque", -3), "sf": ("force", -5),
+                "sphi": ("pull_force", -4)}
 #: (low, high) of each noise-model sigma (the prior file's ``noise`` keys) the formats
 #: take; ``golden.fixed.datapath.check_noise`` names any that falls outside.
 NOISE_RANGES = {"distance": (1e-4, 0.02), "torque": (5e-3, 5.0), "force": (0.05, 30.0),
