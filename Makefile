@@ -14,6 +14,8 @@ TOP     ?= hdl.top:make_top
 # PRIOR=file.json: check that prior's noise model against the datapath's ranges (the noise
 # model is run-time data: one bitstream serves every prior within them).
 PRIOR   ?=
+# LANES=n: datapath lanes of the board top (default hdl.top.DEFAULT_LANES)
+LANES   ?=
 
 .PHONY: venv test test-fast lint sim demo bench accept scenes clean bitstream
 
@@ -68,7 +70,7 @@ scenes: $(STAMP)
 # Bitstream for BOARD (constraints/$(BOARD).toml) with the YoWASP tools of the venv:
 # $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.
 bitstream: $(STAMP)
-	$(BIN)/python -m quadpf.bitstream --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR))
+	$(BIN)/python -m quadpf.bitstream --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR)) $(if $(LANES),--lanes $(LANES))
 
 clean:
 	rm -rf $(VENV) $(BUILD) .pytest_cache

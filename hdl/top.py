@@ -241,6 +241,7 @@ class SerialEngine(wiring.Component):
 DEFAULT_CAPACITY = 4096   # with the fast lane: 96 of the 208 DP16KD (8192: 189, routes far worse)
 DEFAULT_MAX_PAYLOAD = 2029  # 4 + 50 records of 40 bytes and more; one 2k x 9 DP16KD
 DEFAULT_BAUD = 115200
+DEFAULT_LANES = 1         # make_top's (make bitstream's)
 DEFAULT_TIMEOUT_S = 0.02  # inter-byte timeout inside a frame (USB adapters pause)
 
 
@@ -307,11 +308,11 @@ class BoardTop(wiring.Component):
         return m
 
 
-def make_top(board, noise=None, lanes=1):
+def make_top(board, noise=None, lanes=None):
     """The ``hdl.build`` factory: ``BoardTop(board, lanes=lanes)`` with the defaults. The
     noise model is run-time data (the host loads it), so ``noise`` (``quadpf.bitstream
     --prior``) is only checked against the formats' ranges: the same design serves every
     prior."""
     if noise is not None:
         check_noise(noise)
-    return BoardTop(board, lanes=lanes)
+    return BoardTop(board, lanes=DEFAULT_LANES if lanes is None else lanes)

@@ -22,7 +22,16 @@ from golden.model.likelihood import Constants, Measurement
 from golden.model.prior import Noise
 from hdl.build import REPORT_KEYS, load_board
 from hdl.lane import Lanes, meas_layout, particle_layout
-from hdl.top import DEFAULT_CAPACITY, N_KINDS, STATUS_BYTES, SUMMARY_BYTES, ParticleEngine, graph_id, make_top
+from hdl.top import (
+    DEFAULT_CAPACITY,
+    DEFAULT_LANES,
+    N_KINDS,
+    STATUS_BYTES,
+    SUMMARY_BYTES,
+    ParticleEngine,
+    graph_id,
+    make_top,
+)
 from hdl.wire import pack_records
 from quadpf import protocol as p
 from quadpf.driver import Driver
@@ -133,18 +142,20 @@ def test_graph_id_tells_lanes_apart():
     assert graph_id(FixedModel(NOISE).graph) != graph_id(build_lane(steps=20))
 
 
-def test_board_top_report_fields():
+@pytest.mark.parametrize("lanes", [None, 1, 2])
+def test_board_top_report_fields(lanes):
     board = load_board("ulx3s-85f")
-    top = make_top(board)
+    top = make_top(board) if lanes is None else make_top(board, lanes=lanes)
+    lanes = lanes or DEFAULT_LANES
     fields = top.report_fields()
     assert not set(fields) & set(REPORT_KEYS)
     json.dumps(fields, allow_nan=False)
-    assert fields["lanes"] == 1 and fields["initiation_interval"] == 1
+    assert fields["lanes"] == lanes and fields["initiation_interval"] == 1
     assert fields["particle_capacity"] == DEFAULT_CAPACITY
     assert fields["latency_cycles"] == Lanes(MODEL.graph, digits=1, deep=True).latency
     assert fields["clock_hz"] == board.sync_hz
-    assert fields["likelihood_evaluations_per_second"] == board.sync_hz  # 1 lane, II 1
-    assert fields["particles_at_100hz"] == min(DEFAULT_CAPACITY, int(board.sync_hz / 100))
+    assert fields["likelihood_evaluations_per_second"] == lanes * board.sync_hz  # II 1
+    assert fields["particles_at_100hz"] == min(DEFAULT_CAPACITY, int(lanes * board.sync_hz / 100))
     assert top.divisor == round(board.sync_hz / 115200)
     assert top.engine.general is False
     assert (fields["general"], fields["general_evaluations_per_second"], fields["bisection_steps"]) == \
@@ -181,6 +192,12 @@ def test_bitstream_prior_option(tmp_path, capsys, monkeypatch):
     assert bitstream.main(["--prior", str(path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "--prior: " in err and "prior.json:1:" in err and not (tmp_path / "out").exists()
+    seen.clear()
+    assert bitstream.main(["--lanes", "2", "--out", str(tmp_path / "out")]) == 0
+    assert seen == {"lanes": 2}
+    with pytest.raises(SystemExit):
+        bitstream.main(["--lanes", "3", "--out", str(tmp_path / "out")])
+    assert "--lanes must be a power of two, 1 to 16, not 3" in capsys.readouterr().err
 
 
 # -- end to end ------------------------------------------------------------------------------
