@@ -239,7 +239,7 @@ class SerialEngine(wiring.Component):
 
 # -- the board ---------------------------------------------------------------------------
 DEFAULT_CAPACITY = 4096   # with the fast lane: 96 of the 208 DP16KD (8192: 189, routes far worse)
-DEFAULT_MAX_PAYLOAD = 2029  # 4 + 50 records of 40 bytes and more; one 2k x 9 DP16KD
+DEFAULT_MAX_PAYLOAD = 2044  # 4 + 51 records of 40 bytes; one 2k x 9 DP16KD
 DEFAULT_BAUD = 115200
 DEFAULT_LANES = 1         # make_top's (make bitstream's)
 DEFAULT_TIMEOUT_S = 0.02  # inter-byte timeout inside a frame (USB adapters pause)

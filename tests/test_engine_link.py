@@ -232,7 +232,7 @@ def flip_bits(frame, bits):
 # -- 1. the board's engine, 4,096 particles -----------------------------------------------------
 @pytest.mark.slow
 def test_board_engine_4096_particles_end_to_end():
-    """Load 4,096 particles in 92 frames of up to 45 records, run them all, read every
+    """Load 4,096 particles in 81 frames of up to 51 records, run them all, read every
     result back (17 reads): the model's numbers bit for bit, NumPy's summaries.  Then
     corrupted, truncated, over-long and wrongly sized frames are rejected as the model
     of the receiver says and change nothing: the same results again, and the good frame
@@ -245,7 +245,7 @@ def test_board_engine_4096_particles_end_to_end():
     assert (st.capacity, st.lanes, st.max_payload, st.stored, st.busy) == \
         (cap, 1, DEFAULT_MAX_PAYLOAD, 0, False)
     assert st.latency == t.engine.latency
-    assert (drv.max_load, drv.max_read) == (45, 253)
+    assert (drv.max_load, drv.max_read) == (51, 255)
 
     regs, mregs = batch(4096, cap)
     assert drv.load_particles(regs) == cap
@@ -264,7 +264,7 @@ def test_board_engine_4096_particles_end_to_end():
     assert count[15] > 0 and count[:3].min() > 0 and count.sum() == cap
 
     # corrupted frames: each rejected as the receiver's model says
-    other, other_m = batch(4097, 45)
+    other, other_m = batch(4097, 51)
     start = 1000
     good = p.encode_frame(p.CMD_LOAD_PARTICLES, load_payload(start, other))
     assert len(good) == DEFAULT_MAX_PAYLOAD + OVERHEAD  # the largest request
@@ -276,13 +276,13 @@ def test_board_engine_4096_particles_end_to_end():
         flip_bits(good, [8 * 40 + 1, 8 * 1200 + 7, 8 * 2000]),  # three payload bits
         flip_bits(good, [8]),                                # the cmd
         flip_bits(good, [0, 5]),                             # the sync byte
-        flip_bits(good, [8 * 3 + 3]),                        # len: 2029 + 2048, too long
-        flip_bits(good, [8 * 2 + 5]),                        # len: 2029 - 32, shorter
-        flip_bits(good, [8 * 2]),                            # len: 2028
+        flip_bits(good, [8 * 3 + 3]),                        # len: 2044 + 2048, too long
+        flip_bits(good, [8 * 2 + 5]),                        # len: 2044 - 32, shorter
+        flip_bits(good, [8 * 2]),                            # len: 2045, one too long
         flip_bits(good, [8 * (n - 1) + 4, 8 * (n - 2)]),     # the CRC
         flip_bits(good, range(8 * 700 + 3, 8 * 700 + 20)),   # a 17-bit burst
         good[:-1], good[:4], good[:1],                       # truncated
-        p.encode_frame(p.CMD_LOAD_PARTICLES, load_payload(start, other) + bytes(1)),  # len 2030
+        p.encode_frame(p.CMD_LOAD_PARTICLES, load_payload(start, other) + bytes(1)),  # len 2045
         flip_bits(meas, [8 * 30 + 6]), flip_bits(run, [8 * 4]),  # count 17 -> 16
         bytes([SYNC, 0x02, 0xFF, 0xFF]) + bytes(300),          # len 65535
         bytes([SYNC]) * 40,                                    # sync bytes only

@@ -94,7 +94,8 @@ def test_short_demonstration_end_to_end():
         assert o["contact_rms"] <= 1e-3, name
     assert m["worst_sigma"] <= 3.0
     second = pf.memory[1]
-    assert np.all(np.diag(second.cov)[:3] < np.diag(first.cov)[:3])  # pz, thx, thy
+    block = np.s_[:3, :3]  # pz, thx, thy: the second visit's posterior is the smaller volume
+    assert np.linalg.det(second.cov[block]) < 0.5 * np.linalg.det(first.cov[block])
 
 
 def test_cached_episode_likelihood_equals_a_fresh_evaluation():
