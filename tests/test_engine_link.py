@@ -319,7 +319,7 @@ def test_board_engine_4096_particles_end_to_end():
     frames = exchange_raw(t, [good])
     assert [p.encode_frame(*f) for f in frames] == \
         [p.encode_response(p.CMD_LOAD_PARTICLES, p.STATUS_OK, pack_record(CountLayout, {"stored": cap}))]
-    new = {k: np.r_[regs[k][:start], other[k], regs[k][start + 45:]] for k in regs}
+    new = {k: np.r_[regs[k][:start], other[k], regs[k][start + len(other[k]):]] for k in regs}
     drv.run(cap)
     assert_results_equal(drv.read_results(0, cap), MODEL.evaluate_regs(new, mregs))
     t.close()
