@@ -79,7 +79,8 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
 def _simulated_board(prior, simulator, baud):
     """The ULX3S-85F's engine (``hdl.top.BoardTop``, its closed-form lane) in a simulator
     behind its UART pair at ``baud``, through the ``Driver`` (which loads the prior's
-    noise model)."""
+    noise model). One lane, where the bitstream has ``hdl.top.DEFAULT_LANES``: the
+    results are the same bit for bit (tests/test_top.py), the simulation half the size."""
     from golden.fixed.datapath import build_lane
     from hdl.build import load_board
     from hdl.top import BoardTop
