@@ -105,6 +105,17 @@ def test_20000_evaluations_bit_exact():
     assert n_fast >= 16000 and n_full >= 4000 and n_fast + n_full >= 20000
 
 
+@pytest.mark.slow
+def test_the_board_configuration_20000_evaluations_bit_exact():
+    """The bitstream's datapath itself: two lanes, deep, radix 2 (hdl.top.BoardTop with
+    DEFAULT_LANES), 20,000+ evaluations of every closed-form kind with random stalls,
+    in Verilator."""
+    from hdl.top import DEFAULT_LANES
+    total, _ = _check_equal(general=False, lanes=DEFAULT_LANES, stall=0.3, n_surface=19000,
+                            n_edge_rounds=4, seed=21, digits=1, deep=True, simulators=("verilator",))
+    assert total >= 20000
+
+
 def test_latency_is_what_the_component_says():
     model = FixedModel(NOISE, general=False)
     dut = Lanes(model.graph, lanes=1)
