@@ -238,7 +238,7 @@ class SerialEngine(wiring.Component):
 
 
 # -- the board ---------------------------------------------------------------------------
-DEFAULT_CAPACITY = 4096   # with the fast lane: 96 of the 208 DP16KD (8192: 189, routes far worse)
+DEFAULT_CAPACITY = 4096   # with two fast lanes: 101 of the 208 DP16KD (8192, one lane: 193, routed far worse)
 DEFAULT_MAX_PAYLOAD = 2044  # 4 + 51 records of 40 bytes; one 2k x 9 DP16KD
 DEFAULT_BAUD = 115200
 DEFAULT_LANES = 2         # make_top's (make bitstream's): 120 M evaluations/s at 60 MHz
@@ -249,9 +249,10 @@ class BoardTop(wiring.Component):
     """``ParticleEngine`` on a board: its UART pins at ``baud``, a heartbeat LED.
 
     Defaults for the ULX3S-85F: the fast lane (plane, sphere, cylinder, no contact),
-    one lane (``make_top``: DEFAULT_LANES), 4096 particles (101 of the 208 DP16KD with
-    two lanes, the results, kinds and the receiver's buffer; 8192 took 193 with one
-    lane and routed far worse; the datapath's short delay lines map to distributed RAM).
+    one lane (``make_top`` gives DEFAULT_LANES), 4096 particles (101 of the 208 DP16KD
+    with two lanes, the results, kinds and the receiver's buffer; 8192 took 193 with
+    one lane and routed far worse; the datapath's short delay lines map to distributed
+    RAM).
     """
 
     def __init__(self, board, graph=None, lanes=1, capacity=DEFAULT_CAPACITY,

@@ -397,11 +397,10 @@ class Driver:
 
     def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
         """``golden.model.likelihood.log_lik`` through the board: (log L, flags)."""
-        from golden.fixed.datapath import anchor_point, prepare_measurement, prepare_particles
+        from golden.fixed.datapath import prepare
         from golden.fixed.formats import FORMATS
-        regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general,
-                                 anchor=anchor_point(meas.p_m))
-        ll, _, flags = self.evaluate_regs(regs, prepare_measurement(meas, const))
+        ll, _, flags = self.evaluate_regs(*prepare(kind, R_e, p_e, l, delta, c, meas, const,
+                                                   self.general))
         return FORMATS["ll"].real(ll), flags
 
     def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):

@@ -290,3 +290,17 @@ def test_noise_constants_are_mantissa_and_exponent_over_their_ranges():
             m, k = _mantissa_exponent(v, e0)
             assert 1.0 <= m < 2.0 and 0 <= k <= 15, (s, v, m, k)
             assert abs(m * 2.0**(k + e0) / v - 1) <= 2.0**-17
+
+
+def test_the_batch_sum_equals_its_measurements_across_anchor_cells(model):
+    """log_lik_sum re-anchors p_e once per anchor cell: the weighted sum of log_lik over
+    measurements in four cells."""
+    from golden.model.likelihood import Batch, Measurement
+    rng = np.random.default_rng(1)
+    code, R_e, p_e, l, delta, c, m = surface_batch(rng, 500, ALL)
+    ms = [Measurement(m.R_m, m.p_m + [0.07 * h, 0.0, -0.05 * h], m.force, m.torque) for h in range(6)]
+    assert len({tuple(anchor_point(x.p_m)) for x in ms}) >= 3
+    w = np.linspace(0.5, 1.5, len(ms))
+    got = model.log_lik_sum(code, R_e, p_e, l, delta, c, Batch.stack(ms, w, CONST), CONST)
+    want = sum(wh * model.log_lik(code, R_e, p_e, l, delta, c, mh, CONST)[0] for mh, wh in zip(ms, w))
+    assert np.allclose(got, want, rtol=0, atol=1e-9)

@@ -401,6 +401,22 @@ def reanchor(kind, R_e, p_e, l, anchor):
     return p_e + np.einsum("nij,nj->ni", R_e, off)
 
 
+def _pe_registers(kind, R_e, p_e, l, anchor):
+    """The pe0..pe2 registers (validated inputs), re-anchored when ``anchor`` is given:
+    the only particle registers that depend on the measurement."""
+    if anchor is not None:
+        p_e = reanchor(kind, R_e, p_e, l, _check("anchor", anchor, (3,)))
+    none = kind < 0
+    return {f"pe{i}": _q("pos", np.where(none, 0.0, p_e[:, i]), f"p_e[:, {i}]") for i in range(3)}
+
+
+def prepare(kind, R_e, p_e, l, delta, c, meas, const, general=True):
+    """(particle, measurement) registers of one measurement, p_e anchored at it: what
+    every backend evaluates (``FixedModel``, the board's driver)."""
+    return (prepare_particles(kind, R_e, p_e, l, delta, c, general, anchor=anchor_point(meas.p_m)),
+            prepare_measurement(meas, const))
+
+
 def prepare_particles(kind, R_e, p_e, l, delta, c, general=True, anchor=None):
     """Particle registers (dict of int64 arrays) from the golden filter's per-particle
     geometry. ``kind`` (N,) int codes (-1: no contact). ``anchor`` (3,), near the
@@ -425,15 +441,12 @@ def prepare_particles(kind, R_e, p_e, l, delta, c, general=True, anchor=None):
         i = int(np.flatnonzero(gen_rows)[0])
         raise DatapathInputError(f"kind[{i}] = {int(kind[i])} is a general quadric, which this "
                                  f"datapath (general=False) does not support")
-    if anchor is not None:
-        p_e = reanchor(kind, R_e, p_e, l, _check("anchor", anchor, (3,)))
     none = kind < 0
     regs = {"kind": np.where(none, KIND_NONE, kind).astype(np.int64)}
     for i in range(3):
         for j in range(3):
             regs[f"R{i}{j}"] = _q("rot", np.where(none, 0.0, R_e[:, i, j]), f"R_e[:, {i}, {j}]")
-    for i in range(3):
-        regs[f"pe{i}"] = _q("pos", np.where(none, 0.0, p_e[:, i]), f"p_e[:, {i}]")
+    regs.update(_pe_registers(kind, R_e, p_e, l, anchor))
     regs["c"] = _q("local", np.where(none, 0.0, c), "c")
     round_ = (kind == SPHERE) | (kind == CYLINDER)
     rad = np.where(round_, 1.0 / np.sqrt(np.where(round_, l[:, 0], 1.0)), 0.0)
@@ -559,9 +572,8 @@ class FixedModel:
 
     def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
         """``golden.model.likelihood.log_lik`` through the datapath: (log L, flags)."""
-        regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general,
-                                  anchor=anchor_point(meas.p_m))
-        ll, _, flags = self.evaluate_regs(regs, prepare_measurement(meas, const))
+        ll, _, flags = self.evaluate_regs(*prepare(kind, R_e, p_e, l, delta, c, meas, const,
+                                                   self.general))
         return F["ll"].real(ll), flags
 
     def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):
@@ -570,13 +582,19 @@ class FixedModel:
         re-evaluations are the host's (bit-equal to the datapath, by test), so the
         simulated RTL computes every measurement update and the run fits its time."""
         n, H = kind.shape[0], batch.weight.shape[0]
-        regs = [prepare_particles(kind, R_e, p_e, l, delta, c, self.general,
-                                  anchor=anchor_point(batch.p_m[h]))
-                for h in range(H)]
+        regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
         metas = [prepare_measurement(Measurement(batch.R_m[h], batch.p_m[h], batch.force[h],
                                                  batch.torque[h]), const) for h in range(H)]
-        # one evaluation over the n x H (particle, measurement) pairs
-        tiled = {k: np.concatenate([r[k] for r in regs]) for k in regs[0]}
+        # one evaluation over the n x H (particle, measurement) pairs; only p_e depends
+        # on the measurement (its anchor), once per anchor cell
+        pes = {}
+        for h in range(H):
+            a = anchor_point(batch.p_m[h])
+            if tuple(a) not in pes:
+                pes[tuple(a)] = _pe_registers(kind, R_e, np.asarray(p_e, dtype=float), l, a)
+        per_h = [pes[tuple(anchor_point(batch.p_m[h]))] for h in range(H)]
+        tiled = {k: (np.concatenate([pe[k] for pe in per_h]) if k in per_h[0] else np.tile(v, H))
+                 for k, v in regs.items()}
         meas = {k: np.repeat(np.array([m[k] for m in metas], dtype=np.int64), n) for k in metas[0]}
         out, _ = evaluate(self.graph, tiled, meas, tables=self.tables)
         return F["ll"].real(out["ll"]).reshape(H, n).T @ batch.weight
