@@ -16,8 +16,8 @@ machine (``Controller``) and the serialiser of its responses (``Responder``).
 is ``quadpf/driver.py``.
 
 On the fast lane (``build_lane(general=False)``) of ``golden/fixed/formats.py`` as it
-stands a particle record is 40 bytes (317 bits: kind u4 at bit 0, R00..R22 s21.19,
-pe0..pe2 s26.22, c, rad s23.22), a measurement 78 bytes (617 bits) and a result 8 bytes (ll
+stands a particle record is 24 bytes (191 bits: kind u4 at bit 0, the axis ax0..ax2
+s21.19 (one column of R_e), pe0..pe2 s26.22, c, rad s23.22), a measurement 78 bytes (617 bits) and a result 8 bytes (ll
 s24.10 at bit 0, r s26.22 at bit 24, flags u8 at bit 50); STATUS reports the sizes and
 a graph id, so a host built from other formats is caught.
 
@@ -238,8 +238,8 @@ class SerialEngine(wiring.Component):
 
 
 # -- the board ---------------------------------------------------------------------------
-DEFAULT_CAPACITY = 4096   # with two fast lanes: 101 of the 208 DP16KD (8192, one lane: 193, routed far worse)
-DEFAULT_MAX_PAYLOAD = 2044  # 4 + 51 records of 40 bytes; one 2k x 9 DP16KD
+DEFAULT_CAPACITY = 8192   # with two fast lanes of 24-byte records (40-byte ones: 4096 took 101 of the 208 DP16KD)
+DEFAULT_MAX_PAYLOAD = 2044  # 4 + 85 records of 24 bytes; one 2k x 9 DP16KD
 DEFAULT_BAUD = 115200
 DEFAULT_LANES = 2         # make_top's (make bitstream's): 120 M evaluations/s at 60 MHz
 DEFAULT_TIMEOUT_S = 0.02  # inter-byte timeout inside a frame (USB adapters pause)
@@ -249,10 +249,9 @@ class BoardTop(wiring.Component):
     """``ParticleEngine`` on a board: its UART pins at ``baud``, a heartbeat LED.
 
     Defaults for the ULX3S-85F: the fast lane (plane, sphere, cylinder, no contact),
-    one lane (``make_top`` gives DEFAULT_LANES), 4096 particles (101 of the 208 DP16KD
-    with two lanes, the results, kinds and the receiver's buffer; 8192 took 193 with
-    one lane and routed far worse; the datapath's short delay lines map to distributed
-    RAM).
+    one lane (``make_top`` gives DEFAULT_LANES), 8192 particles (the records, results,
+    kinds and the receiver's buffer in DP16KD; the datapath's short delay lines map to
+    distributed RAM).
     """
 
     def __init__(self, board, graph=None, lanes=1, capacity=DEFAULT_CAPACITY,

@@ -83,8 +83,11 @@ def test_a_noise_model_outside_the_formats_is_a_clear_error(noise, match):
 
 
 def test_closed_form_edge_cases_match_float(model):
-    """The sphere's centre and the cylinder's axis (exactly, on the fixed-point grid: the
-    normal is e_z there in both models; next to them it is arbitrary)."""
+    """The sphere's centre and the cylinder's axis (exactly, on the fixed-point grid).
+    The sphere's normal is e_z there in both models; on the cylinder's axis the float
+    model takes e_z too, which the fast lane (one column of R_e a particle) does not
+    hold: it flags the normal degenerate (phi = 0), as float does a cone's apex.  The
+    distance is the same; next to them the normal is arbitrary."""
     rng = np.random.default_rng(3)
     code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 300, [KINDS["sphere"], KINDS["cylinder"]])
     from golden.model.likelihood import Measurement
@@ -100,9 +103,11 @@ def test_closed_form_edge_cases_match_float(model):
     ll, r, flags = _run(model, batch)
     llf, _ = log_lik(*batch, CONST)
     assert np.abs(r - float_distance(*batch)).max() < 1e-6
-    ok = llf > FX.LL_FLOOR
+    sph = code == 1
+    ok = (llf > FX.LL_FLOOR) & sph
     assert ok.sum() > 50 and np.abs(ll - llf)[ok].max() < 0.05
-    assert not np.any(flags & FX.FLAG_DEGENERATE)
+    assert not np.any(flags[sph] & FX.FLAG_DEGENERATE)
+    assert np.all(flags[~sph] & FX.FLAG_DEGENERATE)
 
 
 def test_far_particles_saturate_to_the_floor_flagged(model):

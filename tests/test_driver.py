@@ -39,10 +39,10 @@ def sim_driver(capacity=32, max_payload=128, lanes=1, **kw):
 
 # -- the backend ------------------------------------------------------------------------------
 def test_log_lik_equals_fixed_model_across_chunks():
-    """40 particles through a 16-particle board with 3 records per load frame and 15
+    """40 particles through a 16-particle board with 5 records per load frame and 15
     results per read: three runs, many frames; the numbers are the model's."""
     drv = sim_driver(capacity=16)
-    assert (drv.capacity, drv.max_load, drv.max_read) == (16, 3, 15)
+    assert (drv.capacity, drv.max_load, drv.max_read) == (16, 5, 15)
     geo, meas = geometry(1, 40)
     want_ll, want_flags = MODEL.log_lik(*geo, meas, CONST)
     ll, flags = drv.log_lik(*geo, meas, CONST)
@@ -118,14 +118,14 @@ def test_through_the_uart():
 # -- errors -------------------------------------------------------------------------------------
 def test_board_errors_name_the_command_and_status():
     drv = sim_driver()
-    (code, *geo), meas = geometry(6, 4)
+    (code, *geo), meas = geometry(6, 6)
     regs = prepare_particles(code, *geo, general=False)
-    payload = (31).to_bytes(4, "little") + pack_records(drv.p_layout, regs, 4)[:2 * drv.particle_bytes]
+    payload = (31).to_bytes(4, "little") + pack_records(drv.p_layout, regs, 6)[:2 * drv.particle_bytes]
     with pytest.raises(BoardError, match="LOAD_PARTICLES: the board answered BAD_ARGUMENT") as e:
         drv.call(p.CMD_LOAD_PARTICLES, payload)
     assert (e.value.cmd, e.value.status) == (p.CMD_LOAD_PARTICLES, p.STATUS_BAD_ARGUMENT)
-    payload = bytes(4) + pack_records(drv.p_layout, regs, 4)  # 164 bytes, 128 fit
-    with pytest.raises(BoardError, match="BAD_LENGTH .the receiver rejected the 164-byte"):
+    payload = bytes(4) + pack_records(drv.p_layout, regs, 6)  # 148 bytes, 128 fit
+    with pytest.raises(BoardError, match="BAD_LENGTH .the receiver rejected the 148-byte"):
         drv.call(p.CMD_LOAD_PARTICLES, payload)
     assert isinstance(e.value, DriverError) and isinstance(e.value, OSError)
     with pytest.raises(BoardError, match="RUN: the board answered BAD_ARGUMENT"):

@@ -2,7 +2,7 @@
 # (as in test_top.py: an engine whose Verilator library is cached is never elaborated)
 """The host link end to end through ``sim.transport.SimTransport``'s Verilator backend.
 
-* The board's engine (``digits=1, deep=True``, 4,096 particles, the board's maximum
+* The board's engine (``digits=1, deep=True``, its 8,192 particles, the board's maximum
   payload) loaded over the link by ``quadpf.driver.Driver``: every result equals the
   bit-accurate model's, the summaries NumPy's; frames with flipped bits, wrong lengths
   and truncated ones are rejected and leave the store as it was.
@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 from test_top import MODEL, NOISE, P_LAYOUT, assert_results_equal, batch, numpy_summary
 
-from hdl.top import DEFAULT_MAX_PAYLOAD, ParticleEngine
+from hdl.top import DEFAULT_CAPACITY, DEFAULT_MAX_PAYLOAD, ParticleEngine
 from hdl.wire import (
     OVERHEAD,
     SYNC,
@@ -229,15 +229,16 @@ def flip_bits(frame, bits):
     return bytes(out)
 
 
-# -- 1. the board's engine, 4,096 particles -----------------------------------------------------
+# -- 1. the board's engine, 8,192 particles -----------------------------------------------------
 @pytest.mark.slow
-def test_board_engine_4096_particles_end_to_end():
-    """Load 4,096 particles in 81 frames of up to 51 records, run them all, read every
-    result back (17 reads): the model's numbers bit for bit, NumPy's summaries.  Then
+def test_board_engine_8192_particles_end_to_end():
+    """Load the board's 8,192 particles in 97 frames of up to 85 records, run them all,
+    read every result back (33 reads): the model's numbers bit for bit, NumPy's summaries.  Then
     corrupted, truncated, over-long and wrongly sized frames are rejected as the model
     of the receiver says and change nothing: the same results again, and the good frame
     itself is taken afterwards."""
-    cap = 4096
+    cap = DEFAULT_CAPACITY
+    assert cap == 8192
     t = SimTransport(board_engine(cap, DEFAULT_MAX_PAYLOAD, freeze_idle=False),
                      simulator="verilator")
     drv = Driver(t, noise=NOISE, cache=False)
@@ -245,9 +246,9 @@ def test_board_engine_4096_particles_end_to_end():
     assert (st.capacity, st.lanes, st.max_payload, st.stored, st.busy) == \
         (cap, 1, DEFAULT_MAX_PAYLOAD, 0, False)
     assert st.latency == t.engine.latency
-    assert (drv.max_load, drv.max_read) == (51, 255)
+    assert (drv.max_load, drv.max_read) == (85, 255)
 
-    regs, mregs = batch(4096, cap)
+    regs, mregs = batch(cap, cap)
     assert drv.load_particles(regs) == cap
     drv.set_measurement(mregs)
     st = drv.run(cap)
@@ -264,7 +265,7 @@ def test_board_engine_4096_particles_end_to_end():
     assert count[15] > 0 and count[:3].min() > 0 and count.sum() == cap
 
     # corrupted frames: each rejected as the receiver's model says
-    other, other_m = batch(4097, 51)
+    other, other_m = batch(4097, drv.max_load)
     start = 1000
     good = p.encode_frame(p.CMD_LOAD_PARTICLES, load_payload(start, other))
     assert len(good) == DEFAULT_MAX_PAYLOAD + OVERHEAD  # the largest request

@@ -187,10 +187,11 @@ def test_harness_rejects_bad_input():
 
 def test_board_lane_multipliers_fit_the_dsp_budget():
     """The board's deep lane: every remaining multiply fits one MULT18X18D, and the
-    tiles with an operand of 8 bits or less are logic, leaving 51, so two lanes take 102
+    tiles with an operand of 8 bits or less are logic, leaving 45, so two lanes take 90
     of the ECP5-85F's 156 (138 routed badly; the 9-bit tiles in logic cost a lane about
     6,000 LUT4; each z-score is one tile, its residue shifted by the noise constant's
-    exponent; 2 of the tiles are the tip moment's noise correction squared)."""
+    exponent; 2 of the tiles are the tip moment's noise correction squared; the closed
+    forms' one axis column takes 3 products where R_e^T d took 9)."""
     import re
 
     from amaranth.back import rtlil
@@ -199,9 +200,9 @@ def test_board_lane_multipliers_fit_the_dsp_budget():
     widths = [(int(a), int(b)) for a, b in re.findall(
         r"cell \$mul \S+\n(?:\s+parameter \\\w+ \d+\n)*?\s+parameter \\A_WIDTH (\d+)\n"
         r"(?:\s+parameter \\\w+ \d+\n)*?\s+parameter \\B_WIDTH (\d+)", text)]
-    assert len(widths) == 51 and all(a <= 18 and b <= 18 for a, b in widths)
+    assert len(widths) == 45 and all(a <= 18 and b <= 18 for a, b in widths)
     shallow = rtlil.convert(Lanes(graph, digits=2))
-    assert len(re.findall(r"cell \$mul ", shallow)) == 40  # whole products, 1-4 tiles each
+    assert len(re.findall(r"cell \$mul ", shallow)) == 34  # whole products, 1-4 tiles each
 
 
 @pytest.mark.parametrize("simulator", ["amaranth", "verilator"])

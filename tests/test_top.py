@@ -119,7 +119,7 @@ def test_signature_and_parameters():
     assert eng.signature.members["busy"] == Out(1)
     assert isinstance(eng, wiring.Component)
     assert eng.latency == Lanes(MODEL.graph, 2).latency
-    assert (eng.particle_bytes, eng.result_bytes) == (40, 8)  # 317 and 58 bits
+    assert (eng.particle_bytes, eng.result_bytes) == (24, 8)  # 191 and 58 bits
     assert eng.meas_bytes == -(-meas_layout(MODEL.graph).size // 8)
     assert eng.max_read == (256 - 1) // 8
     with pytest.raises(ValueError, match="power of two"):
@@ -127,7 +127,7 @@ def test_signature_and_parameters():
     with pytest.raises(ValueError, match="multiple of lanes"):
         ParticleEngine(MODEL.graph, 2, 63)
     with pytest.raises(ValueError, match="max_payload"):
-        ParticleEngine(MODEL.graph, 1, 64, max_payload=43)  # a record needs 4 + 40
+        ParticleEngine(MODEL.graph, 1, 64, max_payload=27)  # a record needs 4 + 24
     with pytest.raises(ValueError, match="max_payload"):  # the measurement must fit
         ParticleEngine(MODEL.graph, 1, 64, max_payload=eng.meas_bytes - 1)
     with pytest.raises(TypeError, match="capacity"):

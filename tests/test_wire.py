@@ -60,7 +60,7 @@ def test_layouts_have_the_documented_offsets():
     assert W.FrameHeader.size == 24
     g = MODEL.graph
     assert [W.record_bytes(f(g)) for f in (W.particle_layout, W.meas_layout, W.result_layout)] \
-        == [40, 78, 8]
+        == [24, 78, 8]
     assert W.record_bytes(W.table_entry_layout(g)) == 3  # a SET_TABLE entry: ll's 24 bits
 
 

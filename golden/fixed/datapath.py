@@ -14,10 +14,12 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
   outside the formats' ranges;
 - per particle and measurement, in the datapath (``build_lane``):
   1. d = (p_m - p_e) + c z, clamped to the local range (p_e re-anchored by the host
-     along the surface's invariant axes, ``reanchor``), q = R_e^T d;
-  2. plane: r = q_3, n_e = e_z;
-     sphere / cylinder: rho = |q| (|(q_1, q_3)|), r = rho - a, n_e = q (its axis
-     component dropped);
+     along the surface's invariant axes, ``reanchor``); the closed forms' axis
+     component q_a = a.d, with a = R_e e_z (plane) or R_e e_y (cylinder's axis), the
+     one column of R_e the fast lane stores; the general quadrics' q = R_e^T d;
+  2. plane: r = q_a, n_e = e_z;
+     sphere / cylinder: w = d - q_a a (a sphere's w = d), rho = |w|, r = rho - radius,
+     n = w;
      general quadric: q' = q / S, a_i = l'_i q'_i^2, the side sigma = sign f(q'),
      division-free bisection on the sign of P(u) = (1-u)^2 sum_i a_i prod_{j!=i} T_j^2
      + delta prod_j T_j^2 with T_j = 1 + u (2 sigma l'_j - 1) (MODEL_NOTES' degree-6
@@ -48,8 +50,9 @@ from .formats import FORMATS as F
 KIND_NONE = 15  # the datapath's code for "no contact"
 SPHERE, CYLINDER = KINDS["sphere"].code, KINDS["cylinder"].code
 GENERAL_CODES = tuple(k.code for k in KINDS.values() if k.code > CYLINDER)
-PARTICLE_INPUTS = (["kind"] + [f"R{i}{j}" for i in range(3) for j in range(3)]
-                   + ["pe0", "pe1", "pe2", "c", "rad"])
+_SHARED_INPUTS = ["pe0", "pe1", "pe2", "c", "rad"]
+PARTICLE_INPUTS = ["kind"] + [f"R{i}{j}" for i in range(3) for j in range(3)] + _SHARED_INPUTS
+FAST_PARTICLE_INPUTS = ["kind", "ax0", "ax1", "ax2"] + _SHARED_INPUTS  # (general=False)
 GENERAL_INPUTS = (["invS", "S", "l0", "l1", "l2", "cone", "unsup"]
                   + [f"{n}_{s}" for s in ("out", "in") for n in ("uhi", "pk", "rl")])
 
@@ -96,8 +99,8 @@ def check_noise(noise):
 
 
 def build_lane(steps: int = FX.BISECTION_STEPS, general: bool = True):
-    """The datapath of one lane as a graph (inputs: PARTICLE_INPUTS, GENERAL_INPUTS if
-    ``general``, and the measurement's; outputs ``ll``, ``r``, ``flags``). The noise
+    """The datapath of one lane as a graph (inputs: PARTICLE_INPUTS and GENERAL_INPUTS
+    if ``general``, else FAST_PARTICLE_INPUTS; and the measurement's; outputs ``ll``, ``r``, ``flags``). The noise
     model is not the graph's: its constants are measurement registers and its cone
     table the loadable lut ``CONE_TABLE`` (default: ``Noise()``'s)."""
     if isinstance(steps, Noise):
@@ -114,7 +117,10 @@ def _build_lane(steps, general):
     pos, loc, rot, force, ll = F["pos"], F["local"], F["rot"], F["force"], F["ll"]
     inp = g.input
     kind = inp("kind", F["kind"])
-    R = [[inp(f"R{i}{j}", rot) for j in range(3)] for i in range(3)]
+    if general:
+        R = [[inp(f"R{i}{j}", rot) for j in range(3)] for i in range(3)]
+    else:  # the closed forms need one column of R_e: a plane's e_z, a cylinder's e_y
+        ax = [inp(f"ax{i}", rot) for i in range(3)]
     pe = [inp(f"pe{i}", pos) for i in range(3)]
     c, rad = inp("c", loc), inp("rad", loc)
     if general:
@@ -137,6 +143,8 @@ def _build_lane(steps, general):
     is_none = g.eq(kind, KIND_NONE)
     is_contact = g.not_(is_none)
     is_gen = g.not_(g.or_(g.or_(is_plane, is_round), is_none))
+    if general:  # the closed forms' axis, as the fast lane's host prepares it
+        ax = [g.mux(is_cyl, R[i][1], R[i][2], f"ax{i}") for i in range(3)]
 
     with g.guard(is_contact):
         # 1. contact point, object frame: d = (p_m - p_e) + c z in world width, then
@@ -147,13 +155,20 @@ def _build_lane(steps, general):
             di, fi = _clamp(g, dw, FX.LOCAL_MAX, loc, f"d{i}")
             d.append(di)
             far_d.append(fi)
-        q = [g.dot([R[0][j], R[1][j], R[2][j]], d, loc, name=f"q{j}") for j in range(3)]
+        if general:  # q = R_e^T d; the axis component q_a is q's e_y or e_z one
+            q = [g.dot([R[0][j], R[1][j], R[2][j]], d, loc, name=f"q{j}") for j in range(3)]
+            q_a = g.mux(is_cyl, q[1], q[2], "q_a")
+        else:
+            q_a = g.dot(ax, d, loc, name="q_a")
 
-        # 2a. sphere / cylinder: rho^2 (the cylinder's axis is e_y)
-        r2 = F["r2"]
+        # 2a. sphere / cylinder: w = d less a cylinder's axis part q_a a, rho^2 = |w|^2
+        # (exact squares; q_a's rounding and |a| != 1 enter only squared, where
+        # |d|^2 - q_a^2 would cancel to tens of um); w is also their world normal
+        r2, nl = F["r2"], F["normal_local"]
+        q_ax = g.mux(is_cyl, q_a, g.zero(loc), "q_axis")
+        w = [g.sub(d[i], g.mul(q_ax, ax[i], loc), nl, f"w{i}") for i in range(3)]
         with g.guard(is_round):
-            q2sq = [g.square(q[i], r2, f"qsq{i}") for i in range(3)]
-            rho2 = g.add(g.add(q2sq[0], q2sq[2], r2), g.mux(is_sph, q2sq[1], g.zero(r2)), r2, "rho2")
+            rho2 = g.sum([g.square(w[i], r2, f"wsq{i}") for i in range(3)], r2, "rho2")
 
         # 2b. general quadrics
         nrm = F["normal"]
@@ -169,21 +184,19 @@ def _build_lane(steps, general):
         if general:
             with g.guard(is_gen):
                 r_gen = g.mux(gen["outside"], root, g.sub(g.zero(pos), root, pos))
-            r = g.mux(is_plane, g.cast(q[2], pos), g.mux(is_round, r_round, r_gen), "r")
+            r = g.mux(is_plane, g.cast(q_a, pos), g.mux(is_round, r_round, r_gen), "r")
         else:
-            r = g.mux(is_plane, g.cast(q[2], pos), r_round, "r")
+            r = g.mux(is_plane, g.cast(q_a, pos), r_round, "r")
 
         # 3. the world normal: the closed forms' R_e n_e without the rotation's nine
-        # products, as R_e R_e^T d = d: a sphere's d, a cylinder's d - q_2 R_e e_y (the
-        # axis dropped), a plane's R_e e_z (and at the centre, as the float model's closed
-        # form); |n| = 1 or rho, so the closed forms need no second root; a general
-        # quadric's R_e l' p' and its norm from a root
+        # products, as R_e R_e^T d = d: a sphere's d, a cylinder's d - q_a a (the axis
+        # dropped), a plane's a = R_e e_z (and a sphere's at its centre, as the float
+        # model's closed form; a cylinder's axis has no normal: degenerate); |n| = 1 or
+        # rho, so the closed forms need no second root; a general quadric's R_e l' p'
+        # and its norm from a root
         at_centre = g.eq(rho2, 0)
-        nl = F["normal_local"]
-        q_ax = g.mux(is_cyl, q[1], g.zero(loc), "q_axis")
-        flat = g.or_(is_plane, at_centre)
-        n = [g.mux(flat, g.cast(R[i][2], nl), g.sub(d[i], g.mul(q_ax, R[i][1], loc), nl), f"n{i}")
-             for i in range(3)]
+        flat = g.or_(is_plane, g.and_(is_sph, at_centre))
+        n = [g.mux(flat, g.cast(ax[i], nl), w[i], f"n{i}") for i in range(3)]
         nn = g.mux(flat, g.const(1.0, nl), g.cast(root, nl), "nn_closed")
         if general:
             with g.guard(is_gen):
@@ -443,9 +456,14 @@ def prepare_particles(kind, R_e, p_e, l, delta, c, general=True, anchor=None):
                                  f"datapath (general=False) does not support")
     none = kind < 0
     regs = {"kind": np.where(none, KIND_NONE, kind).astype(np.int64)}
-    for i in range(3):
-        for j in range(3):
-            regs[f"R{i}{j}"] = _q("rot", np.where(none, 0.0, R_e[:, i, j]), f"R_e[:, {i}, {j}]")
+    if general:
+        for i in range(3):
+            for j in range(3):
+                regs[f"R{i}{j}"] = _q("rot", np.where(none, 0.0, R_e[:, i, j]), f"R_e[:, {i}, {j}]")
+    else:  # the axis a: a cylinder's R_e e_y, else R_e e_z (the graph's a = mux)
+        ax = np.where((kind == CYLINDER)[:, None], R_e[:, :, 1], R_e[:, :, 2])
+        for i in range(3):
+            regs[f"ax{i}"] = _q("rot", np.where(none, 0.0, ax[:, i]), f"R_e[:, {i}, axis]")
     regs.update(_pe_registers(kind, R_e, p_e, l, anchor))
     regs["c"] = _q("local", np.where(none, 0.0, c), "c")
     round_ = (kind == SPHERE) | (kind == CYLINDER)
