@@ -17,7 +17,7 @@ PRIOR   ?=
 # LANES=n: datapath lanes of the board top (default hdl.top.DEFAULT_LANES)
 LANES   ?=
 
-.PHONY: venv test test-fast lint sim demo bench accept scenes clean bitstream
+.PHONY: venv test test-fast lint sim demo bench accept scenes clean bitstream lane-size
 
 venv: $(STAMP)
 $(STAMP): pyproject.toml
@@ -71,6 +71,14 @@ scenes: $(STAMP)
 # $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.
 bitstream: $(STAMP)
 	$(BIN)/python -m quadpf.bitstream --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR)) $(if $(LANES),--lanes $(LANES))
+
+# The board's datapath alone through yosys, no place and route (minutes, where a
+# bitstream takes most of an hour): $(BUILD)/lane_size/lane_size.json; LANE=general for
+# the bisection lane ($(BUILD)/lane_size-general/).
+LANE    ?= closed
+lane-size: $(STAMP)
+	$(if $(filter-out closed general,$(LANE)),$(error LANE must be closed or general, not '$(LANE)'))
+	$(BIN)/python -m hdl.size $(if $(filter general,$(LANE)),--general) --out $(BUILD)/lane_size$(if $(filter general,$(LANE)),-general)
 
 clean:
 	rm -rf $(VENV) $(BUILD) .pytest_cache

@@ -19,7 +19,7 @@ MAP_FLOOR = {"07": 0.93}
 @pytest.mark.slow
 @pytest.mark.parametrize("name,demo", SENSOR, ids=[name for name, _ in SENSOR])
 def test_4096_particles_recognise_every_scene_and_find_the_probe_length(name, demo):
-    """The sensors' sigmas (0.5 mm, 1 N, 0.05 Nm), 4,096 particles (the board's store):
+    """The sensors' sigmas (0.5 mm, 1 N, 0.05 Nm), 4,096 particles (half the board's store):
     the most probable object is the touched one on at least 95% of the steps more than
     0.2 s from a label change, every touched object is reported, the refined probe
     length is within 1 mm (issue 10's criteria at this count), and every surface within

@@ -1,0 +1,65 @@
+"""A lane's size on the ECP5 without place and route: yosys ``synth_ecp5`` of the board's
+datapath alone (``Lanes(build_lane(general), lanes, digits=1, deep=True)``), its cells
+counted.  A few minutes where a bitstream takes most of an hour: the check to run
+before a build when the formats or the lane change.
+
+``python -m hdl.size [--general] [--lanes N] [--out DIR]`` prints the figures and writes
+``DIR/lane_size.json`` (default ``build/lane_size``, ``build/lane_size-general``).
+"""
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from amaranth.back import rtlil
+
+from golden.fixed.datapath import build_lane
+
+from .build import _run_tool, _tool_versions
+from .lane import Lanes
+
+__all__ = ["lane_size", "main"]
+
+CELLS = {"lut4": "LUT4", "ccu2c": "CCU2C", "dsp": "MULT18X18D", "dpram": "TRELLIS_DPR16X4",
+         "bram": "DP16KD"}
+
+
+def lane_size(general=False, lanes=1, build_dir=None):
+    """Synthesise the board's lane(s) and return their cell counts: LUT4, CCU2C (two
+    LUT4 each in nextpnr's count, ``lut4_equivalent``), MULT18X18D, distributed-RAM
+    and block-RAM cells, flip-flops; also written to ``build_dir/lane_size.json``."""
+    build_dir = Path(build_dir or ("build/lane_size" + ("-general" if general else "")))
+    build_dir.mkdir(parents=True, exist_ok=True)
+    graph = build_lane(general=general)
+    dp = Lanes(graph, lanes, digits=1, deep=True)
+    (build_dir / "lane.il").write_text(rtlil.convert(dp, name="lane"))
+    script = "read_rtlil lane.il; synth_ecp5 -top lane; tee -q -o stat.json stat -json"
+    seconds = _run_tool(["yosys", "-q", "-p", script], build_dir, build_dir / "yosys.log")
+    stat = json.loads((build_dir / "stat.json").read_text())
+    cells = stat["design"]["num_cells_by_type"]
+    out = {name: int(cells.get(cell, 0)) for name, cell in CELLS.items()}
+    out["ff"] = sum(int(v) for k, v in cells.items() if k.startswith("TRELLIS_FF"))
+    out["lut4_equivalent"] = out["lut4"] + 2 * out["ccu2c"]
+    out.update(general=bool(general), lanes=lanes, nodes=len(graph.nodes),
+               latency_cycles=dp.latency, yosys_seconds=round(seconds, 1),
+               tool_versions=_tool_versions(["yosys"]))
+    (build_dir / "lane_size.json").write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m hdl.size", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--general", action="store_true", help="the bisection lane (all nine kinds)")
+    ap.add_argument("--lanes", type=int, default=1, help="lanes side by side (default 1)")
+    ap.add_argument("--out", type=Path, help="build directory (default build/lane_size[-general])")
+    args = ap.parse_args(argv)
+    r = lane_size(args.general, args.lanes, args.out)
+    print(f"{'general' if r['general'] else 'closed-form'} lane x{r['lanes']}: "
+          f"{r['lut4_equivalent']:,} LUT4 in all ({r['lut4']:,} LUT4 + {r['ccu2c']:,} CCU2C), "
+          f"{r['dsp']} MULT18X18D, {r['ff']:,} FF, {r['dpram']} TRELLIS_DPR16X4, "
+          f"{r['bram']} DP16KD; {r['nodes']} nodes, latency {r['latency_cycles']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
