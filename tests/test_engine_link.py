@@ -404,7 +404,7 @@ def scripted_exchange(simulator):
     assert frames == [p.Frame(0x84, bytes([p.STATUS_BAD_LENGTH]))]
     before = drv.status()
     drv.run(12, wait=False)  # a corrupted frame while the run is busy
-    faults += exchange_corrupted(drv, [flip_bits(good, [8 * 60 + 2])], before=before)[1]
+    faults += exchange_corrupted(drv, [flip_bits(good, [8 * 40 + 2])], before=before)[1]
     drv.load_particles(other, 12)
     drv.set_measurement(other_m)
     drv.run(14)
