@@ -16,6 +16,8 @@ TOP     ?= hdl.top:make_top
 PRIOR   ?=
 # LANES=n: datapath lanes of the board top (default hdl.top.DEFAULT_LANES)
 LANES   ?=
+# LANE=closed|general: the datapath (make lane-size; make bitstream has closed only so far)
+LANE    ?= closed
 
 .PHONY: venv test test-fast lint sim demo bench accept scenes clean bitstream lane-size
 
@@ -70,12 +72,12 @@ scenes: $(STAMP)
 # Bitstream for BOARD (constraints/$(BOARD).toml) with the YoWASP tools of the venv:
 # $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.
 bitstream: $(STAMP)
+	$(if $(filter-out closed,$(LANE)),$(error LANE=$(LANE): only the closed-form lane (LANE=closed) has a board configuration yet; the bisection lane's is issue 12's open part))
 	$(BIN)/python -m quadpf.bitstream --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR)) $(if $(LANES),--lanes $(LANES))
 
 # The board's datapath alone through yosys, no place and route (minutes, where a
 # bitstream takes most of an hour): $(BUILD)/lane_size/lane_size.json; LANE=general for
 # the bisection lane ($(BUILD)/lane_size-general/).
-LANE    ?= closed
 lane-size: $(STAMP)
 	$(if $(filter-out closed general,$(LANE)),$(error LANE must be closed or general, not '$(LANE)'))
 	$(BIN)/python -m hdl.size $(if $(filter general,$(LANE)),--general) --out $(BUILD)/lane_size$(if $(filter general,$(LANE)),-general)

@@ -15,7 +15,7 @@ from amaranth.back import rtlil
 
 from golden.fixed.datapath import build_lane
 
-from .build import _run_tool, _tool_versions
+from .build import BuildError, _run_tool, _tool_versions
 from .lane import Lanes
 
 __all__ = ["lane_size", "main"]
@@ -36,7 +36,10 @@ def lane_size(general=False, lanes=1, build_dir=None):
     script = "read_rtlil lane.il; synth_ecp5 -top lane; tee -q -o stat.json stat -json"
     seconds = _run_tool(["yosys", "-q", "-p", script], build_dir, build_dir / "yosys.log")
     stat = json.loads((build_dir / "stat.json").read_text())
-    cells = stat["design"]["num_cells_by_type"]
+    top = stat.get("design") or stat.get("modules", {}).get("\\lane")
+    if not top or "num_cells_by_type" not in top:
+        raise BuildError(f"{build_dir / 'stat.json'}: no cell counts of the top 'lane'")
+    cells = top["num_cells_by_type"]
     out = {name: int(cells.get(cell, 0)) for name, cell in CELLS.items()}
     out["ff"] = sum(int(v) for k, v in cells.items() if k.startswith("TRELLIS_FF"))
     out["lut4_equivalent"] = out["lut4"] + 2 * out["ccu2c"]
@@ -53,7 +56,11 @@ def main(argv=None):
     ap.add_argument("--lanes", type=int, default=1, help="lanes side by side (default 1)")
     ap.add_argument("--out", type=Path, help="build directory (default build/lane_size[-general])")
     args = ap.parse_args(argv)
-    r = lane_size(args.general, args.lanes, args.out)
+    try:
+        r = lane_size(args.general, args.lanes, args.out)
+    except (BuildError, ValueError) as e:  # a missing tool, a yosys failure, bad --lanes
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        return 2
     print(f"{'general' if r['general'] else 'closed-form'} lane x{r['lanes']}: "
           f"{r['lut4_equivalent']:,} LUT4 in all ({r['lut4']:,} LUT4 + {r['ccu2c']:,} CCU2C), "
           f"{r['dsp']} MULT18X18D, {r['ff']:,} FF, {r['dpram']} TRELLIS_DPR16X4, "

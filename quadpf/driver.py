@@ -231,7 +231,8 @@ class Driver:
         if bad:
             raise LinkError(f"{transport_name(self.transport)}: the board's lane is the closed-form "
                             f"one (plane, sphere, cylinder) and cannot evaluate {', '.join(bad)}: "
-                            f"use a board built with `make bitstream LANE=general`, or another backend")
+                            f"use another backend (fixed, rtl); no board configuration carries "
+                            f"the general quadrics yet")
 
     # -- framing --------------------------------------------------------------------------
     def _read_exact(self, n, cmd):

@@ -182,7 +182,7 @@ def test_the_board_refuses_kinds_it_does_not_carry_and_takes_any_noise_in_range(
     board = ["--backend", "board", "--simulator", "verilator", "--baud", "3000000"]
     assert main(["run", str(csv), "--prior", str(prior), "--out", str(out), *board, "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "closed-form" in err and "dome (ellipsoid)" in err and "LANE=general" in err
+    assert "closed-form" in err and "dome (ellipsoid)" in err and "another backend" in err
     assert not out.exists()
     data = json.loads(prior.read_text())
     data["noise"] = {**data.get("noise", {}), "distance": 0.05}

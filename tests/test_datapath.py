@@ -7,6 +7,9 @@ from cases import NOISE_MODELS, edge_batch, float_distance, saturating_measureme
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, Graph, evaluate
 from golden.fixed.datapath import (
+    FAST_PARTICLE_INPUTS,
+    GENERAL_INPUTS,
+    PARTICLE_INPUTS,
     DatapathInputError,
     FixedModel,
     anchor_point,
@@ -184,6 +187,13 @@ def test_fast_lane_equals_the_full_lane_on_its_kinds():
     a = fast.evaluate_regs(prepare_particles(*geo, general=False), mregs)
     b = full.evaluate_regs(prepare_particles(*geo), mregs)
     assert all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_the_particle_inputs_are_the_documented_ones():
+    """The full lane holds R_e, the fast one its axis column (the record's fields)."""
+    for general, want in ((True, PARTICLE_INPUTS + GENERAL_INPUTS), (False, FAST_PARTICLE_INPUTS)):
+        g = build_lane(general=general)
+        assert [n.name for n in g.nodes if n.op == "input" and n.attrs["scope"] == "particle"] == want
 
 
 def test_the_formats_table_sets_the_hardware_widths():

@@ -15,8 +15,9 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
 - per particle and measurement, in the datapath (``build_lane``):
   1. d = (p_m - p_e) + c z, clamped to the local range (p_e re-anchored by the host
      along the surface's invariant axes, ``reanchor``); the closed forms' axis
-     component q_a = a.d, with a = R_e e_z (plane) or R_e e_y (cylinder's axis), the
-     one column of R_e the fast lane stores; the general quadrics' q = R_e^T d;
+     component q_a = a.d, with a = R_e e_y for a cylinder (its axis), else R_e e_z
+     (a plane's normal, a sphere's normal at its centre): the one column of R_e the
+     fast lane stores; the general quadrics' q = R_e^T d;
   2. plane: r = q_a, n_e = e_z;
      sphere / cylinder: w = d - q_a a (a sphere's w = d), rho = |w|, r = rho - radius,
      n = w;

@@ -45,9 +45,9 @@ from .dataflow import BOOL, Fmt
 FORMATS = {
     # geometry, metres / unitless rotation entries
     "pos": Fmt(26, 22),      # world positions p_m, p_e (re-anchored); p_m - p_e; r, S
-    "local": Fmt(23, 22),    # d = X - p_e (|d_i| <= LOCAL_MAX, else FAR), q, c, radius, c z
-    "normal_local": Fmt(24, 22),  # the closed forms' world normal d - q_2 R_e e_y or R_e e_z
-    "rot": Fmt(21, 19),      # R_e entries, probe axis z = R_m[:, 2]
+    "local": Fmt(23, 22),    # d = X - p_e (|d_i| <= LOCAL_MAX, else FAR), q, q_a, c, radius, c z
+    "normal_local": Fmt(24, 22),  # the closed forms' w = d - q_a a (their world normal) or a
+    "rot": Fmt(21, 19),      # R_e entries or the fast lane's axis column a; probe axis z = R_m[:, 2]
     "r2": Fmt(46, 44),       # squared distances (m^2, < 2), sqrt input
     # wrench, N and Nm; u = z x f (N)
     "force": Fmt(26, 18),    # f, u, phi, |f_t|, mu phi, F_max
