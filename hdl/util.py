@@ -1,6 +1,8 @@
-"""Small helpers shared by the gateware: parameter checks, saturating counters."""
+"""Small helpers shared by the gateware: parameter checks, saturating counters, copies
+of a register to share out its fan-out."""
+from amaranth.hdl import Mux, Signal
 
-__all__ = ["check_int", "saturating_increment"]
+__all__ = ["check_int", "copies", "saturating_increment"]
 
 
 def check_int(name, value, lo, hi=None):
@@ -20,3 +22,15 @@ def saturating_increment(m, counter, cond=None):
     top = (1 << len(counter)) - 1
     with m.If((counter != top) if cond is None else (cond & (counter != top))):
         m.d.sync += counter.eq(counter + 1)
+
+
+def copies(m, name, shape, n, value, en=1):
+    """``n`` equal registers (all start at 0) taking ``value`` where ``en``, to share
+    out its fan-out.  Synthesis merges identical registers, so each also XORs in itself
+    and its neighbour (equal: the XOR is 0), which keeps them apart without a select
+    net shared by all (a reset or an enable would be one)."""
+    regs = [Signal(shape, name=f"{name}{g}", reset_less=True) for g in range(n)]
+    for g, r in enumerate(regs):
+        new = Mux(en, value, r)
+        m.d.sync += r.eq(new if n == 1 else new ^ r ^ regs[(g + 1) % n])
+    return regs

@@ -5,7 +5,7 @@ from amaranth.hdl import Cat, Module, Mux, Shape, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
-from ..util import check_int, saturating_increment
+from ..util import check_int, copies, saturating_increment
 from ..wire import (
     ERROR_CMD,
     LOAD_HEADER_BYTES,
@@ -30,6 +30,7 @@ __all__ = ["Controller", "length_tests_layout"]
 RUN_ARGS_BYTES = record_bytes(RunArgsLayout)
 READ_ARGS_BYTES = record_bytes(ReadArgsLayout)
 ARGS_BYTES = max(LOAD_HEADER_BYTES, RUN_ARGS_BYTES, READ_ARGS_BYTES)
+MEAS_GROUP = 8  # measurement bytes per copy of their shift enable
 
 #: The request's length tests, registered when the frame is taken.
 length_tests_layout = data.StructLayout({
@@ -156,8 +157,19 @@ class Controller(wiring.Component):
         bcnt = Signal(range(PB))
         rec_buf = Signal(8 * PB, reset_less=True)   # data registers: no reset (fan-out)
         ntab = Signal(range((self.max_payload - LOAD_HEADER_BYTES) // TB + 2))
-        meas_sr = Signal(8 * MB, reset_less=True)
-        m.d.comb += self.meas.eq(meas_sr[:self.m_layout.size])
+        # the measurement's shift register, a byte a step, shifted a cycle after its byte
+        # is read, from registers: its enable in copies (one per MEAS_GROUP bytes), as a
+        # state decode driving all 8 * MB flip-flops set the clock (15.2 ns, 14.2 routing)
+        meas_sr = [Signal(8, name=f"meas_sr{k}", reset_less=True) for k in range(MB)]
+        meas_byte = Signal(8, reset_less=True)
+        meas_shift = Signal()  # MEAS_READ has a byte this cycle
+        n_en = -(-MB // MEAS_GROUP)
+        meas_en = copies(m, "meas_en_c", 1, n_en, meas_shift)
+        m.d.sync += meas_byte.eq(self.rd_data)
+        for k in range(MB):
+            with m.If(meas_en[k // MEAS_GROUP]):
+                m.d.sync += meas_sr[k].eq(meas_sr[k + 1] if k + 1 < MB else meas_byte)
+        m.d.comb += self.meas.eq(Cat(*meas_sr)[:self.m_layout.size])
         m.d.sync += self.run_start.eq(0)      # a pulse
 
         # the payload reader: address ra issued, its byte arrives the next cycle (rv)
@@ -303,8 +315,7 @@ class Controller(wiring.Component):
 
             with m.State("MEAS_READ"):
                 reader()
-                with m.If(rv):
-                    m.d.sync += meas_sr.eq(Cat(meas_sr[8:], byte))
+                m.d.comb += meas_shift.eq(rv)
                 with m.If(last_byte):
                     respond(ok)
 

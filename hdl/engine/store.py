@@ -1,10 +1,10 @@
 """The particle store: particle records and, apart, their kinds, in block RAM."""
-from amaranth.hdl import Cat, Module, Mux, Signal, unsigned
+from amaranth.hdl import Cat, Module, Signal, unsigned
 from amaranth.lib import data, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
-from ..util import check_int
+from ..util import check_int, copies
 
 __all__ = ["ParticleStore", "check_geometry", "read_slices", "READ_LATENCY"]
 
@@ -33,18 +33,6 @@ def read_slices(width, depth):
     width divides 36, so the split costs no block RAM)."""
     per = max(36, EBRS_PER_COPY * EBR_BITS // depth // 36 * 36)
     return [(lo, min(lo + per, width)) for lo in range(0, width, per)]
-
-
-def _copies(m, name, shape, n, value, en=1):
-    """``n`` equal registers (all start at 0) taking ``value`` where ``en``, to share
-    out its fan-out.  Synthesis merges identical registers, so each also XORs in itself
-    and its neighbour (equal: the XOR is 0), which keeps them apart without a select
-    net shared by all (a reset or an enable would be one)."""
-    regs = [Signal(shape, name=f"{name}{g}", reset_less=True) for g in range(n)]
-    for g, r in enumerate(regs):
-        new = Mux(en, value, r)
-        m.d.sync += r.eq(new if n == 1 else new ^ r ^ regs[(g + 1) % n])
-    return regs
 
 
 class ParticleStore(wiring.Component):
@@ -105,13 +93,13 @@ class ParticleStore(wiring.Component):
         L, lg, ko, kw = self.lanes, self.lg, self.kind_offset, self.kind_width
         S, addr = len(self.slices), range(self.depth)
         # one copy of each address per slice of each lane; the data once
-        rd_addr = _copies(m, "rd_addr_c", addr, L * S, self.rd_addr, self.rd_en)
-        wr_addr = _copies(m, "wr_addr_c", addr, L * S, self.wr_index[lg:])
+        rd_addr = copies(m, "rd_addr_c", addr, L * S, self.rd_addr, self.rd_en)
+        wr_addr = copies(m, "wr_addr_c", addr, L * S, self.wr_index[lg:])
         wr_data = Signal(self.p_layout.size, reset_less=True)
         m.d.sync += wr_data.eq(self.wr_data)
         for j in range(L):
             bank = (self.wr_index[:lg] == j) if lg else 1
-            wr_en = _copies(m, f"wr_en_l{j}_c", 1, S, self.wr_en & bank)
+            wr_en = copies(m, f"wr_en_l{j}_c", 1, S, self.wr_en & bank)
             reads = []
             for s, (lo, hi) in enumerate(self.slices):
                 mem = Memory(shape=unsigned(hi - lo), depth=self.depth, init=[])
