@@ -17,8 +17,9 @@ is ``quadpf/driver.py``.
 
 On the fast lane (``build_lane(general=False)``) of ``golden/fixed/formats.py`` as it
 stands a particle record is 24 bytes (191 bits: kind u4 at bit 0, the axis ax0..ax2
-s21.19 (one column of R_e), pe0..pe2 s26.22, c, rad s23.22), a measurement 78 bytes (617 bits) and a result 8 bytes (ll
-s24.10 at bit 0, r s26.22 at bit 24, flags u8 at bit 50); STATUS reports the sizes and
+s21.19 (one column of R_e), pe0..pe2 s26.22, c, rad s23.22), a measurement 78 bytes
+(617 bits) and a result 8 bytes (ll s24.10 at bit 0, r s26.22 at bit 24, flags u8 at
+bit 50); STATUS reports the sizes and
 a graph id, so a host built from other formats is caught.
 
 Timing: a run of n particles takes about ``ceil(n / lanes) + latency + 9 + log2(lanes)``

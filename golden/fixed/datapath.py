@@ -101,9 +101,9 @@ def check_noise(noise):
 
 def build_lane(steps: int = FX.BISECTION_STEPS, general: bool = True):
     """The datapath of one lane as a graph (inputs: PARTICLE_INPUTS and GENERAL_INPUTS
-    if ``general``, else FAST_PARTICLE_INPUTS; and the measurement's; outputs ``ll``, ``r``, ``flags``). The noise
-    model is not the graph's: its constants are measurement registers and its cone
-    table the loadable lut ``CONE_TABLE`` (default: ``Noise()``'s)."""
+    if ``general``, else FAST_PARTICLE_INPUTS; and the measurement's; outputs ``ll``,
+    ``r``, ``flags``). The noise model is not the graph's: its constants are measurement
+    registers and its cone table the loadable lut ``CONE_TABLE`` (default: ``Noise()``'s)."""
     if isinstance(steps, Noise):
         raise TypeError("build_lane takes no noise model (run-time data: FixedModel, the driver)")
     if not isinstance(steps, int) or isinstance(steps, bool) or not 4 <= steps <= 40:
