@@ -59,13 +59,7 @@ def test_closed_forms_match_float_for_every_noise_model(noise):
     assert max(worst_ll.values()) <= 0.05, worst_ll
 
 
-@pytest.mark.parametrize("noise", [
-    NOISE_MODELS["s_d 0.5 mm"], NOISE_MODELS["sensors' sigmas"], NOISE_MODELS["wide ends"],
-    pytest.param(NOISE_MODELS["s_d 2.5 mm (paper)"], marks=pytest.mark.xfail(strict=True, reason=(
-        "issue 12's error analysis is open: with s_d = 2.5 mm, log L > -50 reaches 25 mm from "
-        "the surface; one point 19 mm inside an ellipsoid of 35-74 mm semi-axes of 12,000 has "
-        "its log L 0.12 off (its distance within 1 um: the normal's error, not a branch jump)")))],
-    ids=["s_d 0.5 mm", "sensors' sigmas", "wide ends", "s_d 2.5 mm (paper)"])
+@pytest.mark.parametrize("noise", list(NOISE_MODELS.values()), ids=list(NOISE_MODELS))
 def test_general_quadrics_match_float(noise):
     worst_r, worst_ll, seen = _worst_errors(noise, GENERAL_KINDS)
     assert min(seen.values()) > 200, seen
@@ -151,9 +145,9 @@ def test_unsupported_shapes_are_floored_and_flagged(model):
 def test_cone_apex_is_degenerate(model):
     rng = np.random.default_rng(8)
     code, R_e, p_e, l, delta, c, meas = surface_batch(rng, 50, [KINDS["cone"]])
-    p_e = meas.p_m + c[:, None] * meas.R_m[:, 2]  # the tip at the apex
+    p_e = meas.p_m + c[:, None] * meas.R_m[:, 2]  # the tip at the apex, to the formats' rounding
     ll, r, flags = _run(model, (code, R_e, p_e, l, delta, c, meas))
-    assert np.all(flags & FX.FLAG_DEGENERATE) and np.all(r == 0)
+    assert np.all(flags & FX.FLAG_DEGENERATE) and np.all(np.abs(r) <= 1e-6)
 
 
 def test_no_contact_particles_get_the_measurement_value(model):

@@ -32,11 +32,13 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   slope, 1.25 mu / s_F per N, at most, times half a step).
 - General quadrics (bisection): the shape is normalised by its smallest semi-axis S
   (|l'| <= 1), the point q' = q / S, and the root parameter u in [0, 1) (mu = u/(1-u),
-  lam = mu S**2 ...); every factor T = 1 + u w lies in (0, 3], so products of three
-  squared factors stay below 729 and a term a_i * T_j**2 T_k**2 below 2.6e6 for
-  |q'| <= 32. The sign test needs about 2**-30 relative precision near the root, so
-  these words are 32-48 bits (wide multipliers; narrowing the early bisection steps is
-  issue 4's lever).
+  lam = mu S**2 ...); on the bracket every factor T = 1 + u w lies in (0, 2) (w <= 1),
+  so T^2 < 4, three squared factors below 64 and a term a_i T_j^2 T_k^2 below 16,384
+  for |q'| < 32 (P within +-2**18). Near a pole P is tiny where it changes sign
+  (2e-13 at the root, 19 mm inside an ellipsoid of 35-74 mm semi-axes next to its
+  pole's plane), so a_i and the squared factors keep 2**-40 and P 2**-43: at 2**-30
+  that point's u was 5e-4 off and its log L 0.12 (the normal through the filled p'_k).
+  These words are 46-62 bits (wide multipliers: the bisection lane is not the board's).
 - Log-likelihood: 10 fractional bits (1e-3) over +-8192; the floor is LL_FLOOR.
 """
 from ..model.likelihood import FLAG_DEGENERATE  # noqa: F401 (bit 0 of the flags)
@@ -69,13 +71,13 @@ FORMATS = {
     "shape": Fmt(22, 20),    # l' = l S^2, |l'| <= 1
     "w": Fmt(24, 20),        # 2 l' and w = 2 sigma l' - 1 in [-3, 1]
     "recip_shape": Fmt(28, 20),  # 1 / l'_k, the pole axis's (<= ASPECT_MAX**2)
-    "qn2": Fmt(42, 30),      # a_i = l'_i q'_i^2 (< 1024)
+    "qn2": Fmt(52, 40),      # a_i = l'_i q'_i^2 (< 1024)
     "u": Fmt(34, 32),        # the root parameter u in [0, 1)
-    "t": Fmt(34, 30),        # T = 1 + u w in (0, 3]; 1 - u
-    "t2": Fmt(36, 30),       # T^2 < 9
-    "t4": Fmt(38, 30),       # T_i^2 T_j^2 < 81
-    "t6": Fmt(42, 30),       # T_0^2 T_1^2 T_2^2 < 729
-    "poly": Fmt(62, 38),     # the terms of P(u) and P(u) itself (< 2**23)
+    "t": Fmt(34, 30),        # T = 1 + u w in (0, 2) on the bracket; 1 - u
+    "t2": Fmt(46, 40),       # T^2 < 4
+    "t4": Fmt(48, 40),       # T_i^2 T_j^2 < 16
+    "t6": Fmt(48, 40),       # T_0^2 T_1^2 T_2^2 < 64
+    "poly": Fmt(62, 43),     # the terms of P(u) and P(u) itself (< 2**16)
     "pn": Fmt(32, 26),       # p' = q' (1 - u) / T, the closest point normalised
     "kind": Fmt(4, 0, signed=False),
     "axis": Fmt(2, 0, signed=False),
