@@ -38,7 +38,9 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   (2e-13 at the root, 19 mm inside an ellipsoid of 35-74 mm semi-axes next to its
   pole's plane), so a_i and the squared factors keep 2**-40 and P 2**-43: at 2**-30
   that point's u was 5e-4 off and its log L 0.12 (the normal through the filled p'_k).
-  These words are 46-62 bits (wide multipliers: the bisection lane is not the board's).
+  The shape l' (and w) keeps 2**-28: a small l'_i at 2**-20 (1.3e-5 relative) moved
+  a hard case's root 4e-5 and its log L 0.047. These words are 30-62 bits (wide
+  multipliers: the bisection lane is not the board's).
 - Log-likelihood: 10 fractional bits (1e-3) over +-8192; the floor is LL_FLOOR.
 """
 from ..model.likelihood import FLAG_DEGENERATE  # noqa: F401 (bit 0 of the flags)
@@ -68,8 +70,8 @@ FORMATS = {
     # general quadrics: normalised shape and the bisection
     "inv_scale": Fmt(26, 16),  # 1/S (S >= MIN_SCALE)
     "qn": Fmt(32, 26),       # q' = q / S, |q'| < 32
-    "shape": Fmt(22, 20),    # l' = l S^2, |l'| <= 1
-    "w": Fmt(24, 20),        # 2 l' and w = 2 sigma l' - 1 in [-3, 1]
+    "shape": Fmt(30, 28),    # l' = l S^2, |l'| <= 1
+    "w": Fmt(32, 28),        # 2 l' and w = 2 sigma l' - 1 in [-3, 1]
     "recip_shape": Fmt(28, 20),  # 1 / l'_k, the pole axis's (<= ASPECT_MAX**2)
     "qn2": Fmt(52, 40),      # a_i = l'_i q'_i^2 (< 1024)
     "u": Fmt(34, 32),        # the root parameter u in [0, 1)
