@@ -22,7 +22,7 @@ from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
 from golden.fixed import formats as FX
-from golden.fixed.dataflow import Fmt, div_quotient_bits, sqrt_root_bits
+from golden.fixed.dataflow import Fmt, div_quotient_bits, scaled_fmt, sqrt_root_bits
 
 from .arith import divider_stages, sqrt_stages
 from .schedule import latency, schedule
@@ -327,8 +327,9 @@ class _LaneBuilder:
                 self._sync(p.eq(args[0] * args[1]))
             v, clip = _cast(m, p, Fmt(pw, fmts[0].frac + fmts[1].frac), n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
-        elif op == "cast":
-            v, clip = _cast(m, args[0], fmts[0], n.fmt, f"{self.prefix}_{name}")
+        elif op in ("cast", "scale"):  # a scale is a cast of the integer read k bits coarser
+            a = fmts[0] if op == "cast" else scaled_fmt(fmts[0], n.attrs["k"])
+            v, clip = _cast(m, args[0], a, n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
         elif op == "shl":  # a barrel shifter by a measurement register
             self._sync(out.eq(args[0] << args[1]))

@@ -69,3 +69,20 @@ def test_per_row_measurements_and_the_switch(monkeypatch):
 def test_a_graph_too_wide_for_int64_stays_numpy():
     """The bisection lane has words beyond 62 bits: no compiled kernel, NumPy's path."""
     assert compile_graph(FixedModel(Noise(), general=True).graph) is None
+
+
+def test_scale_is_the_value_times_two_to_the_k_saturated_in_both_evaluators():
+    """``Graph.scale`` (the bisection's block exponent): x 2**k, rounded half up for k < 0,
+    saturated and flagged beyond the format, equal in NumPy and the compiled kernel."""
+    g = D.Graph()
+    x = g.input("x", D.Fmt(12, 4))
+    g.output("up", g.scale(x, 3, D.Fmt(12, 4)))
+    g.output("down", g.scale(x, -2, D.Fmt(12, 4)))
+    xs = np.arange(-2048, 2048, dtype=np.int64)
+    out, ovf = D.evaluate(g, {"x": xs}, {}, masked=False)
+    want_up = np.clip(xs * 8, -2048, 2047)
+    assert np.array_equal(out["up"], want_up) and np.array_equal(out["down"], (xs + 2) >> 2)
+    assert np.array_equal(ovf, (xs * 8 < -2048) | (xs * 8 > 2047))
+    run = compile_graph(g)
+    c_out, c_ovf = run({"x": xs}, {}, {})
+    assert all(np.array_equal(c_out[k], out[k]) for k in out) and np.array_equal(c_ovf, ovf)

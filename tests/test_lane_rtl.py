@@ -224,3 +224,39 @@ def test_the_loaded_table_is_the_one_evaluated(simulator):
             rtl.load_table("x", model.tables["cone_norm"])
     assert np.count_nonzero(default != want) > 100
     assert np.array_equal(loaded, want)
+
+
+def test_scale_in_the_lane_equals_the_model_saturation_included():
+    """``Graph.scale`` (a block exponent's shift) in logic: x 2**3 saturating and flagged,
+    x 2**-2 rounded, against ``evaluate`` on every 12-bit value."""
+    from golden.fixed import dataflow as D
+    g = D.Graph()
+    x = g.input("x", D.Fmt(12, 4))
+    g.input("unused", D.Fmt(2, 0), "meas")
+    g.output("ll", g.scale(x, 3, D.Fmt(12, 4)))
+    g.output("r", g.scale(x, -2, D.Fmt(12, 4)))
+    xs = np.arange(-2048, 2048, dtype=np.int64)
+    want, ovf = D.evaluate(g, {"x": xs}, {"unused": 0}, masked=False)
+    dut = Lanes(g, lanes=1)
+    got = []
+
+    async def bench(ctx):
+        ctx.set(dut.o.ready, 1)
+        for v in xs:
+            ctx.set(dut.i.payload, dut.i.payload.shape().const([{"x": int(v)}]))
+            ctx.set(dut.i.valid, 1)
+            await ctx.tick()
+            if ctx.get(dut.o.valid):
+                got.append(ctx.get(dut.o.payload)[0])
+        ctx.set(dut.i.valid, 0)
+        while len(got) < len(xs):
+            await ctx.tick()
+            if ctx.get(dut.o.valid):
+                got.append(ctx.get(dut.o.payload)[0])
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-8)
+    sim.add_testbench(bench)
+    sim.run()
+    assert [r.ll for r in got] == list(want["ll"]) and [r.r for r in got] == list(want["r"])
+    assert [bool(r.flags & 2) for r in got] == list(ovf)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataflow import INT64_BITS, _shift_bits, root_bits
+from .dataflow import INT64_BITS, _shift_bits, root_bits, scaled_fmt
 
 _KERNELS = {}
 
@@ -90,6 +90,8 @@ def _source(graph):
             _cast(body, k, a[0], f[0], n.fmt)
         elif op == "shr":
             body.append(f"v{k} = {a[0]} >> {n.attrs['k']}")
+        elif op == "scale":
+            _cast(body, k, a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt)
         elif op == "shl":
             _fits(n.fmt.width)
             body.append(f"v{k} = {a[0]} << {a[1]}")
@@ -137,7 +139,7 @@ def _source(graph):
                      f"v{k} = {t}[j]"]
         else:
             raise _TooWide  # an operation this compiler does not know: NumPy's path
-        if n.saturates and op in ("add", "sub", "mul", "cast", "div", "sqrt"):
+        if n.saturates and op in ("add", "sub", "mul", "cast", "scale", "div", "sqrt"):
             gate = "" if n.guard is None else f" and v{n.guard.index} != 0"
             body.append(f"if c{k}{gate}:")
             body.append("    ovf = True")

@@ -11,6 +11,8 @@ The operations and their exact semantics (the HDL implements the same ones):
 ``cast``           to another format: shift left exactly, or right with round half up
                    (floor(x / 2**s + 1/2)); then saturate to the width (flagged)
 ``shr``            arithmetic right shift by a constant (floor), same format
+``scale``          times 2**k (a constant): ``cast`` of the integer read at k fewer
+                   fractional bits (a block exponent's shift, no logic), saturated
 ``shl``            exact left shift by an unsigned node (a run-time exponent), wider
 ``div``            trunc(a * 2**(fo - fa + fb) / b), saturated; b == 0 saturates to
                    the sign of a (flagged)
@@ -184,6 +186,10 @@ class Graph:
     def shr(self, a, k, name=""):
         return self._add("shr", (a,), a.fmt, name, k=int(k))
 
+    def scale(self, a, k, fmt, name=""):
+        """a * 2**k (k a constant integer) cast to fmt."""
+        return self._add("scale", (a,), fmt, name, saturates=_can_clip(scaled_fmt(a.fmt, k), fmt), k=int(k))
+
     def shl(self, a, k, e0, name=""):
         """a * 2**(k + e0), exact: a shifted left by the unsigned node k (a run-time
         exponent: a measurement register), its format a's widened by k's largest value,
@@ -294,6 +300,11 @@ class Graph:
             self.overflow_floor[name] = int(node.fmt.quantise(on_overflow, name))
 
 
+def scaled_fmt(a, k):
+    """The format that reads a's integers as their value times 2**k (``scale``)."""
+    return Fmt(a.width, a.frac - k, a.signed)
+
+
 def _can_clip(a, fmt):
     """Whether casting format a to fmt can leave fmt's range."""
     ia, io = a.width - a.frac - (1 if a.signed else 0), fmt.width - fmt.frac - (1 if fmt.signed else 0)
@@ -389,6 +400,8 @@ def _eval_node(n, vals, tables=None):
         return cast_int(a[0], f[0], n.fmt)
     if op == "shr":
         return a[0] >> n.attrs["k"], None
+    if op == "scale":
+        return cast_int(a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt)
     if op == "shl":
         return np.left_shift(_int(np.asarray(a[0]), n.fmt.width), np.asarray(a[1])), None
     if op == "div":

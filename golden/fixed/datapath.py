@@ -25,8 +25,10 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
      division-free bisection on the sign of P(u) = (1-u)^2 sum_i a_i prod_{j!=i} T_j^2
      + delta prod_j T_j^2 with T_j = 1 + u (2 sigma l'_j - 1) (MODEL_NOTES' degree-6
      polynomial times (1-u)^6 > 0, lam = sigma u / (1-u) / (2 l_max)), a fixed number
-     of steps; p'_i = q'_i (1-u) / T_i, or from the surface where T_k ~ 0 (the hard
-     case); r = sigma S |q' - p'|, n_e = l' p';
+     of steps, P in Bernstein form on the bracket (``_bernstein``) and each step de
+     Casteljau at 1/2 (``_bisect_step``: additions only); p'_i = q'_i (1-u) / T_i,
+     or from the surface where T_k ~ 0 (the hard case); r = sigma S |q' - p'|,
+     n_e = l' p';
   3. n = R_e n_e (the closed forms: d less the cylinder's axis part, or R_e e_z),
      phi = n.f / |n| (eq. 6 about the contact point), |f_t| =
      sqrt(|f|^2 - phi^2), the moment about the tip t = m - c u;
@@ -37,7 +39,7 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
 """
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, reduce
 
 import numpy as np
 
@@ -45,7 +47,7 @@ from ..model.kinds import KINDS, PLANE
 from ..model.likelihood import Constants, Measurement, log_lik_none
 from ..model.prior import Noise
 from . import formats as FX
-from .dataflow import Graph, evaluate
+from .dataflow import Fmt, Graph, evaluate
 from .formats import FORMATS as F
 
 KIND_NONE = 15  # the datapath's code for "no contact"
@@ -263,10 +265,11 @@ def _build_lane(steps, general):
 
 
 def _any(g, xs):
-    out = xs[0]
-    for x in xs[1:]:
-        out = g.or_(out, x)
-    return out
+    return reduce(g.or_, xs)
+
+
+def _all(g, xs):
+    return reduce(g.and_, xs)
 
 
 def _clamp(g, x, bound, fmt, name):
@@ -291,7 +294,7 @@ def _zscore(g, x, meas, scale, name):
 
 def _general(g, gi, q, steps, is_gen):
     """The bisection lane: closest point of a central quadric in normalised form."""
-    qn_f, u_f, t_f, t2_f, t4_f, t6_f, poly_f = (F[k] for k in ("qn", "u", "t", "t2", "t4", "t6", "poly"))
+    qn_f, u_f, t_f = F["qn"], F["u"], F["t"]
     pn_f, pos = F["pn"], F["pos"]
     out = {}
     with g.guard(is_gen):
@@ -316,20 +319,11 @@ def _general(g, gi, q, steps, is_gen):
             T = [g.add(one_t, g.mul(u, w[j], t_f), t_f, f"T{j}") for j in range(3)]
             return T, g.sub(one_t, u, t_f, "one_minus_u")
 
+        coef = _bernstein(g, a, w, uhi, gi["cone"])
         lo = g.zero(u_f)
-        zero_p = g.zero(poly_f)
         for k in range(1, steps + 1):
-            mid = g.add(lo, g.shr(uhi, k), u_f, f"mid{k}")
-            T, om = factors(mid)
-            S = [g.square(T[j], t2_f) for j in range(3)]
-            S12, S02, S01 = g.mul(S[1], S[2], t4_f), g.mul(S[0], S[2], t4_f), g.mul(S[0], S[1], t4_f)
-            S012 = g.mul(S01, S[2], t6_f)
-            E = g.sum([g.mul(a[0], S12, poly_f), g.mul(a[1], S02, poly_f), g.mul(a[2], S01, poly_f)],
-                      poly_f)
-            P = g.sub(g.mul(g.square(om, t2_f), E, poly_f),
-                      g.mux(gi["cone"], zero_p, g.cast(S012, poly_f)), poly_f, f"P{k}")
-            go = g.mux(outside, g.lt(zero_p, P), g.lt(P, zero_p))
-            lo = g.mux(go, mid, lo, f"lo{k}")
+            coef, go = _bisect_step(g, coef, outside, k)
+            lo = g.mux(go, g.add(lo, g.shr(uhi, k), u_f, f"mid{k}"), lo, f"lo{k}")
         u = g.add(lo, g.shr(uhi, steps + 1), u_f, "u")
         T, om = factors(u)
         T_k = g.mux(g.eq(pk, 0), T[0], g.mux(g.eq(pk, 1), T[1], T[2]))
@@ -358,6 +352,100 @@ def _general(g, gi, q, steps, is_gen):
         out["ne"] = [g.mul(l[i], pn[i], F["normal"], f"ne_gen{i}") for i in range(3)]
         out["outside"] = outside
     return out
+
+
+BERNSTEIN_WEIGHTS = (60, 10, 4, 3, 4, 10, 60)  # 60 / C(6, m): c_m to P's Bernstein coefficients
+
+
+def _bernstein(g, a, w, uhi, cone):
+    """P(u) on [0, uhi] in Bernstein form, times a positive block scale (only the signs
+    count): with s = u / uhi, each factor is x + t y (x = 1 - s, y = s; t = T_j(uhi) or
+    1 - uhi), so P = sum_m c_m x^(6-m) y^m with c from the products below (about 45,
+    once an evaluation), and b_m = c_m 60 / C(6, m) exactly. The c_m are shifted up
+    together while all fit (a block exponent: 16, 8, 4, 2, 1 bits), then the weights."""
+    bt, bh, bs, bk = F["bern_t"], F["bern_h"], F["bern_s"], F["bern_c"]
+    one = g.const(1.0, bt)
+    t = [g.add(one, g.mul(uhi, w[j], bt), bt, f"tb{j}") for j in range(3)]  # T_j(uhi)
+    o = g.sub(one, uhi, bt, "ob")  # 1 - uhi
+    p = {}  # p[i] = t_j t_k over the two factors other than i
+    K = [g.sum(a, bk, "K0")] + [[] for _ in range(4)]
+    for i in range(3):
+        j, k = [m for m in range(3) if m != i]
+        s_, p[i] = g.add(t[j], t[k], bh), g.mul(t[j], t[k], bh)
+        ps = g.mul(p[i], s_, bh)
+        H = [g.add(s_, s_, bh), g.add(g.square(s_, bh), g.add(p[i], p[i], bh), bh),
+             g.add(ps, ps, bh), g.square(p[i], bh)]  # (x^2 + s xy + p y^2)^2, eq. of MODEL_NOTES' T_j T_k
+        for m in range(1, 5):
+            K[m].append(g.mul(a[i], H[m - 1], bk))
+    K = [K[0]] + [g.sum(x, bk, f"K{m}") for m, x in enumerate(K[1:], 1)]
+    o2 = g.square(o, bt)
+    oK = [g.mul(o, x, bk) for x in K]
+    o2K = [g.mul(o2, x, bk) for x in K]
+    c = []
+    for m in range(7):
+        terms = ([K[m]] if m <= 4 else []) + ([g.add(oK[m - 1], oK[m - 1], bk)] if 1 <= m <= 5 else []) \
+            + ([o2K[m - 2]] if m >= 2 else [])
+        c.append(g.sum(terms, bk))
+    # delta's term: prod_j (x + t_j y)^2 = (x^3 + e1 x^2 y + e2 x y^2 + e3 y^3)^2
+    e1 = g.sum(t, bh)
+    e2 = g.sum([p[0], p[1], p[2]], bh)
+    e3 = g.mul(p[2], t[2], bh)
+    sq = lambda x, y: g.mul(x, y, bs)  # noqa: E731
+    two = lambda x: g.add(x, x, bs)  # noqa: E731
+    S = [g.const(1.0, bs), two(g.cast(e1, bs)), g.add(sq(e1, e1), two(g.cast(e2, bs)), bs),
+         g.add(two(g.cast(e3, bs)), two(sq(e1, e2)), bs), g.add(sq(e2, e2), two(sq(e1, e3)), bs),
+         two(sq(e2, e3)), sq(e3, e3)]
+    c = [g.mux(cone, c[m], g.sub(c[m], S[m], bk), f"c{m}") for m in range(7)]
+    top = 2.0**(bk.width - 1 - bk.frac)
+    for shift in (16, 8, 4, 2, 1):  # the block exponent
+        c = _scale_if_small(g, c, shift, top, bk)
+    cn = [g.cast(x, F["bern_n"]) for x in c]
+    bw = F["bern_w"]
+    scaled = lambda x, k: g.scale(x, k, bw)  # noqa: E731
+    by = {60: lambda x: g.sub(scaled(x, 6), scaled(x, 2), bw), 10: lambda x: g.add(scaled(x, 3), scaled(x, 1), bw),
+          4: lambda x: scaled(x, 2), 3: lambda x: g.add(scaled(x, 1), g.cast(x, bw), bw)}
+    rescale = FX.BERN_INT - (bw.width - 1 - bw.frac)  # read the weighted words as < 2**BERN_INT
+    return [g.scale(by[wt](x), rescale, _step_fmt(0), f"b{m}") for m, (wt, x) in enumerate(zip(BERNSTEIN_WEIGHTS, cn))]
+
+
+def _scale_if_small(g, xs, shift, top, fmt):
+    """xs times 2**shift where all of them fit (|x| < top / 2**shift), else as they are."""
+    lim = top * 2.0**-shift
+    hi, lo = g.const(lim, fmt), g.const(-lim, fmt)
+    small = _all(g, [g.and_(g.lt(x, hi), g.not_(g.lt(x, lo))) for x in xs])
+    with g.guard(small):
+        up = [g.scale(x, shift, fmt) for x in xs]
+    return [g.mux(small, u, x) for u, x in zip(up, xs)]
+
+
+def _step_fmt(k):
+    """The Bernstein coefficients' format after step k: the block-scaled values keep
+    BERN_INT integer bits; the word narrows by BERN_SHRINK bits a step down to BERN_MIN
+    (the bracket's relative precision needs fewer bits as it closes)."""
+    width = max(FX.BERN_MIN, FX.BERN_WORD - FX.BERN_SHRINK * k)
+    return Fmt(width, width - 1 - FX.BERN_INT)
+
+
+def _bisect_step(g, b, outside, k):
+    """Step k of the bisection on P's Bernstein coefficients b (``_step_fmt(k - 1)``):
+    de Casteljau at 1/2 (exact averages, no multiplier), the sign of P at the midpoint,
+    the half that holds the sign change rounded to ``_step_fmt(k)`` and doubled (at most
+    twice) while all of it fits half the range. Returns (coefficients, go right)."""
+    f = b[0].fmt
+    levels = [b]
+    for r in range(1, 7):  # averages, exact: a level is one bit finer and two wider
+        fr = Fmt(f.width + 2 * r, f.frac + r)
+        prev = levels[-1]
+        levels.append([g.shr(g.add(prev[i], prev[i + 1], fr), 1) for i in range(len(prev) - 1)])
+    mid = levels[6][0]
+    zero = g.zero(mid.fmt)
+    go = g.mux(outside, g.lt(zero, mid), g.lt(mid, zero), f"go{k}")
+    nf = _step_fmt(k)
+    half = [g.mux(go, g.cast(levels[6 - j][j], nf), g.cast(levels[j][0], nf)) for j in range(7)]
+    top = 2.0**FX.BERN_INT
+    for _ in range(2):
+        half = _scale_if_small(g, half, 1, top, nf)
+    return half, go
 
 
 # -- the host's side ------------------------------------------------------------

@@ -32,15 +32,21 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   slope, 1.25 mu / s_F per N, at most, times half a step).
 - General quadrics (bisection): the shape is normalised by its smallest semi-axis S
   (|l'| <= 1), the point q' = q / S, and the root parameter u in [0, 1) (mu = u/(1-u),
-  lam = mu S**2 ...); on the bracket every factor T = 1 + u w lies in (0, 2) (w <= 1),
-  so T^2 < 4, three squared factors below 64 and a term a_i T_j^2 T_k^2 below 16,384
-  for |q'| < 32 (P within +-2**18). Near a pole P is tiny where it changes sign
-  (2e-13 at the root, 19 mm inside an ellipsoid of 35-74 mm semi-axes next to its
-  pole's plane), so a_i and the squared factors keep 2**-40 and P 2**-43: at 2**-30
-  that point's u was 5e-4 off and its log L 0.12 (the normal through the filled p'_k).
-  The shape l' (and w) keeps 2**-28: a small l'_i at 2**-20 (1.3e-5 relative) moved
-  a hard case's root 4e-5 and its log L 0.047. These words are 30-62 bits (wide
-  multipliers: the bisection lane is not the board's).
+  lam = mu S**2 ...). P(u) is taken to Bernstein form on the bracket [0, uhi] once
+  (``bern_*``: each factor T_j = 1 + u w_j is x + T_j(uhi) y there, with T_j(uhi) in
+  [0, 2], so P's coefficients stay below 2**19 for |q'| < 32); then every bisection
+  step is de Casteljau at 1/2 (additions only). Near a pole P is tiny where it changes
+  sign (2e-13 at the root, 19 mm inside an ellipsoid of 35-74 mm semi-axes next to its
+  pole's plane), so a_i keeps 2**-40 and the setup's products 2**-44 (2**-42 for the
+  sums); at 2**-30 that point's root was 5e-4 off and its log L 0.12 (the normal
+  through the filled p'_k). A block exponent keeps P's coefficients at the top of their
+  words (shifted up together by 16, 8, 4, 2, 1 bits where all fit, and after each step
+  doubled at most twice), so a step's words carry relative precision and narrow as the
+  bracket closes (BERN_WORD bits, BERN_SHRINK fewer a step, down to BERN_MIN): on 8,000
+  general particles u is within 1.1e-6 of the exact root of the same integers (the
+  30 steps of 15 wide products before: 2e-5). The shape l' (and w) keeps 2**-28: a
+  small l'_i at 2**-20 (1.3e-5 relative) moved a hard case's root 4e-5 and its log L
+  0.047.
 - Log-likelihood: 10 fractional bits (1e-3) over +-8192; the floor is LL_FLOOR.
 """
 from ..model.likelihood import FLAG_DEGENERATE  # noqa: F401 (bit 0 of the flags)
@@ -76,10 +82,13 @@ FORMATS = {
     "qn2": Fmt(52, 40),      # a_i = l'_i q'_i^2 (< 1024)
     "u": Fmt(34, 32),        # the root parameter u in [0, 1)
     "t": Fmt(34, 30),        # T = 1 + u w in (0, 2) on the bracket; 1 - u
-    "t2": Fmt(46, 40),       # T^2 < 4
-    "t4": Fmt(48, 40),       # T_i^2 T_j^2 < 16
-    "t6": Fmt(48, 40),       # T_0^2 T_1^2 T_2^2 < 64
-    "poly": Fmt(62, 43),     # the terms of P(u) and P(u) itself (< 2**16)
+    # P(u) on [0, uhi] in Bernstein form: x = 1 - s, y = s, u = uhi s
+    "bern_t": Fmt(48, 44),   # t_j = T_j(uhi) in [0, 2], o = 1 - uhi, o^2
+    "bern_h": Fmt(51, 44),   # t_j + t_k, t_j t_k (< 4), their squares' coefficients (< 32), e1-e3
+    "bern_s": Fmt(53, 44),   # the coefficients of prod_j (x + t_j y)^2 (< 256)
+    "bern_c": Fmt(62, 42),   # sum_i a_i (...) and P's coefficients c_m (< 2**19)
+    "bern_n": Fmt(56, 36),   # c_m after the block exponent (the largest in [2**18, 2**19))
+    "bern_w": Fmt(62, 36),   # c_m 60 / C(6, m) (< 2**25)
     "pn": Fmt(32, 26),       # p' = q' (1 - u) / T, the closest point normalised
     "kind": Fmt(4, 0, signed=False),
     "axis": Fmt(2, 0, signed=False),
@@ -116,6 +125,10 @@ PHI_LUT_STEP_LOG2 = -3  # the cone normaliser's table: phi in steps of 1/8 N
 PHI_LUT_SIZE = 512      # ... over [0, 64) N
 CONE_SLOPE_MAX = 0.6    # largest friction / s_F (per N) the table's step serves
 BISECTION_STEPS = 30   # default number of bisection steps (u to 2**-30)
+BERN_INT = 1           # the bisection's Bernstein coefficients, block-scaled, lie in (-2, 2)
+BERN_WORD = 50         # ... in words of this many bits at the first step,
+BERN_SHRINK = 1        # ... this many fewer a step (the bracket's own precision),
+BERN_MIN = 18          # ... down to this
 
 # Flag bits of every evaluation; bit 0 is the float model's FLAG_DEGENERATE.
 FLAG_OVERFLOW = 2      # some value saturated
