@@ -26,7 +26,6 @@ from golden.fixed.dataflow import Fmt, div_quotient_bits, scaled_fmt, sqrt_root_
 
 from .arith import divider_stages, sqrt_stages
 from .schedule import latency, schedule
-from .util import copies
 
 MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
 LUT_TILE_MAX = 8      # deep: a partial product with an operand this narrow is built in logic
@@ -161,7 +160,6 @@ class _LaneBuilder:
         self.sig = {}  # node index -> signal at its own time
         self.taps = {}  # (node index, time) -> signal
         self._ptrs = {}  # delay-line depth -> its write pointer
-        self._operands = {}  # (node, time, chunk) -> {mul node index: its operand register}
 
     def _sync(self, *stmts):
         with self.m.If(self.en):
@@ -266,8 +264,6 @@ class _LaneBuilder:
             elif n.op == "const":
                 self.sig[n.index] = Const(n.attrs["value"], shape_of(n.fmt))
         need = self._plan_taps(t_out)
-        if self.deep:
-            self._plan_operands()
         for n in self.g.nodes:
             if n.op == "input" and n.attrs["scope"] == "particle" and n.index in need:
                 self._delay(n.index, need[n.index])
@@ -321,7 +317,7 @@ class _LaneBuilder:
         elif op == "mul":
             pw = fmts[0].width + fmts[1].width
             if self.deep:  # registered partial products and adder tree
-                p = self._partial_products(n, args[0], args[1], name)
+                p = self._partial_products(args[0], args[1], name)
             else:
                 p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod", reset_less=True)
                 self._sync(p.eq(args[0] * args[1]))
@@ -375,47 +371,26 @@ class _LaneBuilder:
         self.sig[n.index] = out
         return clip if n.saturates else None
 
-    def _plan_operands(self):
-        """The mul nodes that take each operand chunk (a node's value at a time): each
-        node gets a register of its own (``_operand``), which synthesis would merge
-        into one driving every node's tiles across the die (c feeds seven)."""
-        for n in self.g.nodes:
-            if n.op != "mul":
-                continue
-            start = self.t[n.index] - latency(n, self.digits, self.deep)
-            for a in n.args:
-                when = None if self.t[a.index] is None else start
-                for pos in _chunk_positions(a.fmt.width):
-                    self._operands.setdefault((a.index, when, pos), {})[n.index] = None
-
-    def _operand(self, n, arg, x, pos, tag):
-        """Node n's operand register of chunk ``x`` (at bit ``pos``) of ``arg``: one of
-        ``copies`` (kept apart) per node that takes the same chunk at the same time."""
-        when = None if self.t[arg.index] is None else self.t[n.index] - latency(n, self.digits, self.deep)
-        group = self._operands[(arg.index, when, pos)]
-        if group[n.index] is None:
-            regs = copies(self.m, f"{tag}_op", x.shape(), len(group), x, self.en)
-            for k, r in zip(group, regs):
-                group[k] = r
-        return group[n.index]
-
-    def _partial_products(self, n, a, b, name):
+    def _partial_products(self, a, b, name):
         """a * b from 18 x 18 partial products (one MULT18X18D each): 17-bit unsigned
-        chunks from the bottom, the top one signed, each operand chunk in a register of
-        the node's own (``_operand``), each tile with two product registers (the second
-        lets the placer bridge the distance to the adder tree); returns the partials'
-        shifted sum."""
+        chunks from the bottom, the top one signed, each tile with its own operand
+        registers and two product registers (the second lets the placer bridge the
+        distance to the adder tree); returns the partials' shifted sum."""
         def chunks(x):
-            pos = _chunk_positions(len(x))
-            return [(x[p:p + 17], p) for p in pos[:-1]] + [(x[pos[-1]:].as_signed(), pos[-1])]
-        na, nb = n.args
+            out, pos = [], 0
+            while len(x) - pos > 18:
+                out.append((x[pos:pos + 17], pos))
+                pos += 17
+            out.append((x[pos:].as_signed(), pos))
+            return out
         terms = []
         for i, (xa, pa) in enumerate(chunks(a)):
-            ra = self._operand(n, na, xa, pa, f"{self.prefix}_n{na.index}_{pa}_{name}")
             for j, (xb, pb) in enumerate(chunks(b)):
-                rb = self._operand(n, nb, xb, pb, f"{self.prefix}_n{nb.index}_{pb}_{name}")
                 tag = f"{self.prefix}_{name}_pp{i}{j}"
+                ra = Signal(xa.shape(), name=f"{tag}_a", reset_less=True)
+                rb = Signal(xb.shape(), name=f"{tag}_b", reset_less=True)
                 pq = Signal(signed(len(xa) + len(xb) + 1), name=f"{tag}_q", reset_less=True)
+                self._sync(ra.eq(xa), rb.eq(xb))
                 if min(len(xa), len(xb)) <= LUT_TILE_MAX:
                     self._sync(pq.eq(self._lut_product(ra, rb, tag)))
                 else:
@@ -513,15 +488,6 @@ class _LaneBuilder:
             outs[name] = v
         self.m.d.comb += [self.out.ll.eq(outs["ll"]), self.out.r.eq(outs["r"]),
                           self.out.flags.eq(flags)]
-
-
-def _chunk_positions(width):
-    """The low bits of a signed operand's 18 x 18 chunks (``schedule.mul_chunks``): 17
-    unsigned bits each from the bottom, the top one signed (up to 18 bits)."""
-    pos = [0]
-    while width - pos[-1] > 18:
-        pos.append(pos[-1] + 17)
-    return pos
 
 
 def _or_all(bits):
