@@ -3,6 +3,7 @@ flags, saturation and input checks."""
 import numpy as np
 import pytest
 from cases import NOISE_MODELS, edge_batch, float_distance, saturating_measurement, surface_batch, worst_errors
+from root_error import exact_roots, lane_roots
 
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, Graph, evaluate
@@ -65,6 +66,16 @@ def test_general_quadrics_match_float(noise):
     assert min(seen.values()) > 200, seen
     assert max(worst_r.values()) <= 10e-6, worst_r
     assert max(worst_ll.values()) <= 0.05, worst_ll
+
+
+def test_the_bisection_finds_the_exact_root_of_its_own_integers():
+    """The Bernstein-form bisection against exact integer bisection of P for the lane's
+    own a_i, w_j, uhi (tests/root_error.py): its arithmetic costs at most 2e-6 of u (a
+    hard case next to an ellipsoid's pole), typically the last step's half-width."""
+    v, frac = lane_roots(2)
+    u = np.array([float(x) for x in v["u"]]) * 2.0**-frac["u"]
+    err = np.abs(u - exact_roots(v, frac))
+    assert len(err) > 2500 and err.max() < 2e-6 and np.median(err) < 3e-10, (err.max(), np.median(err))
 
 
 @pytest.mark.parametrize("noise, match", [

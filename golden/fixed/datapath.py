@@ -320,11 +320,13 @@ def _general(g, gi, q, steps, is_gen):
             return T, g.sub(one_t, u, t_f, "one_minus_u")
 
         coef = _bernstein(g, a, w, uhi, gi["cone"])
-        lo = g.zero(u_f)
+        acc = F["u_acc"]  # u = uhi s, s's bits the steps' choices: exact sums of uhi 2**-k
+        uhi_x = g.cast(uhi, acc)
+        lo = g.zero(acc)
         for k in range(1, steps + 1):
             coef, go = _bisect_step(g, coef, outside, k)
-            lo = g.mux(go, g.add(lo, g.shr(uhi, k), u_f, f"mid{k}"), lo, f"lo{k}")
-        u = g.add(lo, g.shr(uhi, steps + 1), u_f, "u")
+            lo = g.mux(go, g.add(lo, g.shr(uhi_x, k), acc, f"mid{k}"), lo, f"lo{k}")
+        u = g.cast(g.add(lo, g.shr(uhi_x, steps + 1), acc), u_f, "u")
         T, om = factors(u)
         T_k = g.mux(g.eq(pk, 0), T[0], g.mux(g.eq(pk, 1), T[1], T[2]))
         fill = g.and_(g.not_(g.eq(pk, 3)), g.lt(T_k, g.const(FX.FILL_BELOW, t_f)), "fill")

@@ -81,6 +81,7 @@ FORMATS = {
     "recip_shape": Fmt(28, 20),  # 1 / l'_k, the pole axis's (<= ASPECT_MAX**2)
     "qn2": Fmt(52, 40),      # a_i = l'_i q'_i^2 (< 1024)
     "u": Fmt(34, 32),        # the root parameter u in [0, 1)
+    "u_acc": Fmt(62, 60),    # ... summed from uhi 2**-k as the bisection chooses (exact)
     "t": Fmt(34, 30),        # T = 1 + u w in (0, 2) on the bracket; 1 - u
     # P(u) on [0, uhi] in Bernstein form: x = 1 - s, y = s, u = uhi s
     "bern_t": Fmt(48, 44),   # t_j = T_j(uhi) in [0, 2], o = 1 - uhi, o^2
