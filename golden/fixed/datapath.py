@@ -376,7 +376,7 @@ def _bernstein(g, a, w, uhi, cone):
         s_, p[i] = g.add(t[j], t[k], bh), g.mul(t[j], t[k], bh)
         ps = g.mul(p[i], s_, bh)
         H = [g.add(s_, s_, bh), g.add(g.square(s_, bh), g.add(p[i], p[i], bh), bh),
-             g.add(ps, ps, bh), g.square(p[i], bh)]  # (x^2 + s xy + p y^2)^2, eq. of MODEL_NOTES' T_j T_k
+             g.add(ps, ps, bh), g.square(p[i], bh)]  # (x^2 + s xy + p y^2)^2 after its leading 1
         for m in range(1, 5):
             K[m].append(g.mul(a[i], H[m - 1], bk))
     K = [K[0]] + [g.sum(x, bk, f"K{m}") for m, x in enumerate(K[1:], 1)]
