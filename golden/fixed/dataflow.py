@@ -12,7 +12,7 @@ The operations and their exact semantics (the HDL implements the same ones):
                    (floor(x / 2**s + 1/2)); then saturate to the width (flagged)
 ``shr``            arithmetic right shift by a constant (floor), same format
 ``scale``          times 2**k (a constant): ``cast`` of the integer read at k fewer
-                   fractional bits (a block exponent's shift, no logic), saturated
+                   fractional bits (a block exponent's shift), saturated (flagged)
 ``shl``            exact left shift by an unsigned node (a run-time exponent), wider
 ``div``            trunc(a * 2**(fo - fa + fb) / b), saturated; b == 0 saturates to
                    the sign of a (flagged)
