@@ -68,14 +68,19 @@ def exact_roots(v, frac, steps=44):
     return np.array([float(x) for x in v["uhi"]]) * 2.0**-fu * s
 
 
+def root_errors(rounds):
+    """|u - u_exact| of the lane on ``rounds`` batches' general particles."""
+    v, frac = lane_roots(rounds)
+    u = np.array([float(x) for x in v["u"]]) * 2.0**-frac["u"]
+    return np.abs(u - exact_roots(v, frac))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--out", type=Path, default=Path("build/root_error.json"))
     args = ap.parse_args(argv)
-    v, frac = lane_roots(args.rounds)
-    u = np.array([float(x) for x in v["u"]]) * 2.0**-frac["u"]
-    err = np.abs(u - exact_roots(v, frac))
+    err = root_errors(args.rounds)
     fig = {"rows": len(err), "max": float(err.max()), "q999": float(np.quantile(err, 0.999)),
            "median": float(np.median(err)), "bisection_steps": FX.BISECTION_STEPS}
     print(f"{fig['rows']} general particles: |u - u_exact| largest {fig['max']:.2e}, "

@@ -3,7 +3,7 @@ flags, saturation and input checks."""
 import numpy as np
 import pytest
 from cases import NOISE_MODELS, edge_batch, float_distance, saturating_measurement, surface_batch, worst_errors
-from root_error import exact_roots, lane_roots
+from root_error import root_errors
 
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, Graph, evaluate
@@ -72,9 +72,7 @@ def test_the_bisection_finds_the_exact_root_of_its_own_integers():
     """The Bernstein-form bisection against exact integer bisection of P for the lane's
     own a_i, w_j, uhi (tests/root_error.py): its arithmetic costs at most 2e-6 of u (a
     hard case next to an ellipsoid's pole), typically the last step's half-width."""
-    v, frac = lane_roots(2)
-    u = np.array([float(x) for x in v["u"]]) * 2.0**-frac["u"]
-    err = np.abs(u - exact_roots(v, frac))
+    err = root_errors(2)
     assert len(err) > 2500 and err.max() < 2e-6 and np.median(err) < 3e-10, (err.max(), np.median(err))
 
 

@@ -7,6 +7,7 @@ import pytest
 from amaranth.sim import Simulator
 from cases import edge_batch, saturating_measurement, surface_batch
 
+from golden.fixed import formats as FX
 from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants
@@ -228,7 +229,7 @@ def test_the_loaded_table_is_the_one_evaluated(simulator):
 
 def test_scale_in_the_lane_equals_the_model_saturation_included():
     """``Graph.scale`` (a block exponent's shift) in logic: x 2**3 saturating and flagged,
-    x 2**-2 rounded, against ``evaluate`` on every 12-bit value."""
+    x 2**-2 rounded, against ``evaluate`` on every 12-bit value, with stalls."""
     from golden.fixed import dataflow as D
     g = D.Graph()
     x = g.input("x", D.Fmt(12, 4))
@@ -237,26 +238,7 @@ def test_scale_in_the_lane_equals_the_model_saturation_included():
     g.output("r", g.scale(x, -2, D.Fmt(12, 4)))
     xs = np.arange(-2048, 2048, dtype=np.int64)
     want, ovf = D.evaluate(g, {"x": xs}, {"unused": 0}, masked=False)
-    dut = Lanes(g, lanes=1)
-    got = []
-
-    async def bench(ctx):
-        ctx.set(dut.o.ready, 1)
-        for v in xs:
-            ctx.set(dut.i.payload, dut.i.payload.shape().const([{"x": int(v)}]))
-            ctx.set(dut.i.valid, 1)
-            await ctx.tick()
-            if ctx.get(dut.o.valid):
-                got.append(ctx.get(dut.o.payload)[0])
-        ctx.set(dut.i.valid, 0)
-        while len(got) < len(xs):
-            await ctx.tick()
-            if ctx.get(dut.o.valid):
-                got.append(ctx.get(dut.o.payload)[0])
-
-    sim = Simulator(dut)
-    sim.add_clock(1e-8)
-    sim.add_testbench(bench)
-    sim.run()
-    assert [r.ll for r in got] == list(want["ll"]) and [r.r for r in got] == list(want["r"])
-    assert [bool(r.flags & 2) for r in got] == list(ovf)
+    with RtlDatapath(g, lanes=1, stall=0.3) as rtl:
+        ll, r, flags, _ = rtl.run({"x": xs}, {"unused": 0})
+    assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"])
+    assert np.array_equal((flags & FX.FLAG_OVERFLOW) != 0, ovf)

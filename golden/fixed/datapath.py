@@ -390,7 +390,7 @@ def _bernstein(g, a, w, uhi, cone):
         c.append(g.sum(terms, bk))
     # delta's term: prod_j (x + t_j y)^2 = (x^3 + e1 x^2 y + e2 x y^2 + e3 y^3)^2
     e1 = g.sum(t, bh)
-    e2 = g.sum([p[0], p[1], p[2]], bh)
+    e2 = g.sum(list(p.values()), bh)
     e3 = g.mul(p[2], t[2], bh)
     sq = lambda x, y: g.mul(x, y, bs)  # noqa: E731
     two = lambda x: g.add(x, x, bs)  # noqa: E731
