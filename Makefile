@@ -18,6 +18,9 @@ PRIOR   ?=
 LANES   ?=
 # LANE=closed|general: the datapath (make lane-size; make bitstream has closed only so far)
 LANE    ?= closed
+# CHAIN=c, II=k: make lane-size's lane timing (hdl.lane.Lanes: chain, ii; default 0 and 1)
+CHAIN   ?=
+II      ?=
 
 .PHONY: venv test test-fast lint sim demo bench accept scenes clean bitstream lane-size
 
@@ -77,10 +80,12 @@ bitstream: $(STAMP)
 
 # The board's datapath alone through yosys, no place and route (minutes, where a
 # bitstream takes most of an hour): $(BUILD)/lane_size/lane_size.json; LANE=general for
-# the bisection lane ($(BUILD)/lane_size-general/).
+# the bisection lane ($(BUILD)/lane_size-general/); CHAIN=c: hdl.lane's operation chaining
+# (additions, casts and muxes in series between registers), II=k: a particle every k cycles,
+# k products a multiplier (-chainC, -iiK appended to the directory).
 lane-size: $(STAMP)
 	$(if $(filter-out closed general,$(LANE)),$(error LANE must be closed or general, not '$(LANE)'))
-	$(BIN)/python -m hdl.size $(if $(filter general,$(LANE)),--general) --out $(BUILD)/lane_size$(if $(filter general,$(LANE)),-general)
+	$(BIN)/python -m hdl.size $(if $(filter general,$(LANE)),--general) $(if $(CHAIN),--chain $(CHAIN)) $(if $(II),--ii $(II)) --out $(BUILD)/lane_size$(if $(filter general,$(LANE)),-general)$(if $(CHAIN),-chain$(CHAIN))$(if $(II),-ii$(II))
 
 clean:
 	rm -rf $(VENV) $(BUILD) .pytest_cache

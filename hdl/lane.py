@@ -4,7 +4,9 @@ particle each per clock (initiation interval 1).
 
 Every graph operation becomes registered logic with the latency ``hdl.schedule``
 assigns it (a product: a registered full product, then round/saturate; a divider or a
-square root: ``digits`` result bits per stage, the stages of ``hdl.arith``). Operations are scheduled
+square root: ``digits`` result bits per stage, the stages of ``hdl.arith``), or, with
+``chain``, runs of up to ``chain`` additions, casts and muxes share one register at
+their end (the ones before it are combinational). Operations are scheduled
 as soon as their operands are ready and operands are delayed to meet: short delays in
 registers, long ones (waiting for the bisection) in ``lib.memory`` circular buffers,
 which are block RAM on the FPGA. The saturation bits of the operations, each gated by
@@ -25,7 +27,7 @@ from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, div_quotient_bits, scaled_fmt, sqrt_root_bits
 
 from .arith import divider_stages, sqrt_stages
-from .schedule import latency, schedule
+from .schedule import mul_chunks, schedule
 
 MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
 LUT_TILE_MAX = 8      # deep: a partial product with an operand this narrow is built in logic
@@ -106,19 +108,23 @@ class Lanes(wiring.Component):
     o : Out(stream.Signature(ArrayLayout(result_layout(graph), lanes)))
     table : In(table_signature(graph))
         Only when the graph has a loadable table: written into every lane's copy.
+
+    ``digits``: divider and square-root bits a stage; ``deep``: the board's placement
+    registers (``hdl.schedule.latency``); ``chain``: additions, casts and muxes in series
+    between registers (``hdl.schedule.schedule``; 0, the default: one each).
     """
 
-    def __init__(self, graph, lanes=1, digits=2, deep=False):
+    def __init__(self, graph, lanes=1, digits=2, deep=False, chain=0, ii=1):
         if not isinstance(lanes, int) or lanes < 1:
             raise ValueError(f"lanes must be a positive integer, not {lanes!r}")
         if digits not in (1, 2, 3, 4):
             raise ValueError(f"digits (result bits per divider/sqrt stage) must be 1-4, not {digits!r}")
-        self.digits, self.deep = digits, bool(deep)
+        self.digits, self.deep, self.chain, self.ii = digits, bool(deep), chain, ii
         missing = {"ll", "r"} - set(graph.outputs)
         if missing:
             raise ValueError(f"the graph has no output {sorted(missing)}")
         self.graph, self.lanes = graph, lanes
-        self._time = schedule(graph, digits, self.deep)
+        self._timing = schedule(graph, digits, self.deep, chain, ii)
         members = {
             "i": In(stream.Signature(data.ArrayLayout(particle_layout(graph), lanes))),
             "meas": In(meas_layout(graph)),
@@ -131,31 +137,47 @@ class Lanes(wiring.Component):
     @property
     def latency(self):
         """Cycles from an accepted particle to its result, without stalls."""
-        return max(self._time[n.index] for n in self.graph.outputs.values()) + 1
+        return max(self._timing.time[n.index] for n in self.graph.outputs.values()) + 1
 
     def elaborate(self, platform):
         m = Module()
         en = Signal()
-        m.d.comb += [en.eq(~self.o.valid | self.o.ready), self.i.ready.eq(en)]
-        valid = self.i.valid
+        m.d.comb += en.eq(~self.o.valid | self.o.ready)
+        phase = _phase(m, en, self.ii, "phase")  # a particle enters at phase 0 only
+        m.d.comb += self.i.ready.eq(en & (phase == 0))
+        valid = self.i.valid & (phase == 0)
         for k in range(self.latency):
             v = self.o.valid if k == self.latency - 1 else Signal(name=f"valid_{k}")
             with m.If(en):
                 m.d.sync += v.eq(valid)
             valid = v
         for lane in range(self.lanes):
-            _LaneBuilder(m, en, self.graph, self._time, self.i.payload[lane], self.meas,
+            _LaneBuilder(m, en, self.graph, self._timing, self.i.payload[lane], self.meas,
                          self.o.payload[lane], f"l{lane}", self.digits, self.deep,
-                         getattr(self, "table", None)).build(self.latency - 1)
+                         getattr(self, "table", None), self.ii).build(self.latency - 1)
         return m
+
+
+def _phase(m, en, ii, name):
+    """A counter of the enabled cycles modulo ii (0 when ii is 1). Every copy counts
+    alike from reset, so each shared multiplier can have its own (fan-out)."""
+    if ii == 1:
+        return Const(0, 1)
+    phase = Signal(range(ii), name=name)
+    with m.If(en):
+        m.d.sync += phase.eq(Mux(phase == ii - 1, 0, phase + 1))
+    return phase
 
 
 class _LaneBuilder:
     """Builds one lane of the graph into module ``m``: registers, delay lines, flags."""
 
-    def __init__(self, m, en, graph, time, p_in, meas, out, prefix, digits, deep, table=None):
+    def __init__(self, m, en, graph, timing, p_in, meas, out, prefix, digits, deep, table=None, ii=1):
         self.digits, self.deep, self.table = digits, deep, table
-        self.m, self.en, self.g, self.t = m, en, graph, time
+        self.m, self.en, self.g = m, en, graph
+        self.t, self.lat, self.tile = timing.time, timing.lat, timing.tile
+        self.ii = ii
+        self._tiles = {}  # group -> (product, {member: its operand signals})
         self.p_in, self.meas, self.out, self.prefix = p_in, meas, out, prefix
         self.sig = {}  # node index -> signal at its own time
         self.taps = {}  # (node index, time) -> signal
@@ -174,12 +196,12 @@ class _LaneBuilder:
         for n in self.g.nodes:
             if self.t[n.index] is None:
                 continue
-            start = self.t[n.index] - latency(n, self.digits, self.deep)
+            start = self.t[n.index] - self.lat[n.index]
             for a in n.args:
                 if self.t[a.index] is not None and start > self.t[a.index]:
                     need.setdefault(a.index, set()).add(start)
-            if n.saturates and n.guard is not None and self.t[n.guard.index] < self.t[n.index] - 1:
-                need.setdefault(n.guard.index, set()).add(self.t[n.index] - 1)
+            if n.saturates and n.guard is not None and self.t[n.guard.index] < self._clip_time(n):
+                need.setdefault(n.guard.index, set()).add(self._clip_time(n))
         for n in self.g.outputs.values():
             if self.t[n.index] is not None and self.t[n.index] < t_out:
                 need.setdefault(n.index, set()).add(t_out)
@@ -252,6 +274,11 @@ class _LaneBuilder:
             return self.sig[node.index]
         return self.taps[(node.index, time)]
 
+    def _clip_time(self, n):
+        """When node n's clip bit is there: the cycle before its register, or its own
+        cycle when it is chained (combinational)."""
+        return self.t[n.index] - (1 if self.lat[n.index] else 0)
+
     # -- operations -----------------------------------------------------------------
     def build(self, t_out):
         for n in self.g.nodes:
@@ -275,7 +302,7 @@ class _LaneBuilder:
             if n.index in need:
                 self._delay(n.index, need[n.index])
             if clip is not None:
-                t = self.t[n.index] - 1  # the clip is combinational, before the register
+                t = self._clip_time(n)
                 if n.guard is not None:
                     # a guard that settles after the node: hold the clip bit until then
                     while t < self.t[n.guard.index]:
@@ -293,40 +320,43 @@ class _LaneBuilder:
     def _op(self, n):
         """Build node n's logic; returns its clip bit (combinational, valid the cycle
         before the node's register), or None."""
-        start = self.t[n.index] - latency(n, self.digits, self.deep)
+        lat = self.lat[n.index]
+        start = self.t[n.index] - lat
         args = [self.at(a, start) for a in n.args]
         fmts = [a.fmt for a in n.args]
         name = f"n{n.index}"
         m, op = self.m, n.op
         out = self._reg(shape_of(n.fmt), name)
         clip = None
+
+        def emit(v):  # a chained operation is combinational, else it has its register
+            if lat:
+                self._sync(out.eq(v))
+            else:
+                m.d.comb += out.eq(v)
         if op in ("add", "sub", "lt"):
             frac = max(f.frac for f in fmts)
             x, y = (_align(a, f, frac) for a, f in zip(args, fmts))
             if op == "lt":
-                self._sync(out.eq(x < y))
+                emit(x < y)
             else:
                 width = max(f.width + frac - f.frac for f in fmts) + 1
                 s = x + y if op == "add" else x - y
-                if self.deep:  # the sum's carry chain, then the saturation's compares
+                if lat == 2:  # deep: the sum's carry chain, then the saturation's compares
                     r = Signal(signed(width), name=f"{self.prefix}_{name}_sum", reset_less=True)
                     self._sync(r.eq(s))
                     s = r
                 v, clip = _cast(m, s, Fmt(width, frac), n.fmt, f"{self.prefix}_{name}")
-                self._sync(out.eq(v))
+                emit(v)
         elif op == "mul":
             pw = fmts[0].width + fmts[1].width
-            if self.deep:  # registered partial products and adder tree
-                p = self._partial_products(args[0], args[1], name)
-            else:
-                p = Signal(signed(pw), name=f"{self.prefix}_{name}_prod", reset_less=True)
-                self._sync(p.eq(args[0] * args[1]))
+            p = self._product(n, args, name)  # an integer of at least pw bits
             v, clip = _cast(m, p, Fmt(pw, fmts[0].frac + fmts[1].frac), n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
         elif op in ("cast", "scale"):  # a scale is a cast of the integer read k bits coarser
             a = fmts[0] if op == "cast" else scaled_fmt(fmts[0], n.attrs["k"])
             v, clip = _cast(m, args[0], a, n.fmt, f"{self.prefix}_{name}")
-            self._sync(out.eq(v))
+            emit(v)
         elif op == "shl":  # a barrel shifter by a measurement register
             self._sync(out.eq(args[0] << args[1]))
         elif op == "shr":  # the combinational ones (hdl.schedule.COMBINATIONAL)
@@ -340,7 +370,7 @@ class _LaneBuilder:
         elif op == "not":
             out = ~args[0]
         elif op == "mux":
-            self._sync(out.eq(Mux(args[0], args[1], args[2])))
+            emit(Mux(args[0], args[1], args[2]))
         elif op == "lut":
             table = n.attrs["table"]
             mem = Memory(shape=shape_of(n.fmt), depth=len(table), init=table)
@@ -370,6 +400,36 @@ class _LaneBuilder:
             raise AssertionError(op)
         self.sig[n.index] = out
         return clip if n.saturates else None
+
+    def _product(self, n, args, name):
+        """Product n's registered a * b; on a multiplier shared by ``ii`` products
+        (``hdl.schedule``'s tile groups), its operands go to the multiplier's phase mux
+        (a member's phase: when its operands are there) and all members read the one
+        product, each at its own cycle."""
+        if n.index not in self.tile:
+            return self._multiply(*args, name)
+        group, members, _ = self.tile[n.index]
+        if group not in self._tiles:
+            ops = {i: tuple(Signal(shape_of(x.fmt), name=f"{self.prefix}_n{i}_op{k}", reset_less=True)
+                            for k, x in enumerate(_wider_first(self.g.nodes[i].args)))
+                   for i in members}
+            phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_mul{group}_phase")
+            a, b = ops[members[0]]
+            for i in members[1:]:
+                at_i = phase == (1 + self.t[i] - self.lat[i]) % self.ii  # time 0 is phase 1
+                a, b = Mux(at_i, ops[i][0], a), Mux(at_i, ops[i][1], b)
+            self._tiles[group] = self._multiply(a, b, f"mul{group}"), ops
+        p, ops = self._tiles[group]
+        x, y = _wider_first(n.args, args)
+        self.m.d.comb += [ops[n.index][0].eq(x), ops[n.index][1].eq(y)]
+        return p
+
+    def _multiply(self, a, b, name):
+        if self.deep:  # registered partial products and adder tree
+            return self._partial_products(a, b, name)
+        p = Signal(signed(len(a) + len(b)), name=f"{self.prefix}_{name}_prod", reset_less=True)
+        self._sync(p.eq(a * b))
+        return p
 
     def _partial_products(self, a, b, name):
         """a * b from 18 x 18 partial products (one MULT18X18D each): 17-bit unsigned
@@ -488,6 +548,15 @@ class _LaneBuilder:
             outs[name] = v
         self.m.d.comb += [self.out.ll.eq(outs["ll"]), self.out.r.eq(outs["r"]),
                           self.out.flags.eq(flags)]
+
+
+def _wider_first(nodes, values=None):
+    """A product's operands (or their ``values``), the one with more 18 x 18 chunks
+    first (``hdl.schedule.tiling``'s order)."""
+    values = list(nodes if values is None else values)
+    if mul_chunks(nodes[0].fmt.width) < mul_chunks(nodes[1].fmt.width):
+        values.reverse()
+    return values
 
 
 def _or_all(bits):

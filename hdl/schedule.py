@@ -1,9 +1,12 @@
 """The HDL's timing of a dataflow graph: each operation's latency and the cycle at which
 its register holds its value (as soon as possible), so ``hdl.lane`` can delay operands
 to meet. The graph's values are ``golden.fixed.dataflow``'s; only the timing is here."""
+from typing import NamedTuple
+
 from golden.fixed.dataflow import div_quotient_bits, sqrt_root_bits
 
 COMBINATIONAL = ("shr", "eqk", "and", "or", "not")  # wiring and single gates
+CHAINABLE = ("add", "sub", "lt", "cast", "scale", "mux")  # a carry chain or a LUT level
 
 
 def latency(node, digits=1, deep=False):
@@ -35,16 +38,76 @@ def mul_chunks(width):
     return 1 + max(0, -(-(width - 18) // 17))
 
 
-def schedule(graph, digits=1, deep=False):
-    """Cycle at which each node's register holds its value (inputs: 0; the
-    measurement's inputs and constants: None, they are always there)."""
-    t = {}
+class Timing(NamedTuple):
+    """A graph's schedule: ``time`` (node index -> the cycle its value is there; None
+    for the measurement's inputs and constants, always there), ``lat`` (the cycles its
+    operation takes: it reads its operands at ``time - lat``), ``tile`` (a product's
+    multiplier, shared with the other products of its group: (group, members, phase))."""
+    time: dict
+    lat: dict
+    tile: dict
+
+
+def schedule(graph, digits=1, deep=False, chain=0, ii=1):
+    """The graph's ``Timing``, each operation as soon as possible.
+
+    ``chain``: up to this many ``CHAINABLE`` operations in series between registers
+    (operation chaining: the ones before the last are combinational, latency 0), so a
+    run of narrow additions, casts and muxes, like a bisection step, shares its
+    registers; any other operation reads registered operands. 0: every chainable
+    operation has its own register (``latency``).
+
+    ``ii``: the initiation interval, a particle every ``ii`` cycles; up to ``ii``
+    products of the same tiling share one multiplier, each reading its operands at a
+    different cycle modulo ``ii`` (a product waits up to ``ii - 1`` cycles for a free one)."""
+    if not isinstance(chain, int) or chain < 0:
+        raise ValueError(f"chain must be a non-negative integer, not {chain!r}")
+    if not isinstance(ii, int) or ii < 1:
+        raise ValueError(f"ii must be a positive integer, not {ii!r}")
+    t, lat, depth = {}, {}, {}  # depth: chained operations since the last register
+    groups = []  # [tiling key, {start modulo ii: node index}]
     for n in graph.nodes:
         if n.op == "const" or (n.op == "input" and n.attrs["scope"] == "meas"):
-            t[n.index] = None
-        elif n.op == "input":
-            t[n.index] = 0
+            t[n.index], lat[n.index], depth[n.index] = None, 0, 0
+            continue
+        if n.op == "input":
+            t[n.index], lat[n.index], depth[n.index] = 0, 0, 0
+            continue
+        start = max([t[a.index] for a in n.args if t[a.index] is not None], default=0)
+        # the chain so far at start (operands from earlier cycles come from registers)
+        d = max([depth[a.index] for a in n.args if t[a.index] == start], default=0)
+        if chain and n.op in CHAINABLE:
+            lat[n.index] = 0 if d + 1 < chain else 1
+            depth[n.index] = d + 1 if d + 1 < chain else 0
+        elif n.op in COMBINATIONAL:
+            lat[n.index], depth[n.index] = 0, d
         else:
-            start = max([t[a.index] for a in n.args if t[a.index] is not None], default=0)
-            t[n.index] = start + latency(n, digits, deep)
-    return t
+            if d:
+                start += 1  # its operands get a register first
+            lat[n.index], depth[n.index] = latency(n, digits, deep), 0
+            if n.op == "mul" and ii > 1:
+                start += _join(groups, tiling(n), start, ii, n.index)
+        t[n.index] = start + lat[n.index]
+    tile = {}
+    for g, (_, slots) in enumerate(groups):
+        members = tuple(slots[r] for r in sorted(slots))
+        for r, i in slots.items():
+            tile[i] = (g, members, r)
+    return Timing(t, lat, tile)
+
+
+def tiling(node):
+    """A product's multiplier shape: the 18 x 18 tiles of its wider and narrower operand."""
+    return tuple(sorted((mul_chunks(a.fmt.width) for a in node.args), reverse=True))
+
+
+def _join(groups, key, start, ii, index):
+    """Put product ``index`` on the first multiplier of its tiling with a free phase at
+    start + wait (the least wait), or on a new one; returns the wait."""
+    for wait in range(ii):
+        for key_, slots in groups:
+            if key_ == key and (start + wait) % ii not in slots:
+                slots[(start + wait) % ii] = index
+                return wait
+    groups.append((key, {start % ii: index}))
+    return 0

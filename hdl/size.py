@@ -1,9 +1,9 @@
 """A lane's size on the ECP5 without place and route: yosys ``synth_ecp5`` of the board's
-datapath alone (``Lanes(build_lane(general), lanes, digits=1, deep=True)``), its cells
+datapath alone (``Lanes(build_lane(general), lanes, digits=1, deep=True, chain=..., ii=...)``), its cells
 counted.  A few minutes where a bitstream takes most of an hour: the check to run
 before a build when the formats or the lane change.
 
-``python -m hdl.size [--general] [--lanes N] [--out DIR]`` prints the figures and writes
+``python -m hdl.size [--general] [--lanes N] [--chain C] [--ii K] [--out DIR]`` prints the figures and writes
 ``DIR/lane_size.json`` (default ``build/lane_size``, ``build/lane_size-general``).
 """
 import argparse
@@ -24,14 +24,16 @@ CELLS = {"lut4": "LUT4", "ccu2c": "CCU2C", "dsp": "MULT18X18D", "dpram": "TRELLI
          "bram": "DP16KD"}
 
 
-def lane_size(general=False, lanes=1, build_dir=None):
+def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1):
     """Synthesise the board's lane(s) and return their cell counts: LUT4, CCU2C (two
     LUT4 each in nextpnr's count, ``lut4_equivalent``), MULT18X18D, distributed-RAM
-    and block-RAM cells, flip-flops; also written to ``build_dir/lane_size.json``."""
+    and block-RAM cells, flip-flops; also written to ``build_dir/lane_size.json``.
+    ``chain``, ``ii``: ``hdl.lane.Lanes``' operation chaining and initiation interval
+    (0 and 1: the board's today)."""
     build_dir = Path(build_dir or ("build/lane_size" + ("-general" if general else "")))
     build_dir.mkdir(parents=True, exist_ok=True)
     graph = build_lane(general=general)
-    dp = Lanes(graph, lanes, digits=1, deep=True)
+    dp = Lanes(graph, lanes, digits=1, deep=True, chain=chain, ii=ii)
     (build_dir / "lane.il").write_text(rtlil.convert(dp, name="lane"))
     script = "read_rtlil lane.il; synth_ecp5 -top lane; tee -q -o stat.json stat -json"
     seconds = _run_tool(["yosys", "-q", "-p", script], build_dir, build_dir / "yosys.log")
@@ -43,7 +45,7 @@ def lane_size(general=False, lanes=1, build_dir=None):
     out = {name: int(cells.get(cell, 0)) for name, cell in CELLS.items()}
     out["ff"] = sum(int(v) for k, v in cells.items() if k.startswith("TRELLIS_FF"))
     out["lut4_equivalent"] = out["lut4"] + 2 * out["ccu2c"]
-    out.update(general=bool(general), lanes=lanes, nodes=len(graph.nodes),
+    out.update(general=bool(general), lanes=lanes, chain=chain, ii=ii, nodes=len(graph.nodes),
                latency_cycles=dp.latency, yosys_seconds=round(seconds, 1),
                tool_versions=_tool_versions(["yosys"]))
     (build_dir / "lane_size.json").write_text(json.dumps(out, indent=1) + "\n")
@@ -54,14 +56,18 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m hdl.size", description=__doc__.split("\n\n")[0])
     ap.add_argument("--general", action="store_true", help="the bisection lane (all nine kinds)")
     ap.add_argument("--lanes", type=int, default=1, help="lanes side by side (default 1)")
+    ap.add_argument("--chain", type=int, default=0,
+                    help="additions, casts and muxes in series between registers (default 0: one each)")
+    ap.add_argument("--ii", type=int, default=1,
+                    help="initiation interval: a particle every II cycles, II products a multiplier (default 1)")
     ap.add_argument("--out", type=Path, help="build directory (default build/lane_size[-general])")
     args = ap.parse_args(argv)
     try:
-        r = lane_size(args.general, args.lanes, args.out)
+        r = lane_size(args.general, args.lanes, args.out, args.chain, args.ii)
     except (BuildError, ValueError) as e:  # a missing tool, a yosys failure, bad --lanes
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
-    print(f"{'general' if r['general'] else 'closed-form'} lane x{r['lanes']}: "
+    print(f"{'general' if r['general'] else 'closed-form'} lane x{r['lanes']} (chain {r['chain']}, ii {r['ii']}): "
           f"{r['lut4_equivalent']:,} LUT4 in all ({r['lut4']:,} LUT4 + {r['ccu2c']:,} CCU2C), "
           f"{r['dsp']} MULT18X18D, {r['ff']:,} FF, {r['dpram']} TRELLIS_DPR16X4, "
           f"{r['bram']} DP16KD; {r['nodes']} nodes, latency {r['latency_cycles']}")

@@ -82,12 +82,12 @@ class RtlDatapath:
     or ``"verilator"`` (compiled; built once per design and cached, ``sim.verilator``)."""
 
     def __init__(self, graph, lanes=1, stall=0.0, seed=0, vcd=None, digits=2, deep=False,
-                 simulator="amaranth", tables=None):
+                 simulator="amaranth", tables=None, chain=0, ii=1):
         if not 0.0 <= stall < 1.0:
             raise HarnessError(f"stall must be in [0, 1), not {stall!r}")
         check_simulator(simulator, vcd)
         self.graph, self.lanes, self.stall, self.simulator = graph, lanes, stall, simulator
-        self.dut = Lanes(graph, lanes, digits, deep)
+        self.dut = Lanes(graph, lanes, digits, deep, chain, ii)
         self._rng = np.random.default_rng(seed)
         self._p_layout, self._m_layout = particle_layout(graph), meas_layout(graph)
         self._names = list(self._p_layout.members)
@@ -99,7 +99,7 @@ class RtlDatapath:
         self.evaluations = 0
         self.seconds = 0.0  # wall time in the batches (the clock loop and the packing)
         if simulator == "verilator":
-            self._start_verilator(digits, deep)
+            self._start_verilator(digits, deep, chain, ii)
         else:
             self._i_bits = self.dut.i.payload.as_value()
             self._o_bits = self.dut.o.payload.as_value()
@@ -196,7 +196,7 @@ class RtlDatapath:
             for k in cols:
                 fill = KIND_NONE if k == "kind" else 0
                 cols[k] = np.concatenate([cols[k], np.full(pad, fill, np.int64)])
-        limit = int(4 * (beats + self.latency) / (1.0 - self.stall) + 1000)
+        limit = int(4 * (beats * self.dut.ii + self.latency) / (1.0 - self.stall) + 1000)
         run = self._run_verilator if self.simulator == "verilator" else self._run_amaranth
         t0 = time.perf_counter()
         out, cycles = run(cols, meas, beats, limit)
@@ -271,9 +271,9 @@ class RtlDatapath:
         self._bench_done = True
 
     # -- Verilator: cpp/lane.cpp runs the same loop ---------------------------------------
-    def _start_verilator(self, digits, deep):
+    def _start_verilator(self, digits, deep, chain, ii):
         flat = V.FlatLane(self.dut)
-        key = ("lane", *graph_key(self.graph), self.lanes, digits, deep)
+        key = ("lane", *graph_key(self.graph), self.lanes, digits, deep, chain, ii)
         self._so = V.load(V.build(flat, flat.ports, "lane", key, flat.defines))
         self._words = flat.defines
         self._beat_in = beat_layout(self._p_layout, self.lanes)

@@ -87,6 +87,79 @@ def test_the_board_timing_configurations_equal_model(digits):
     assert total >= 400
 
 
+def test_chained_lanes_equal_model_in_fewer_cycles():
+    """Operation chaining (``chain``: up to 3 additions, casts and muxes between
+    registers), saturations included, in both simulators: the board's deep radix-2 lane,
+    exact, and shorter than with a register after every operation."""
+    dut = dict(digits=1, deep=True)
+    total, rtl = _check_equal(general=False, lanes=1, stall=0.3, n_surface=300, n_edge_rounds=1,
+                              seed=17, simulators=("amaranth", "verilator"), chain=3, **dut)
+    assert total >= 500
+    assert rtl.latency < Lanes(FixedModel(NOISE, general=False).graph, **dut).latency - 20
+
+
+def test_chaining_registers_every_chain_th_operation():
+    """A run of additions gets a register after every ``chain``-th; a product reads
+    registered operands (a cycle later when its operand is chained); chain 0 is today's
+    timing (every addition registered)."""
+    from golden.fixed import dataflow as D
+    from hdl.schedule import schedule
+    g = D.Graph()
+    x = g.input("x", D.Fmt(16, 8))
+    adds = [x]
+    for _ in range(5):
+        adds.append(g.add(adds[-1], x, D.Fmt(16, 8)))
+    prod = g.mul(adds[-1], x, D.Fmt(16, 8))
+    timing = schedule(g, chain=3)
+    t, lat = timing.time, timing.lat
+    assert [lat[a.index] for a in adds[1:]] == [0, 0, 1, 0, 0]
+    assert [t[a.index] for a in adds[1:]] == [0, 0, 1, 1, 1]
+    assert t[prod.index] - lat[prod.index] == 2  # after the chained pair's register
+    t0, lat0, _ = schedule(g)
+    assert [lat0[a.index] for a in adds[1:]] == [1] * 5 and t0[prod.index] == 5 + 2
+    with pytest.raises(ValueError, match="chain must be a non-negative integer"):
+        schedule(g, chain=-1)
+
+
+@pytest.mark.parametrize("ii", [2, 3])
+def test_shared_multipliers_equal_model_a_particle_every_ii_cycles(ii):
+    """Initiation interval ``ii``: up to ii products share a multiplier, each at its own
+    phase; the board's deep lanes, two of them, chained, exact (ii 2 in both simulators)
+    with stalls; without stalls a batch takes ii cycles a beat, and the lane has about
+    1/ii of the tiles."""
+    import re
+
+    from amaranth.back import rtlil
+    dut = dict(digits=1, deep=True, chain=3, ii=ii)
+    simulators = ("amaranth", "verilator") if ii == 2 else ("amaranth",)
+    total, _ = _check_equal(general=False, lanes=2, stall=0.3, n_surface=300, n_edge_rounds=1, seed=40 + ii,
+                            simulators=simulators, **dut)
+    assert total >= 500
+    n = 200
+    total, rtl = _check_equal(general=False, lanes=2, stall=0.0, n_surface=n, n_edge_rounds=0, seed=50 + ii, **dut)
+    assert total == n and abs(rtl.cycles - (ii * n / 2 + rtl.latency)) < 40
+    graph = FixedModel(NOISE, general=False).graph
+    tiles = [len(re.findall(r"cell \$mul ", rtlil.convert(Lanes(graph, **dict(dut, ii=k))))) for k in (1, ii)]
+    assert tiles[1] <= tiles[0] / ii + 6
+
+
+def test_shared_multipliers_have_one_tiling_and_distinct_phases():
+    from hdl.schedule import schedule, tiling
+    graph = FixedModel(NOISE, general=True).graph
+    timing = schedule(graph, 1, True, chain=3, ii=4)
+    groups = {}
+    for i, (g, members, phase) in timing.tile.items():
+        assert (timing.time[i] - timing.lat[i]) % 4 == phase and i in members
+        groups[g] = members
+    assert len(groups) < sum(n.op == "mul" for n in graph.nodes) / 3
+    for members in groups.values():
+        assert 1 <= len(members) <= 4
+        assert len({tiling(graph.nodes[i]) for i in members}) == 1
+        assert len({(timing.time[i] - timing.lat[i]) % 4 for i in members}) == len(members)
+    with pytest.raises(ValueError, match="ii must be a positive integer"):
+        schedule(graph, ii=0)
+
+
 def test_verilator_two_lanes_equal_model():
     total, _ = _check_equal(general=False, lanes=2, stall=0.5, n_surface=999, n_edge_rounds=2, seed=12,
                             simulators=("verilator",))
@@ -115,6 +188,19 @@ def test_the_board_configuration_20000_evaluations_bit_exact():
     total, _ = _check_equal(general=False, lanes=DEFAULT_LANES, stall=0.3, n_surface=19000,
                             n_edge_rounds=4, seed=21, digits=1, deep=True, simulators=("verilator",))
     assert total >= 20000
+
+
+@pytest.mark.slow
+def test_the_bisection_lane_on_shared_multipliers_equals_model():
+    """The bisection lane as a general board configuration would build it: deep, radix
+    2, chain 3 (a Bernstein step in about five registers, not twenty) and a particle
+    every 2 cycles (two products a multiplier: 369 tiles by the graph where there were
+    639); every kind, edge cases and saturations, random stalls (Amaranth's simulator,
+    about 3 minutes)."""
+    total, rtl = _check_equal(general=True, lanes=1, stall=0.3, n_surface=1000, n_edge_rounds=1, seed=27,
+                              digits=1, deep=True, chain=3, ii=2)
+    assert total >= 1500
+    assert rtl.latency < Lanes(FixedModel(NOISE, general=True).graph, digits=1, deep=True).latency / 2
 
 
 def test_latency_is_what_the_component_says():
