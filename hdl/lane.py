@@ -1,6 +1,8 @@
 """The likelihood datapath in Amaranth: ``Lanes`` turns the dataflow graph of
 ``golden.fixed.datapath.build_lane`` into ``lanes`` identical pipelines that accept one
-particle each per clock (initiation interval 1).
+particle each every ``ii`` clocks (the initiation interval; 1 by default, and then every
+product has its own multiplier; with ``ii`` > 1 up to ``ii`` products of one tiling share
+one, each reading its operands at its own phase of a counter modulo ``ii``).
 
 Every graph operation becomes registered logic with the latency ``hdl.schedule``
 assigns it (a product: a registered full product, then round/saturate; a divider or a
@@ -111,7 +113,9 @@ class Lanes(wiring.Component):
 
     ``digits``: divider and square-root bits a stage; ``deep``: the board's placement
     registers (``hdl.schedule.latency``); ``chain``: additions, casts and muxes in series
-    between registers (``hdl.schedule.schedule``; 0, the default: one each).
+    between registers (``hdl.schedule.schedule``; 0, the default: one each); ``ii``: a
+    particle every ``ii`` cycles (``i.ready`` is low in between), ``ii`` products a
+    multiplier.
     """
 
     def __init__(self, graph, lanes=1, digits=2, deep=False, chain=0, ii=1):

@@ -193,14 +193,14 @@ def test_the_board_configuration_20000_evaluations_bit_exact():
 @pytest.mark.slow
 def test_the_bisection_lane_on_shared_multipliers_equals_model():
     """The bisection lane as a general board configuration would build it: deep, radix
-    2, chain 3 (a Bernstein step in about five registers, not twenty) and a particle
-    every 2 cycles (two products a multiplier: 369 tiles by the graph where there were
-    639); every kind, edge cases and saturations, random stalls (Amaranth's simulator,
-    about 3 minutes)."""
+    2, chain 2 (the most that holds 60 MHz on a slice of four Bernstein steps: 65.9 MHz
+    routed, 53.3 with 3; a step in about six registers, not nineteen) and a particle
+    every 2 cycles (two products a multiplier); every kind, edge cases and saturations,
+    random stalls (Amaranth's simulator, about 3 minutes)."""
     total, rtl = _check_equal(general=True, lanes=1, stall=0.3, n_surface=1000, n_edge_rounds=1, seed=27,
-                              digits=1, deep=True, chain=3, ii=2)
+                              digits=1, deep=True, chain=2, ii=2)
     assert total >= 1500
-    assert rtl.latency < Lanes(FixedModel(NOISE, general=True).graph, digits=1, deep=True).latency / 2
+    assert rtl.latency < 0.6 * Lanes(FixedModel(NOISE, general=True).graph, digits=1, deep=True).latency
 
 
 def test_latency_is_what_the_component_says():
@@ -328,3 +328,23 @@ def test_scale_in_the_lane_equals_the_model_saturation_included():
         ll, r, flags, _ = rtl.run({"x": xs}, {"unused": 0})
     assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"])
     assert np.array_equal((flags & FX.FLAG_OVERFLOW) != 0, ovf)
+
+
+def test_the_timing_probe_is_the_bisection_steps_chained():
+    """``hdl.probe``'s slice (four Bernstein steps, chained by 2 as the probe builds it)
+    equals ``evaluate`` on random coefficients, with stalls; bad options are refused."""
+    from golden.fixed import dataflow as D
+    from golden.fixed.datapath import _step_fmt
+    from hdl.probe import bisection_slice, main
+    g = bisection_slice(4)
+    rng = np.random.default_rng(61)
+    f = _step_fmt(0)
+    regs = {f"b{m}": rng.integers(f.lo // 2, f.hi // 2, 400) for m in range(7)}
+    regs["outside"] = rng.integers(0, 2, 400)
+    want, _ = D.evaluate(g, regs, {"unused": 0}, masked=False)
+    with RtlDatapath(g, lanes=1, stall=0.3, digits=1, deep=True, chain=2) as rtl:
+        ll, r, _, _ = rtl.run(regs, {"unused": 0})
+    assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"])
+    assert len(np.unique(r)) > 8  # the steps go both ways
+    with pytest.raises(SystemExit):
+        main(["--chain", "-1"])
