@@ -90,6 +90,9 @@ class ParticleEngine(wiring.Component):
         nothing then, so nothing observable changes).  That makes simulation about ten
         times faster outside runs; off by default for hardware, where the enable would
         reach every datapath register (the datapath's own enable is constant there).
+    chain, ii : int
+        ``Lanes``' operation chaining and initiation interval (a beat every ``ii``
+        cycles, ``ii`` products a multiplier); 0 and 1 are the board's today.
 
     Members
     -------
@@ -104,7 +107,7 @@ class ParticleEngine(wiring.Component):
     """
 
     def __init__(self, graph, lanes=1, capacity=64, max_payload=256, timeout=64, *,
-                 digits=2, deep=False, freeze_idle=False):
+                 digits=2, deep=False, freeze_idle=False, chain=0, ii=1):
         check_geometry(lanes, capacity)
         self.graph, self.lanes, self.capacity = graph, lanes, capacity
         self.p_layout, self.m_layout = particle_layout(graph), meas_layout(graph)
@@ -125,7 +128,7 @@ class ParticleEngine(wiring.Component):
         self.graph_id = graph_id(graph)
         self.freeze_idle = bool(freeze_idle)
         self.digits, self.deep = digits, deep
-        self.datapath = Lanes(graph, lanes, digits, deep)
+        self.datapath = Lanes(graph, lanes, digits, deep, chain, ii)
         super().__init__({
             "rx": In(stream.Signature(8)),
             "tx": Out(stream.Signature(8)),
@@ -257,7 +260,7 @@ class BoardTop(wiring.Component):
 
     def __init__(self, board, graph=None, lanes=1, capacity=DEFAULT_CAPACITY,
                  max_payload=DEFAULT_MAX_PAYLOAD, baud=DEFAULT_BAUD,
-                 timeout_s=DEFAULT_TIMEOUT_S):
+                 timeout_s=DEFAULT_TIMEOUT_S, chain=0, ii=1):
         self.board = board
         self.graph = graph if graph is not None else build_lane(general=False)
         self.baud = baud
@@ -266,13 +269,13 @@ class BoardTop(wiring.Component):
         # for timing: one result bit a divider/root stage, the deep pipeline
         self.engine = ParticleEngine(self.graph, lanes, capacity, max_payload,
                                      timeout=max(1, round(timeout_s * self.clock_hz)),
-                                     digits=1, deep=True)
+                                     digits=1, deep=True, chain=chain, ii=ii)
         super().__init__({})
 
     def report_fields(self):
         """The report hook of ``hdl.build``: throughput figures of this top."""
         e = self.engine
-        ii = 1
+        ii = e.datapath.ii
         per_s = e.lanes * self.clock_hz / ii
         return {
             "design": "hdl.top.BoardTop (ParticleEngine over the UART)",

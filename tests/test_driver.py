@@ -59,6 +59,19 @@ def test_log_lik_equals_fixed_model_across_chunks():
     assert all(np.array_equal(a, b) for a, b in zip(got, want))
 
 
+def test_an_engine_with_shared_multipliers_gives_the_model_numbers():
+    """The engine around lanes that take a beat every 2 cycles (two products a
+    multiplier, chained, deep; the sequencer waits on their ready): two lanes, an odd
+    run, the model's numbers, and STATUS counts them."""
+    engine = ParticleEngine(MODEL.graph, 2, 32, 128, 64, freeze_idle=True, digits=1, deep=True, chain=2, ii=2)
+    drv = Driver(SimTransport(engine), noise=NOISE)
+    geo, meas = geometry(3, 27)
+    want = MODEL.log_lik(*geo, meas, CONST)
+    got = drv.log_lik(*geo, meas, CONST)
+    assert all(np.array_equal(a, b) for a, b in zip(got, want))
+    assert drv.status().evaluations == 27
+
+
 def test_unchanged_particles_are_not_sent_again():
     drv = sim_driver(capacity=32, max_payload=256)
     geo, meas = geometry(2, 30)

@@ -28,6 +28,7 @@ from hdl.top import (
     N_KINDS,
     STATUS_BYTES,
     SUMMARY_BYTES,
+    BoardTop,
     ParticleEngine,
     graph_id,
     make_top,
@@ -160,6 +161,16 @@ def test_board_top_report_fields(lanes):
     assert top.engine.general is False
     assert (fields["general"], fields["general_evaluations_per_second"], fields["bisection_steps"]) == \
         (False, 0.0, 0)
+
+
+def test_board_top_reports_its_initiation_interval():
+    """A top whose lanes share multipliers (ii 2, chained) reports a beat every 2 cycles:
+    half the evaluations a second, and the chained lane's latency."""
+    board = load_board("ulx3s-85f")
+    fields = BoardTop(board, lanes=2, chain=2, ii=2).report_fields()
+    assert fields["initiation_interval"] == 2
+    assert fields["likelihood_evaluations_per_second"] == board.sync_hz  # 2 lanes / II 2
+    assert fields["latency_cycles"] == Lanes(MODEL.graph, digits=1, deep=True, chain=2, ii=2).latency
 
 
 def test_make_top_with_a_noise_model():
