@@ -15,7 +15,7 @@ which are block RAM on the FPGA. The saturation bits of the operations, each gat
 its guard, are ORed into an overflow flag as they appear.
 
 Backpressure stalls the whole pipeline: ``en = ~o.valid | o.ready`` clocks every
-register and memory and is ``i.ready``. The measurement (``meas``) is a plain input
+register and memory, and ``i.ready`` is ``en`` at phase 0. The measurement (``meas``) is a plain input
 that must hold while particles of that measurement are in flight. A loadable table
 (the cone normaliser's) is a block RAM per lane, all written through one ``table``
 port while no particle is in flight.
@@ -29,7 +29,7 @@ from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, div_quotient_bits, scaled_fmt, sqrt_root_bits
 
 from .arith import divider_stages, sqrt_stages
-from .schedule import mul_chunks, schedule
+from .schedule import operand_bits, schedule, wider_first
 
 MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
 LUT_TILE_MAX = 8      # deep: a partial product with an operand this narrow is built in logic
@@ -181,7 +181,7 @@ class _LaneBuilder:
         self.m, self.en, self.g = m, en, graph
         self.t, self.lat, self.tile = timing.time, timing.lat, timing.tile
         self.ii = ii
-        self._tiles = {}  # group -> (product, {member: its operand signals})
+        self._shared = {}  # shared multiplier (group) -> (product, {member: its operands})
         self.p_in, self.meas, self.out, self.prefix = p_in, meas, out, prefix
         self.sig = {}  # node index -> signal at its own time
         self.taps = {}  # (node index, time) -> signal
@@ -322,8 +322,8 @@ class _LaneBuilder:
         self._finish(t_out, ovf_bits)
 
     def _op(self, n):
-        """Build node n's logic; returns its clip bit (combinational, valid the cycle
-        before the node's register), or None."""
+        """Build node n's logic; returns its clip bit (combinational, valid at
+        ``_clip_time``), or None."""
         lat = self.lat[n.index]
         start = self.t[n.index] - lat
         args = [self.at(a, start) for a in n.args]
@@ -413,22 +413,23 @@ class _LaneBuilder:
         if n.index not in self.tile:
             return self._multiply(*args, name)
         group, members, _ = self.tile[n.index]
-        if group not in self._tiles:
-            ops = {i: tuple(Signal(shape_of(x.fmt), name=f"{self.prefix}_n{i}_op{k}", reset_less=True)
-                            for k, x in enumerate(_wider_first(self.g.nodes[i].args)))
+        if group not in self._shared:
+            ops = {i: tuple(Signal(signed(operand_bits(self.g.nodes[i].args[k].fmt)),
+                                   name=f"{self.prefix}_n{i}_op{k}", reset_less=True)
+                            for k in wider_first(self.g.nodes[i]))
                    for i in members}
             phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_mul{group}_phase")
             a, b = ops[members[0]]
             for i in members[1:]:
-                at_i = phase == (1 + self.t[i] - self.lat[i]) % self.ii  # time 0 is phase 1
+                at_i = phase == (1 + self.tile[i][2]) % self.ii  # time 0 is phase 1
                 a, b = Mux(at_i, ops[i][0], a), Mux(at_i, ops[i][1], b)
-            self._tiles[group] = self._multiply(a, b, f"mul{group}"), ops
-        p, ops = self._tiles[group]
-        x, y = _wider_first(n.args, args)
-        self.m.d.comb += [ops[n.index][0].eq(x), ops[n.index][1].eq(y)]
+            self._shared[group] = self._multiply(a, b, f"mul{group}"), ops
+        p, ops = self._shared[group]
+        self.m.d.comb += [ops[n.index][j].eq(args[k]) for j, k in enumerate(wider_first(n))]
         return p
 
     def _multiply(self, a, b, name):
+        a, b = (_as_signed(x) for x in (a, b))
         if self.deep:  # registered partial products and adder tree
             return self._partial_products(a, b, name)
         p = Signal(signed(len(a) + len(b)), name=f"{self.prefix}_{name}_prod", reset_less=True)
@@ -554,13 +555,9 @@ class _LaneBuilder:
                           self.out.flags.eq(flags)]
 
 
-def _wider_first(nodes, values=None):
-    """A product's operands (or their ``values``), the one with more 18 x 18 chunks
-    first (``hdl.schedule.tiling``'s order)."""
-    values = list(nodes if values is None else values)
-    if mul_chunks(nodes[0].fmt.width) < mul_chunks(nodes[1].fmt.width):
-        values.reverse()
-    return values
+def _as_signed(x):
+    """x as a signed value (an unsigned one a bit wider: ``hdl.schedule.operand_bits``)."""
+    return x if x.shape().signed else Cat(x, Const(0, 1)).as_signed()
 
 
 def _or_all(bits):

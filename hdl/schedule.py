@@ -21,7 +21,7 @@ def latency(node, digits=1, deep=False):
     if node.op == "mul":
         if not deep:
             return 2  # registered product, then round/saturate
-        a, b = (x.fmt.width for x in node.args)
+        a, b = (operand_bits(x.fmt) for x in node.args)
         # operands, partials, their copies, the adder tree, cast
         return 3 + (mul_chunks(a) * mul_chunks(b) - 1).bit_length() + 1
     if node.op in ("add", "sub"):
@@ -38,11 +38,25 @@ def mul_chunks(width):
     return 1 + max(0, -(-(width - 18) // 17))
 
 
+def operand_bits(fmt):
+    """A product operand's width as a multiplier takes it: signed, so an unsigned one
+    gets a zero bit on top."""
+    return fmt.width + (not fmt.signed)
+
+
+def wider_first(node):
+    """A product's operand positions, the one with more 18 x 18 chunks first (a shared
+    multiplier's operand order; ``tiling``'s)."""
+    a, b = (mul_chunks(operand_bits(x.fmt)) for x in node.args)
+    return (1, 0) if a < b else (0, 1)
+
+
 class Timing(NamedTuple):
     """A graph's schedule: ``time`` (node index -> the cycle its value is there; None
     for the measurement's inputs and constants, always there), ``lat`` (the cycles its
     operation takes: it reads its operands at ``time - lat``), ``tile`` (a product's
-    multiplier, shared with the other products of its group: (group, members, phase))."""
+    multiplier, shared with the other products of its group: (group, members, slot),
+    slot = the cycle it reads its operands, modulo ii)."""
     time: dict
     lat: dict
     tile: dict
@@ -52,10 +66,12 @@ def schedule(graph, digits=1, deep=False, chain=0, ii=1):
     """The graph's ``Timing``, each operation as soon as possible.
 
     ``chain``: up to this many ``CHAINABLE`` operations in series between registers
-    (operation chaining: the ones before the last are combinational, latency 0), so a
-    run of narrow additions, casts and muxes, like a bisection step, shares its
-    registers; any other operation reads registered operands. 0: every chainable
-    operation has its own register (``latency``).
+    (operation chaining: the ones before the last are combinational, latency 0; with
+    ``deep``, the last is one register, not deep's sum and saturate pair), so a run of
+    narrow additions, casts and muxes, like a bisection step, shares its registers; the
+    ``COMBINATIONAL`` wiring passes the chain on, and any other operation reads
+    registered operands. 0: every chainable operation has its own register
+    (``latency``).
 
     ``ii``: the initiation interval, a particle every ``ii`` cycles; up to ``ii``
     products of the same tiling share one multiplier, each reading its operands at a
@@ -98,7 +114,7 @@ def schedule(graph, digits=1, deep=False, chain=0, ii=1):
 
 def tiling(node):
     """A product's multiplier shape: the 18 x 18 tiles of its wider and narrower operand."""
-    return tuple(sorted((mul_chunks(a.fmt.width) for a in node.args), reverse=True))
+    return tuple(mul_chunks(operand_bits(node.args[k].fmt)) for k in wider_first(node))
 
 
 def _join(groups, key, start, ii, index):

@@ -143,6 +143,30 @@ def test_shared_multipliers_equal_model_a_particle_every_ii_cycles(ii):
     assert tiles[1] <= tiles[0] / ii + 6
 
 
+@pytest.mark.parametrize("deep", [False, True])
+def test_unsigned_and_mixed_sign_products_alone_and_shared(deep):
+    """Products with an unsigned operand (its top bit set) beside signed ones: as the
+    multiplier takes them (an unsigned operand a zero bit wider), alone (ii 1) and on
+    shared multipliers (ii 2), equal to ``evaluate``, with stalls."""
+    from golden.fixed import dataflow as D
+    g = D.Graph()
+    u = g.input("u", D.Fmt(18, 10, signed=False))
+    x = g.input("x", D.Fmt(18, 10))
+    y = g.input("y", D.Fmt(30, 12))
+    g.input("unused", D.Fmt(2, 0), "meas")
+    out = D.Fmt(40, 10)
+    g.output("ll", g.add(g.mul(u, x, out), g.mul(x, x, out), out))
+    g.output("r", g.add(g.mul(y, u, out), g.mul(x, y, out), out))
+    rng = np.random.default_rng(71)
+    regs = {"u": rng.integers(1 << 17, 1 << 18, 300), "x": rng.integers(-(1 << 17), 1 << 17, 300),
+            "y": rng.integers(-(1 << 29), 1 << 29, 300)}
+    want, _ = D.evaluate(g, regs, {"unused": 0}, masked=False)
+    for ii in (1, 2):
+        with RtlDatapath(g, lanes=1, stall=0.3, digits=1, deep=deep, chain=2, ii=ii) as rtl:
+            ll, r, _, _ = rtl.run(regs, {"unused": 0})
+        assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"]), ii
+
+
 def test_shared_multipliers_have_one_tiling_and_distinct_phases():
     from hdl.schedule import schedule, tiling
     graph = FixedModel(NOISE, general=True).graph
@@ -193,8 +217,8 @@ def test_the_board_configuration_20000_evaluations_bit_exact():
 @pytest.mark.slow
 def test_the_bisection_lane_on_shared_multipliers_equals_model():
     """The bisection lane as a general board configuration would build it: deep, radix
-    2, chain 2 (the most that holds 60 MHz on a slice of four Bernstein steps: 65.9 MHz
-    routed, 53.3 with 3; a step in about six registers, not nineteen) and a particle
+    2, chain 2 (the most that holds 60 MHz on a slice of four Bernstein steps,
+    ``hdl.probe``: 66.5 MHz routed, 50.4 with 3; a step in about six registers, not nineteen) and a particle
     every 2 cycles (two products a multiplier); every kind, edge cases and saturations,
     random stalls (Amaranth's simulator, about 3 minutes)."""
     total, rtl = _check_equal(general=True, lanes=1, stall=0.3, n_surface=1000, n_edge_rounds=1, seed=27,
@@ -330,7 +354,7 @@ def test_scale_in_the_lane_equals_the_model_saturation_included():
     assert np.array_equal((flags & FX.FLAG_OVERFLOW) != 0, ovf)
 
 
-def test_the_timing_probe_is_the_bisection_steps_chained():
+def test_the_timing_probe_is_the_bisection_steps_chained(capsys):
     """``hdl.probe``'s slice (four Bernstein steps, chained by 2 as the probe builds it)
     equals ``evaluate`` on random coefficients, with stalls; bad options are refused."""
     from golden.fixed import dataflow as D
@@ -348,3 +372,4 @@ def test_the_timing_probe_is_the_bisection_steps_chained():
     assert len(np.unique(r)) > 8  # the steps go both ways
     with pytest.raises(SystemExit):
         main(["--chain", "-1"])
+    assert "--chain must be >= 0" in capsys.readouterr().err
