@@ -139,6 +139,12 @@ class Lanes(wiring.Component):
         super().__init__(members)
 
     @property
+    def timing_options(self):
+        """(digits, deep, chain, ii): what, besides the graph and the lanes, makes this
+        design (a simulation cache's key)."""
+        return self.digits, self.deep, self.chain, self.ii
+
+    @property
     def latency(self):
         """Cycles from an accepted particle to its result, without stalls."""
         return max(self._timing.time[n.index] for n in self.graph.outputs.values()) + 1

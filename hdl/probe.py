@@ -74,21 +74,13 @@ class ProbeTop(wiring.Component):
         width = len(dp.i.payload.as_value())
         assert width <= STATE_BITS, width
         m.d.comb += [dp.i.payload.eq(s[:width]), dp.i.valid.eq(1), dp.o.ready.eq(1)]
-        words = list(Cat(dp.o.payload.as_value(), dp.o.valid))
-        level = 0
-        while len(words) > 1:  # a register a level, XOR_FAN_IN bits into one
-            q = Signal(-(-len(words) // XOR_FAN_IN), name=f"xor_l{level}", reset_less=True)
-            m.d.sync += q.eq(Cat(*[_xor(words[i:i + XOR_FAN_IN]) for i in range(0, len(words), XOR_FAN_IN)]))
-            words, level = list(q), level + 1
-        m.d.comb += tx.o.eq(words[0])
+        v, level = Cat(dp.o.payload.as_value(), dp.o.valid), 0
+        while len(v) > 1:  # a register a level, XOR_FAN_IN bits into one
+            q = Signal(-(-len(v) // XOR_FAN_IN), name=f"xor_l{level}", reset_less=True)
+            m.d.sync += q.eq(Cat(*[v[i:i + XOR_FAN_IN].xor() for i in range(0, len(v), XOR_FAN_IN)]))
+            v, level = q, level + 1
+        m.d.comb += tx.o.eq(v)
         return m
-
-
-def _xor(bits):
-    v = bits[0]
-    for x in bits[1:]:
-        v = v ^ x
-    return v
 
 
 def make_top(board, chain=2, steps=4):

@@ -99,7 +99,7 @@ class RtlDatapath:
         self.evaluations = 0
         self.seconds = 0.0  # wall time in the batches (the clock loop and the packing)
         if simulator == "verilator":
-            self._start_verilator(digits, deep, chain, ii)
+            self._start_verilator()
         else:
             self._i_bits = self.dut.i.payload.as_value()
             self._o_bits = self.dut.o.payload.as_value()
@@ -271,9 +271,9 @@ class RtlDatapath:
         self._bench_done = True
 
     # -- Verilator: cpp/lane.cpp runs the same loop ---------------------------------------
-    def _start_verilator(self, digits, deep, chain, ii):
+    def _start_verilator(self):
         flat = V.FlatLane(self.dut)
-        key = ("lane", *graph_key(self.graph), self.lanes, digits, deep, chain, ii)
+        key = ("lane", *graph_key(self.graph), self.lanes, *self.dut.timing_options)
         self._so = V.load(V.build(flat, flat.ports, "lane", key, flat.defines))
         self._words = flat.defines
         self._beat_in = beat_layout(self._p_layout, self.lanes)

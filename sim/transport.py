@@ -76,8 +76,8 @@ class SimTransport:
         if simulator == "verilator":
             flat = V.FlatLink(self.dut)
             key = ("link", *graph_key(engine.graph), engine.lanes, engine.capacity,
-                   engine.max_payload, engine.timeout, engine.freeze_idle, engine.digits,
-                   engine.deep, uart_divisor)
+                   engine.max_payload, engine.timeout, engine.freeze_idle,
+                   *engine.datapath.timing_options, uart_divisor)
             self._so = V.load(V.build(flat, flat.ports, "link", key, flat.defines))
             self._handle = self._so.qpf_new()
         else:
