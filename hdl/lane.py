@@ -192,6 +192,7 @@ class _LaneBuilder:
         self.sig = {}  # node index -> signal at its own time
         self.taps = {}  # (node index, time) -> signal
         self._ptrs = {}  # delay-line depth -> its write pointer
+        self._phase = None  # the delay registers' phase counter (ii > 1)
 
     def _sync(self, *stmts):
         with self.m.If(self.en):
@@ -219,19 +220,34 @@ class _LaneBuilder:
 
     def _delay(self, idx, times):
         """The taps of node idx at ``times``: a chain of register runs (short segments)
-        and memories (long ones), built right after the node so consumers see them."""
+        and memories (long ones), built right after the node so consumers see them.
+
+        With ``ii`` > 1 a value is there one cycle in ``ii`` (the particles' phase), so
+        a run of d cycles takes ceil(d / ii) registers, each loaded at that phase and
+        holding for ``ii`` cycles."""
         src, prev = self.sig[idx], self.t[idx]
         for t in sorted(times):
             d = t - prev
             if d < MEMORY_DELAY_MIN:
-                for k in range(d):
-                    r = self._reg(src.shape(), f"n{idx}_t{prev + k + 1}")
-                    self._sync(r.eq(src))
+                load = self._load_at(prev)
+                for k in range(-(-d // self.ii)):
+                    r = self._reg(src.shape(), f"n{idx}_t{prev + k * self.ii + 1}")
+                    with self.m.If(load):
+                        self.m.d.sync += r.eq(src)
                     src = r
             else:
                 src, = self._memory_delay([idx], [src], prev, d)
             self.taps[(idx, t)] = src
             prev = t
+
+    def _load_at(self, t):
+        """The enable of a register that takes a value there at cycle t: ``en``, and at
+        ii > 1 only in t's phase (time 0 is phase 1: a particle enters at phase 0)."""
+        if self.ii == 1:
+            return self.en
+        if self._phase is None:
+            self._phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_delay_phase")
+        return self.en & (self._phase == (1 + t) % self.ii)
 
     def _memory_delay(self, members, srcs, t0, d):
         """A circular buffer of depth d (when deep: an input register, d - 2 and an output
