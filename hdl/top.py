@@ -282,6 +282,7 @@ class BoardTop(wiring.Component):
             "lanes": e.lanes,
             "particle_capacity": e.capacity,
             "initiation_interval": ii,
+            "operation_chain": e.datapath.chain,
             "latency_cycles": e.latency,
             "clock_hz": self.clock_hz,
             "likelihood_evaluations_per_second": per_s,

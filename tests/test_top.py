@@ -151,7 +151,7 @@ def test_board_top_report_fields(lanes):
     fields = top.report_fields()
     assert not set(fields) & set(REPORT_KEYS)
     json.dumps(fields, allow_nan=False)
-    assert fields["lanes"] == lanes and fields["initiation_interval"] == 1
+    assert fields["lanes"] == lanes and fields["initiation_interval"] == 1 and fields["operation_chain"] == 0
     assert fields["particle_capacity"] == DEFAULT_CAPACITY
     assert fields["latency_cycles"] == Lanes(MODEL.graph, digits=1, deep=True).latency
     assert fields["clock_hz"] == board.sync_hz
@@ -168,7 +168,7 @@ def test_board_top_reports_its_initiation_interval():
     half the evaluations a second, and the chained lane's latency."""
     board = load_board("ulx3s-85f")
     fields = BoardTop(board, lanes=2, chain=2, ii=2).report_fields()
-    assert fields["initiation_interval"] == 2
+    assert fields["initiation_interval"] == 2 and fields["operation_chain"] == 2
     assert fields["likelihood_evaluations_per_second"] == board.sync_hz  # 2 lanes / II 2
     assert fields["latency_cycles"] == Lanes(MODEL.graph, digits=1, deep=True, chain=2, ii=2).latency
 
