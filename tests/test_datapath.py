@@ -69,11 +69,13 @@ def test_general_quadrics_match_float(noise):
 
 
 def test_the_bisection_finds_the_exact_root_of_its_own_integers():
-    """The Bernstein-form bisection against exact integer bisection of P for the lane's
-    own a_i, w_j, uhi (tests/root_error.py): its arithmetic costs at most 2e-6 of u (a
-    hard case next to an ellipsoid's pole), typically the last step's half-width."""
+    """The Bernstein-form bisection and its chord step against exact integer bisection of
+    P for the lane's own a_i, w_j, uhi (tests/root_error.py): the 12 steps leave a bracket
+    of uhi 2**-12 (2.4e-4 uhi), and the chord through its ends puts u within 2.5e-6 of the
+    exact root (a hard case next to an ellipsoid's pole) and 1e-8 at the median, where
+    the bracket's midpoint is 1.2e-4 off at most and 2.5e-5 at the median."""
     err = root_errors(2)
-    assert len(err) > 2500 and err.max() < 2e-6 and np.median(err) < 3e-10, (err.max(), np.median(err))
+    assert len(err) > 2500 and err.max() < 5e-6 and np.median(err) < 1e-7, (err.max(), np.median(err))
 
 
 @pytest.mark.parametrize("noise, match", [

@@ -326,7 +326,7 @@ def _general(g, gi, q, steps, is_gen):
         for k in range(1, steps + 1):
             coef, go = _bisect_step(g, coef, outside, k)
             lo = g.mux(go, g.add(lo, g.shr(uhi_x, k), acc, f"mid{k}"), lo, f"lo{k}")
-        u = g.cast(g.add(lo, g.shr(uhi_x, steps + 1), acc), u_f, "u")
+        u = g.cast(g.add(lo, g.shr(_chord(g, coef, uhi, acc), steps), acc), u_f, "u")
         T, om = factors(u)
         T_k = g.mux(g.eq(pk, 0), T[0], g.mux(g.eq(pk, 1), T[1], T[2]))
         fill = g.and_(g.not_(g.eq(pk, 3)), g.lt(T_k, g.const(FX.FILL_BELOW, t_f)), "fill")
@@ -368,7 +368,7 @@ def _bernstein(g, a, w, uhi, cone):
     bt, bh, bs, bk = F["bern_t"], F["bern_h"], F["bern_s"], F["bern_c"]
     one = g.const(1.0, bt)
     t = [g.add(one, g.mul(uhi, w[j], bt), bt, f"tb{j}") for j in range(3)]  # T_j(uhi)
-    o = g.sub(one, uhi, bt, "ob")  # 1 - uhi
+    o = g.sub(g.const(1.0, F["bern_o"]), uhi, F["bern_o"], "ob")  # 1 - uhi, exact
     p = {}  # p[i] = t_j t_k over the two factors other than i
     K = [g.sum(a, bk, "K0")] + [[] for _ in range(4)]
     for i in range(3):
@@ -408,6 +408,24 @@ def _bernstein(g, a, w, uhi, cone):
           4: lambda x: scaled(x, 2), 3: lambda x: g.add(scaled(x, 1), g.cast(x, bw), bw)}
     rescale = FX.BERN_INT - (bw.width - 1 - bw.frac)  # read the weighted words as < 2**BERN_INT
     return [g.scale(by[wt](x), rescale, _step_fmt(0), f"b{m}") for m, (wt, x) in enumerate(zip(BERNSTEIN_WEIGHTS, cn))]
+
+
+def _chord(g, b, uhi, fmt):
+    """The root's place in the last bracket, times its width at the first step (uhi):
+    uhi s with s = b_0 / (b_0 - b_6), where the chord through P's end values (b_0, b_6)
+    crosses zero (regula falsi), or s = 1/2 (the bisection's midpoint) where the ends do
+    not straddle zero; s in [0, 1], so the quotient cannot clip."""
+    e = F["bern_e"]
+    e0, e6 = g.cast(b[0], e, "chord_b0"), g.cast(b[6], e, "chord_b6")
+    zero = g.zero(e)
+    down = g.and_(g.not_(g.lt(e0, zero)), g.not_(g.lt(zero, e6)))  # b_0 >= 0 >= b_6
+    up = g.and_(g.not_(g.lt(zero, e0)), g.not_(g.lt(e6, zero)))    # b_0 <= 0 <= b_6
+    den = g.sub(e0, e6, F["bern_d"], "chord_den")
+    ok = g.and_(g.or_(down, up), g.not_(g.eq(den, 0)), "chord_ok")
+    with g.guard(ok):
+        s = g.div(e0, den, F["chord"], "chord_s")
+    s = g.mux(ok, s, g.const(0.5, F["chord"]), "chord")
+    return g.mul(uhi, s, fmt, "chord_du")
 
 
 def _scale_if_small(g, xs, shift, top, fmt):

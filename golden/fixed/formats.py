@@ -37,16 +37,24 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   [0, 2], so P's coefficients stay below 2**19 for |q'| < 32); then every bisection
   step is de Casteljau at 1/2 (additions only). Near a pole P is tiny where it changes
   sign (2e-13 at the root, 19 mm inside an ellipsoid of 35-74 mm semi-axes next to its
-  pole's plane), so a_i keeps 2**-40 and the setup's products 2**-44 (2**-42 for the
-  sums); at 2**-30 that point's root was 5e-4 off and its log L 0.12 (the normal
-  through the filled p'_k). A block exponent keeps P's coefficients at the top of their
+  pole's plane), so a_i keeps 2**-40 and P's coefficients and the sums and products
+  that make them (bern_c) 2**-42: at 2**-36 that point's log L was 0.064 off (the normal
+  through the filled p'_k); at 2**-30 its root was 5e-4 off and its log L 0.12. The
+  factors' products before a_i (bern_t, bern_h, bern_s) need only 2**-28 (at 2**-44
+  the 120,000 particles' errors were the same to the last digit), so they are two
+  18 x 18 chunks, not three. A block exponent keeps P's coefficients at the top of their
   words (shifted up together by 16, 8, 4, 2, 1 bits where all fit, and after each step
   doubled at most twice), so a step's words carry relative precision and narrow as the
-  bracket closes (BERN_WORD bits, BERN_SHRINK fewer a step, down to BERN_MIN): on 8,000
-  general particles u is within 1.1e-6 of the exact root of the same integers (the
-  30 steps of 15 wide products before: 2e-5). The shape l' (and w) keeps 2**-28: a
-  small l'_i at 2**-20 (1.3e-5 relative) moved a hard case's root 4e-5 and its log L
-  0.047.
+  bracket closes (BERN_WORD bits, BERN_SHRINK fewer a step, down to BERN_MIN). After
+  BISECTION_STEPS steps the chord through P's end values on the bracket (regula falsi,
+  bern_e/bern_d/chord: one 22-bit quotient) places u: 12 steps and the chord keep 30
+  steps' errors (1.07 um; log L 0.020 with s_d = 0.5 mm), where the bracket's midpoint
+  is up to 1.2e-4 off and 20 steps without the chord need 8 more steps of the widest
+  words for the same errors; 10 steps and the chord gave 1.10 um and 0.020 (2.5 mm),
+  8 steps 37 um. On 8,000 general particles u is within 2.8e-6 of the exact root of the
+  same integers, 9e-9 at the median (BERN_WORD 40 put a hard case 5e-6 off, 36 put it
+  1.9e-4 off and its log L 0.045). The shape l' (and w) keeps 2**-28: a small l'_i at
+  2**-20 (1.3e-5 relative) moved a hard case's root 4e-5 and its log L 0.047.
 - Log-likelihood: 10 fractional bits (1e-3) over +-8192; the floor is LL_FLOOR.
 """
 from ..model.likelihood import FLAG_DEGENERATE  # noqa: F401 (bit 0 of the flags)
@@ -84,12 +92,16 @@ FORMATS = {
     "u_acc": Fmt(62, 60),    # ... summed from uhi 2**-k as the bisection chooses (exact)
     "t": Fmt(34, 30),        # T = 1 + u w in (0, 2) on the bracket; 1 - u
     # P(u) on [0, uhi] in Bernstein form: x = 1 - s, y = s, u = uhi s
-    "bern_t": Fmt(48, 44),   # t_j = T_j(uhi) in [0, 2], o = 1 - uhi, o^2
-    "bern_h": Fmt(51, 44),   # t_j + t_k, t_j t_k (< 4), their squares' coefficients (< 32), e1-e3
-    "bern_s": Fmt(53, 44),   # the coefficients of prod_j (x + t_j y)^2 (< 256)
+    "bern_t": Fmt(32, 28),   # t_j = T_j(uhi) in [0, 2], o^2
+    "bern_o": Fmt(34, 32),   # o = 1 - uhi, exact (uhi is on u's grid): two chunks, not three
+    "bern_h": Fmt(35, 28),   # t_j + t_k, t_j t_k (< 4), their squares' coefficients (< 32), e1-e3
+    "bern_s": Fmt(37, 28),   # the coefficients of prod_j (x + t_j y)^2 (< 256)
     "bern_c": Fmt(62, 42),   # sum_i a_i (...) and P's coefficients c_m (< 2**19)
     "bern_n": Fmt(56, 36),   # c_m after the block exponent (the largest in [2**18, 2**19))
     "bern_w": Fmt(62, 36),   # c_m 60 / C(6, m) (< 2**25)
+    "bern_e": Fmt(20, 18),   # P's end values b_0, b_6 on the last bracket (block-scaled: < 2)
+    "bern_d": Fmt(21, 18),   # b_0 - b_6
+    "chord": Fmt(22, 20),    # s = b_0 / (b_0 - b_6) in [0, 1]: the chord's zero in the bracket
     "pn": Fmt(32, 26),       # p' = q' (1 - u) / T, the closest point normalised
     "kind": Fmt(4, 0, signed=False),
     "axis": Fmt(2, 0, signed=False),
@@ -125,9 +137,9 @@ FILL_BELOW = 2.0**-3   # the hard case: fill p'_k from the surface when T_k is b
 PHI_LUT_STEP_LOG2 = -3  # the cone normaliser's table: phi in steps of 1/8 N
 PHI_LUT_SIZE = 512      # ... over [0, 64) N
 CONE_SLOPE_MAX = 0.6    # largest friction / s_F (per N) the table's step serves
-BISECTION_STEPS = 30   # default number of bisection steps (u to 2**-30)
+BISECTION_STEPS = 12   # default number of bisection steps (then a chord step: datapath._chord)
 BERN_INT = 1           # the bisection's Bernstein coefficients, block-scaled, lie in (-2, 2)
-BERN_WORD = 50         # ... in words of this many bits at the first step,
+BERN_WORD = 44         # ... in words of this many bits at the first step,
 BERN_SHRINK = 1        # ... this many fewer a step (the bracket's own precision),
 BERN_MIN = 18          # ... down to this
 
