@@ -300,11 +300,11 @@ def _general(g, gi, q, steps, is_gen):
     with g.guard(is_gen):
         l = [gi["l0"], gi["l1"], gi["l2"]]
         qn = [g.mul(q[i], gi["invS"], qn_f, f"qn{i}") for i in range(3)]
-        a = [g.mul(l[i], g.square(qn[i], F["qn2"]), F["qn2"], f"a{i}") for i in range(3)]
-        minus_one = g.const(-1.0, F["qn2"])
-        delta = g.mux(gi["cone"], g.zero(F["qn2"]), minus_one)
-        f_q = g.sum(a + [delta], F["qn2"], "f_q")
-        outside = g.not_(g.lt(f_q, g.zero(F["qn2"])), "outside")  # sigma = +1
+        fa, q2 = F["bern_a"], F["qn2"]
+        a = [g.mul(l[i], g.square(qn[i], fa), fa, f"a{i}") for i in range(3)]
+        f_q = g.sum(a + [g.mux(gi["cone"], g.zero(fa), g.const(-1.0, fa))], fa, "f_q")
+        outside = g.not_(g.lt(f_q, g.zero(fa)), "outside")  # sigma = +1
+        delta = g.mux(gi["cone"], g.zero(q2), g.const(-1.0, q2))
         wf = F["w"]
         one_s, two_l = g.const(1.0, wf), [g.add(x, x, wf) for x in l]
         w = [g.mux(outside, g.sub(tl, one_s, wf), g.sub(g.sub(g.zero(wf), tl, wf), one_s, wf),

@@ -37,9 +37,11 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   [0, 2], so P's coefficients stay below 2**19 for |q'| < 32); then every bisection
   step is de Casteljau at 1/2 (additions only). Near a pole P is tiny where it changes
   sign (2e-13 at the root, 19 mm inside an ellipsoid of 35-74 mm semi-axes next to its
-  pole's plane), so a_i keeps 2**-40 and P's coefficients and the sums and products
-  that make them (bern_c) 2**-42: at 2**-36 that point's log L was 0.064 off (the normal
-  through the filled p'_k); at 2**-30 its root was 5e-4 off and its log L 0.12. The
+  pole's plane), so P's coefficients and the sums and products that make them (bern_c)
+  keep 2**-39: at 2**-36 that point's log L was 0.064 off (the normal through the
+  filled p'_k); at 2**-30 for all of the setup its root was 5e-4 off and its log L 0.12.
+  a_i (bern_a) keeps 2**-30 (42 bits: two 18 x 18 chunks and 8 bits in logic; at 2**-23
+  a log L was 0.063 off), the hard case's fill (qn2) 2**-40. The
   factors' products before a_i (bern_t, bern_h, bern_s) need only 2**-28 (at 2**-44
   the 120,000 particles' errors were the same to the last digit), so they are two
   18 x 18 chunks, not three. A block exponent keeps P's coefficients at the top of their
@@ -87,7 +89,8 @@ FORMATS = {
     "shape": Fmt(30, 28),    # l' = l S^2, |l'| <= 1
     "w": Fmt(32, 28),        # 2 l' and w = 2 sigma l' - 1 in [-3, 1]
     "recip_shape": Fmt(28, 20),  # 1 / l'_k, the pole axis's (<= ASPECT_MAX**2)
-    "qn2": Fmt(52, 40),      # a_i = l'_i q'_i^2 (< 1024)
+    "qn2": Fmt(52, 40),      # l'_i p'_i^2 and p'_k^2 of the hard case's fill (< 1024)
+    "bern_a": Fmt(42, 30),   # a_i = l'_i q'_i^2 (< 1024) and f(q'): 2 chunks and 8 bits
     "u": Fmt(34, 32),        # the root parameter u in [0, 1)
     "u_acc": Fmt(62, 60),    # ... summed from uhi 2**-k as the bisection chooses (exact)
     "t": Fmt(34, 30),        # T = 1 + u w in (0, 2) on the bracket; 1 - u
@@ -96,7 +99,7 @@ FORMATS = {
     "bern_o": Fmt(34, 32),   # o = 1 - uhi, exact (uhi is on u's grid): two chunks, not three
     "bern_h": Fmt(35, 28),   # t_j + t_k, t_j t_k (< 4), their squares' coefficients (< 32), e1-e3
     "bern_s": Fmt(37, 28),   # the coefficients of prod_j (x + t_j y)^2 (< 256)
-    "bern_c": Fmt(62, 42),   # sum_i a_i (...) and P's coefficients c_m (< 2**19)
+    "bern_c": Fmt(59, 39),   # sum_i a_i (...) and P's coefficients c_m (< 2**19): 3 chunks and 8 bits
     "bern_n": Fmt(56, 36),   # c_m after the block exponent (the largest in [2**18, 2**19))
     "bern_w": Fmt(62, 36),   # c_m 60 / C(6, m) (< 2**25)
     "bern_e": Fmt(20, 18),   # P's end values b_0, b_6 on the last bracket (block-scaled: < 2)
