@@ -71,7 +71,7 @@ def test_general_quadrics_match_float(noise):
 def test_the_bisection_finds_the_exact_root_of_its_own_integers():
     """The Bernstein-form bisection and its chord step against exact integer bisection of
     P for the lane's own a_i, w_j, uhi (tests/root_error.py): the 12 steps leave a bracket
-    of uhi 2**-12 (2.4e-4 uhi), and the chord through its ends puts u within 2.5e-6 of the
+    of uhi 2**-12 (2.4e-4 uhi), and the chord through its ends puts u within 2.9e-6 of the
     exact root (a hard case next to an ellipsoid's pole) and 1e-8 at the median, where
     the bracket's midpoint is 1.2e-4 off at most and 2.5e-5 at the median."""
     err = root_errors(2)

@@ -53,7 +53,7 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   steps' errors (1.07 um; log L 0.020 with s_d = 0.5 mm), where the bracket's midpoint
   is up to 1.2e-4 off and 20 steps without the chord need 8 more steps of the widest
   words for the same errors; 10 steps and the chord gave 1.10 um and 0.020 (2.5 mm),
-  8 steps 37 um. On 8,000 general particles u is within 2.8e-6 of the exact root of the
+  8 steps 37 um. On 8,000 general particles u is within 2.9e-6 of the exact root of the
   same integers, 9e-9 at the median (BERN_WORD 40 put a hard case 5e-6 off, 36 put it
   1.9e-4 off and its log L 0.045). The shape l' (and w) keeps 2**-28: a small l'_i at
   2**-20 (1.3e-5 relative) moved a hard case's root 4e-5 and its log L 0.047.
