@@ -224,21 +224,24 @@ class _LaneBuilder:
 
         With ``ii`` > 1 a value is there one cycle in ``ii`` (the particles' phase), so
         a run of d cycles takes ceil(d / ii) registers, each loaded at that phase and
-        holding for ``ii`` cycles."""
-        src, prev = self.sig[idx], self.t[idx]
+        holding for ``ii`` cycles (a tap within the last one's hold takes no more)."""
+        src = self.sig[idx]
+        until = self.t[idx]  # the last cycle at which src holds the value
         for t in sorted(times):
-            d = t - prev
-            if d < MEMORY_DELAY_MIN:
-                load = self._load_at(prev)
-                for k in range(-(-d // self.ii)):
-                    r = self._reg(src.shape(), f"n{idx}_t{prev + k * self.ii + 1}")
-                    with self.m.If(load):
-                        self.m.d.sync += r.eq(src)
-                    src = r
-            else:
-                src, = self._memory_delay([idx], [src], prev, d)
+            if t > until:
+                d = t - until
+                if d < MEMORY_DELAY_MIN:
+                    load, runs = self._load_at(until), -(-d // self.ii)
+                    for k in range(runs):
+                        r = self._reg(src.shape(), f"n{idx}_t{until + k * self.ii + 1}")
+                        with self.m.If(load):
+                            self.m.d.sync += r.eq(src)
+                        src = r
+                    until += runs * self.ii
+                else:
+                    src, = self._memory_delay([idx], [src], until, d)
+                    until = t
             self.taps[(idx, t)] = src
-            prev = t
 
     def _load_at(self, t):
         """The enable of a register that takes a value there at cycle t: ``en``, and at

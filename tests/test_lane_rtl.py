@@ -167,6 +167,40 @@ def test_unsigned_and_mixed_sign_products_alone_and_shared(deep):
         assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"]), ii
 
 
+@pytest.mark.parametrize("chain, ii", [(0, 2), (0, 3), (2, 2), (3, 3), (2, 4)])
+def test_paced_delays_with_many_taps_equal_model(chain, ii):
+    """At ii > 1 a delay run takes a register every ii cycles (``Lanes._delay``): a value
+    read at many times (register runs, then a memory, then runs again; a chained source
+    with several taps) is the model's, with stalls, and the paced registers are fewer."""
+    import re
+
+    from amaranth.back import rtlil
+
+    from golden.fixed import dataflow as D
+    g = D.Graph()
+    x, w = g.input("x", D.Fmt(12, 0)), g.input("w", D.Fmt(12, 0))
+    g.input("unused", D.Fmt(2, 0), "meas")
+    f = D.Fmt(40, 0)
+    ys = [x]
+    for i in range(14):  # a long chain: x and w are read from its start to its end
+        ys.append(g.add(ys[-1], g.const(i + 1, f) if i % 2 else w, f))
+    v = g.add(x, w, f)  # a source with taps at several times
+    zs = [g.scale(g.sub(ys[i], x, f), i, f) for i in (2, 3, 8, 9, 10, 14)]
+    zs += [g.scale(g.add(ys[i], v, f), 2 * i, f) for i in (1, 5, 6, 13)]
+    g.output("ll", g.sum(zs, D.Fmt(48, 0)))
+    g.output("r", g.sub(ys[14], v, D.Fmt(24, 0)))
+    rng = np.random.default_rng(ii)
+    regs = {k: rng.integers(-2000, 2000, 60) for k in ("x", "w")}
+    want, _ = D.evaluate(g, regs, {"unused": 0}, masked=False)
+    with RtlDatapath(g, stall=0.3, seed=ii, chain=chain, ii=ii) as rtl:
+        ll, r, _, _ = rtl.run(regs, {"unused": 0})
+    assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"])
+    delay_bits = r"wire width (\d+) .*_t\d+\n"  # the register runs' n<i>_t<time>
+    regs_bits = [sum(int(b) for b in re.findall(delay_bits, rtlil.convert(Lanes(g, chain=chain, ii=k))))
+                 for k in (1, ii)]
+    assert regs_bits[1] < regs_bits[0]
+
+
 def test_shared_multipliers_have_one_tiling_and_distinct_phases():
     from hdl.schedule import schedule, tiling
     graph = FixedModel(NOISE, general=True).graph
