@@ -75,7 +75,7 @@ def test_the_bisection_finds_the_exact_root_of_its_own_integers():
     exact root (a hard case next to an ellipsoid's pole) and 1e-8 at the median, where
     the bracket's midpoint is 1.2e-4 off at most and 2.5e-5 at the median."""
     err = root_errors(2)
-    assert len(err) > 2500 and err.max() < 5e-6 and np.median(err) < 1e-7, (err.max(), np.median(err))
+    assert len(err) > 2500 and err.max() < 5e-6 and np.median(err) < 3e-8, (err.max(), np.median(err))
 
 
 @pytest.mark.parametrize("noise, match", [
