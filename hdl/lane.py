@@ -194,8 +194,8 @@ class _LaneBuilder:
         self._ptrs = {}  # delay-line depth -> its write pointer
         self._phase = None  # the delay registers' phase counter (ii > 1)
 
-    def _sync(self, *stmts):
-        with self.m.If(self.en):
+    def _sync(self, *stmts, en=None):
+        with self.m.If(self.en if en is None else en):
             self.m.d.sync += list(stmts)
 
     def _reg(self, shape, name):
@@ -234,8 +234,7 @@ class _LaneBuilder:
                     load, runs = self._load_at(until), -(-d // self.ii)
                     for k in range(runs):
                         r = self._reg(src.shape(), f"n{idx}_t{until + k * self.ii + 1}")
-                        with self.m.If(load):
-                            self.m.d.sync += r.eq(src)
+                        self._sync(r.eq(src), en=load)
                         src = r
                     until += runs * self.ii
                 else:

@@ -301,11 +301,12 @@ def _general(g, gi, q, steps, is_gen):
     with g.guard(is_gen):
         l = [gi["l0"], gi["l1"], gi["l2"]]
         qn = [g.mul(q[i], gi["invS"], qn_f, f"qn{i}") for i in range(3)]
-        fa, q2 = F["bern_a"], F["qn2"]
+        fa = F["bern_a"]
+        delta_in = lambda fmt: g.mux(gi["cone"], g.zero(fmt), g.const(-1.0, fmt))  # noqa: E731
         a = [g.mul(l[i], g.square(qn[i], fa), fa, f"a{i}") for i in range(3)]
-        f_q = g.sum(a + [g.mux(gi["cone"], g.zero(fa), g.const(-1.0, fa))], fa, "f_q")
+        f_q = g.sum(a + [delta_in(fa)], fa, "f_q")
         outside = g.not_(g.lt(f_q, g.zero(fa)), "outside")  # sigma = +1
-        delta = g.mux(gi["cone"], g.zero(q2), g.const(-1.0, q2))
+        delta = delta_in(F["qn2"])  # the fill's, at its precision
         wf = F["w"]
         one_s, two_l = g.const(1.0, wf), [g.add(x, x, wf) for x in l]
         w = [g.mux(outside, g.sub(tl, one_s, wf), g.sub(g.sub(g.zero(wf), tl, wf), one_s, wf),
