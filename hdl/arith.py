@@ -22,7 +22,8 @@ from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
-__all__ = ["SatMul", "PipelinedDivider", "PipelinedSqrt", "divider_stages", "sqrt_stages", "enabled"]
+__all__ = ["SatMul", "PipelinedDivider", "PipelinedSqrt", "divider_stages", "sqrt_stages",
+           "divider_iterated", "sqrt_iterated", "enabled"]
 
 
 def _check_width(name, value, lo, hi):
@@ -125,6 +126,83 @@ def sqrt_stages(m, sync, x, root_bits, digits=1, name="sqrt"):
         sync(root2.eq(root), rem2.eq(rem))
         rem, root = rem2, root2
     return root
+
+
+def divider_iterated(m, sync, num, den, shift, quotient_bits, lo, hi, digits, ii, first,
+                     name="div"):
+    """``divider_stages``' quotient (same integers, same latency) at initiation interval
+    ``ii`` > 1: a particle every ``ii`` cycles leaves a stage idle ``ii - 1`` of them, so
+    one unit does ``ii`` stages' work in turn (``digits`` bits a cycle, shift-and-subtract
+    on a remainder of the divisor's width). ``first`` is high in the cycles a unit takes
+    its predecessor's registers (the cycle after the operands are read, modulo ``ii``);
+    the other ``ii - 1`` it iterates on its own."""
+    nb, dw = len(num) + shift, len(den)
+    stages = -(-quotient_bits // digits)
+    qb = stages * digits  # bits above quotient_bits are 0 unless big (saturated anyway)
+    r = Signal(unsigned(nb), name=f"{name}_r", reset_less=True)
+    d = Signal(unsigned(dw), name=f"{name}_d", reset_less=True)
+    neg, num_neg, dz = (Signal(name=f"{name}_{k}", reset_less=True) for k in ("neg", "nneg", "dz"))
+    sync(r.eq(Mux(num < 0, -num, num) << shift), d.eq(Mux(den < 0, -den, den)),
+         neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
+    big = r >= (d << quotient_bits) if nb > quotient_bits else Const(0, 1)
+    # the state: rem < d, and low: the dividend's bits still to come, then the quotient's
+    rem = (r >> qb)[:dw] if nb > qb else Const(0, dw)
+    low = r[:qb] if nb >= qb else Cat(r, Const(0, qb - nb))
+    flags = Cat(neg, num_neg, dz, big)
+    for u in range(-(-stages // ii)):
+        rem_u = Signal(unsigned(dw), name=f"{name}_u{u}_rem", reset_less=True)
+        low_u = Signal(unsigned(qb), name=f"{name}_u{u}_low", reset_less=True)
+        d_u = Signal(unsigned(dw), name=f"{name}_u{u}_d", reset_less=True)
+        f_u = Signal(4, name=f"{name}_u{u}_flags", reset_less=True)
+        x, y = Mux(first, rem, rem_u), Mux(first, low, low_u)
+        dd = Mux(first, d, d_u)
+        for _ in range(digits):
+            t = Cat(y[-1], x)  # rem << 1 | the next dividend bit
+            diff = t - dd
+            take = ~diff[-1]
+            x, y = Mux(take, diff[:dw], t[:dw]), Cat(take, y[:-1])
+        sync(rem_u.eq(x), low_u.eq(y), d_u.eq(dd), f_u.eq(Mux(first, flags, f_u)))
+        rem, low, d, flags = rem_u, low_u, d_u, f_u
+    neg, num_neg, dz, big = flags[0], flags[1], flags[2], flags[3]
+    q = low[:quotient_bits]
+    signed_q = Mux(neg, -q, q)
+    over, under = signed_q > hi, signed_q < lo
+    value = Mux(dz, Mux(num_neg, lo, hi), Mux(big, Mux(neg, lo, hi),
+                                              Mux(over, hi, Mux(under, lo, signed_q))))
+    return value, dz | big | over | under
+
+
+def sqrt_iterated(m, sync, x, root_bits, digits, ii, first, name="sqrt"):
+    """``sqrt_stages``' root (same integers, same latency) at initiation interval ``ii``
+    > 1: one unit does ``ii`` stages' work in turn (``digits`` bits a cycle: two bits of
+    x into the remainder, a trial subtraction of 4 root + 1). ``first`` is high in the
+    cycles a unit takes its predecessor's registers (those x is read in, modulo ``ii``).
+    An x of 2**(2 root_bits) or more gives all ones, as the stages do."""
+    stages = -(-root_bits // digits)
+    rb = stages * digits
+    rw = rb + 2  # the remainder is at most 2 root
+    sat = (x >> (2 * root_bits)) != 0 if len(x) > 2 * root_bits else Const(0, 1)
+    xs = x[:2 * rb] if len(x) >= 2 * rb else Cat(x, Const(0, 2 * rb - len(x)))
+    rem, root = Const(0, rw), Const(0, rb)
+
+    def top(v):  # x's bits still to come are the top of 2 rb bits (below them zeros)
+        return Cat(Const(0, 2 * rb - len(v)), v)
+    for u in range(-(-stages // ii)):
+        done = min(stages, (u + 1) * ii) * digits  # root bits after this unit: trimmed widths
+        rem_u = Signal(unsigned(min(rw, done + 2)), name=f"{name}_u{u}_rem", reset_less=True)
+        root_u = Signal(unsigned(done), name=f"{name}_u{u}_root", reset_less=True)
+        xs_u = Signal(unsigned(2 * (rb - (u * ii + 1) * digits)), name=f"{name}_u{u}_x", reset_less=True)
+        sat_u = Signal(name=f"{name}_u{u}_sat", reset_less=True)
+        a, r, b = Mux(first, rem, rem_u), Mux(first, root, root_u), Mux(first, top(xs), top(xs_u))
+        a, r = a.as_unsigned()[:rw], r.as_unsigned()[:rb]
+        for _ in range(digits):
+            t = Cat(b[-2:], a)  # rem << 2 | the next two bits of x
+            diff = t - Cat(Const(1, 2), r)  # minus 4 root + 1
+            take = ~diff[-1]
+            a, r, b = Mux(take, diff[:rw], t[:rw]), Cat(take, r[:-1]), Cat(Const(0, 2), b[:-2])
+        sync(rem_u.eq(a), root_u.eq(r), xs_u.eq(b[len(b) - len(xs_u):]), sat_u.eq(Mux(first, sat, sat_u)))
+        rem, root, xs, sat = rem_u, root_u, xs_u, sat_u
+    return Mux(sat, (1 << root_bits) - 1, root[:root_bits])
 
 
 class SatMul(wiring.Component):

@@ -28,7 +28,7 @@ from amaranth.lib.wiring import In, Out
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, div_quotient_bits, scaled_fmt, sqrt_root_bits
 
-from .arith import divider_stages, sqrt_stages
+from .arith import divider_iterated, divider_stages, sqrt_iterated, sqrt_stages
 from .schedule import operand_bits, schedule, wider_first
 
 MEMORY_DELAY_MIN = 4  # delays at least this long use a memory instead of registers
@@ -115,7 +115,7 @@ class Lanes(wiring.Component):
     registers (``hdl.schedule.latency``); ``chain``: additions, casts and muxes in series
     between registers (``hdl.schedule.schedule``; 0, the default: one each); ``ii``: a
     particle every ``ii`` cycles (``i.ready`` is low in between), ``ii`` products a
-    multiplier.
+    multiplier, ``ii`` stages a divider's or square root's unit.
     """
 
     def __init__(self, graph, lanes=1, digits=2, deep=False, chain=0, ii=1):
@@ -244,12 +244,15 @@ class _LaneBuilder:
 
     def _load_at(self, t):
         """The enable of a register that takes a value there at cycle t: ``en``, and at
-        ii > 1 only in t's phase (time 0 is phase 1: a particle enters at phase 0)."""
-        if self.ii == 1:
-            return self.en
+        ii > 1 only in t's phase."""
+        return self.en if self.ii == 1 else self.en & self._phase_is(t)
+
+    def _phase_is(self, t):
+        """High in the cycles of t's phase (ii > 1; time 0 is phase 1: a particle enters
+        at phase 0)."""
         if self._phase is None:
             self._phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_delay_phase")
-        return self.en & (self._phase == (1 + t) % self.ii)
+        return self._phase == (1 + t) % self.ii
 
     def _memory_delay(self, members, srcs, t0, d):
         """A circular buffer of depth d (when deep: an input register, d - 2 and an output
@@ -530,10 +533,15 @@ class _LaneBuilder:
         return out
 
     def _div(self, n, num, den, fmts, name):
-        """hdl.arith's divider stages, ``digits`` quotient bits a stage."""
+        """hdl.arith's divider stages, ``digits`` quotient bits a stage; at ii > 1 each
+        unit does ``ii`` stages' work in turn."""
         s = n.fmt.frac - fmts[0].frac + fmts[1].frac
-        value, clip = divider_stages(self.m, self._sync, num, den, s, div_quotient_bits(n),
-                                     n.fmt.lo, n.fmt.hi, self.digits, f"{self.prefix}_{name}")
+        args = (self.m, self._sync, num, den, s, div_quotient_bits(n), n.fmt.lo, n.fmt.hi, self.digits)
+        if self.ii == 1:
+            value, clip = divider_stages(*args, f"{self.prefix}_{name}")
+        else:  # its units take over in the cycle after the operands are read
+            first = self._phase_is(self.t[n.index] - self.lat[n.index] + 1)
+            value, clip = divider_iterated(*args, self.ii, first, f"{self.prefix}_{name}")
         out = self._reg(shape_of(n.fmt), name)
         self._sync(out.eq(value))
         return out, clip
@@ -542,8 +550,13 @@ class _LaneBuilder:
         """hdl.arith's square-root stages on max(a, 0) << s, then round/saturate."""
         s = 2 * n.fmt.frac - afmt.frac
         rb = sqrt_root_bits(n)
-        root = sqrt_stages(self.m, self._sync, Mux(a < 0, 0, a) << s, rb, self.digits,
-                           f"{self.prefix}_{name}")
+        x = Mux(a < 0, 0, a) << s
+        if self.ii == 1:
+            root = sqrt_stages(self.m, self._sync, x, rb, self.digits, f"{self.prefix}_{name}")
+        else:  # its first unit takes x in the cycle it is read
+            first = self._phase_is(self.t[n.index] - self.lat[n.index])
+            root = sqrt_iterated(self.m, self._sync, x, rb, self.digits, self.ii, first,
+                                 f"{self.prefix}_{name}")
         v, clip = _cast(self.m, root, Fmt(rb + 1, n.fmt.frac), n.fmt, f"{self.prefix}_{name}")
         out = self._reg(shape_of(n.fmt), name)
         self._sync(out.eq(v))

@@ -201,6 +201,46 @@ def test_paced_delays_with_many_taps_equal_model(chain, ii):
     assert regs_bits[1] < regs_bits[0]
 
 
+@pytest.mark.parametrize("ii, digits", [(2, 1), (3, 1), (4, 1), (2, 2), (3, 3), (5, 2)])
+def test_iterated_dividers_and_roots_equal_model(ii, digits):
+    """At ii > 1 a divider's or a square root's unit does ii stages' work in turn
+    (``hdl.arith.divider_iterated``, ``sqrt_iterated``): quotients and roots of every
+    sign, zero divisors, quotients that saturate and roots of inputs past the root's
+    bits equal ``evaluate``, with stalls, at two start phases; and the units hold fewer
+    register bits than the stages."""
+    import re
+
+    from amaranth.back import rtlil
+
+    from golden.fixed import dataflow as D
+    g = D.Graph()
+    n, d = g.input("n", D.Fmt(20, 6)), g.input("d", D.Fmt(13, 8))
+    a = g.input("a", D.Fmt(24, 10))
+    g.input("unused", D.Fmt(2, 0), "meas")
+    q1 = g.div(n, d, D.Fmt(19, 9))            # saturates often
+    q2 = g.div(g.add(n, n, D.Fmt(21, 6)), d, D.Fmt(36, 12))  # later start, another phase
+    r1 = g.sqrt(a, D.Fmt(9, 5))               # roots past 9 bits: all ones, clipped
+    r2 = g.sqrt(g.add(a, a, D.Fmt(25, 10)), D.Fmt(22, 8))
+    f = D.Fmt(48, 12)
+    g.output("ll", g.sum([g.cast(x, f) for x in (q1, q2, r1)], f))
+    g.output("r", g.sub(g.cast(r2, f), q2, f))
+    rng = np.random.default_rng(100 + ii)
+    size = 240
+    regs = {"n": rng.integers(-(1 << 19), 1 << 19, size), "d": rng.integers(-(1 << 12), 1 << 12, size),
+            "a": rng.integers(-(1 << 20), 1 << 23, size)}
+    regs["d"][::7] = 0
+    regs["d"][1::7] = rng.integers(-3, 4, regs["d"][1::7].size)
+    regs["a"][2::9] = (1 << 23) - 1
+    want, _ = D.evaluate(g, regs, {"unused": 0}, masked=False)
+    with RtlDatapath(g, stall=0.3, seed=ii, digits=digits, chain=1, ii=ii) as rtl:
+        ll, r, _, _ = rtl.run(regs, {"unused": 0})
+    assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"])
+    unit_bits = r"wire width (\d+) .*_(?:r|q|d|rem|root)\d+\n|wire width (\d+) .*_u\d+_\w+\n"
+    bits = [sum(int(x or y) for x, y in re.findall(unit_bits, rtlil.convert(Lanes(g, digits=digits, ii=k))))
+            for k in (1, ii)]
+    assert bits[1] < 0.8 * bits[0], bits
+
+
 def test_shared_multipliers_have_one_tiling_and_distinct_phases():
     from hdl.schedule import schedule, tiling
     graph = FixedModel(NOISE, general=True).graph
