@@ -130,12 +130,14 @@ def sqrt_stages(m, sync, x, root_bits, digits=1, name="sqrt"):
 
 def divider_iterated(m, sync, num, den, shift, quotient_bits, lo, hi, digits, ii, first,
                      name="div"):
-    """``divider_stages``' quotient (same integers, same latency) at initiation interval
-    ``ii`` > 1: a particle every ``ii`` cycles leaves a stage idle ``ii - 1`` of them, so
-    one unit does ``ii`` stages' work in turn (``digits`` bits a cycle, shift-and-subtract
-    on a remainder of the divisor's width). ``first`` is high in the cycles a unit takes
-    its predecessor's registers (the cycle after the operands are read, modulo ``ii``);
-    the other ``ii - 1`` it iterates on its own."""
+    """``divider_stages``' quotient and flag (the same integers, the same latency) at
+    initiation interval ``ii`` > 1, where a particle every ``ii`` cycles leaves a stage
+    idle ``ii - 1`` of them: one unit does ``ii`` stages' work in turn, ``digits`` bits a
+    cycle, shifting and subtracting on a remainder of the divisor's width. ``first`` is
+    high in the cycles the first unit takes the magnitudes' registers (the cycle after
+    the operands are read, modulo ``ii``); every unit then takes its predecessor's
+    registers in that phase and iterates on its own in the other ``ii - 1`` cycles (the
+    last one may have fewer stages to do: it is read in the cycle after its last)."""
     nb, dw = len(num) + shift, len(den)
     stages = -(-quotient_bits // digits)
     qb = stages * digits  # bits above quotient_bits are 0 unless big (saturated anyway)
@@ -145,7 +147,7 @@ def divider_iterated(m, sync, num, den, shift, quotient_bits, lo, hi, digits, ii
     sync(r.eq(Mux(num < 0, -num, num) << shift), d.eq(Mux(den < 0, -den, den)),
          neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
     big = r >= (d << quotient_bits) if nb > quotient_bits else Const(0, 1)
-    # the state: rem < d, and low: the dividend's bits still to come, then the quotient's
+    # the state: rem (< d), and low: the dividend's bits still to come, then the quotient's
     rem = (r >> qb)[:dw] if nb > qb else Const(0, dw)
     low = r[:qb] if nb >= qb else Cat(r, Const(0, qb - nb))
     flags = Cat(neg, num_neg, dz, big)
@@ -154,14 +156,13 @@ def divider_iterated(m, sync, num, den, shift, quotient_bits, lo, hi, digits, ii
         low_u = Signal(unsigned(qb), name=f"{name}_u{u}_low", reset_less=True)
         d_u = Signal(unsigned(dw), name=f"{name}_u{u}_d", reset_less=True)
         f_u = Signal(4, name=f"{name}_u{u}_flags", reset_less=True)
-        x, y = Mux(first, rem, rem_u), Mux(first, low, low_u)
-        dd = Mux(first, d, d_u)
+        rem_n, low_n, d_n = Mux(first, rem, rem_u), Mux(first, low, low_u), Mux(first, d, d_u)
         for _ in range(digits):
-            t = Cat(y[-1], x)  # rem << 1 | the next dividend bit
-            diff = t - dd
+            shifted = Cat(low_n[-1], rem_n)  # rem << 1 | the next dividend bit
+            diff = shifted - d_n
             take = ~diff[-1]
-            x, y = Mux(take, diff[:dw], t[:dw]), Cat(take, y[:-1])
-        sync(rem_u.eq(x), low_u.eq(y), d_u.eq(dd), f_u.eq(Mux(first, flags, f_u)))
+            rem_n, low_n = Mux(take, diff[:dw], shifted[:dw]), Cat(take, low_n[:-1])
+        sync(rem_u.eq(rem_n), low_u.eq(low_n), d_u.eq(d_n), f_u.eq(Mux(first, flags, f_u)))
         rem, low, d, flags = rem_u, low_u, d_u, f_u
     neg, num_neg, dz, big = flags[0], flags[1], flags[2], flags[3]
     q = low[:quotient_bits]
@@ -173,37 +174,40 @@ def divider_iterated(m, sync, num, den, shift, quotient_bits, lo, hi, digits, ii
 
 
 def sqrt_iterated(m, sync, x, root_bits, digits, ii, first, name="sqrt"):
-    """``sqrt_stages``' root (same integers, same latency) at initiation interval ``ii``
-    > 1: one unit does ``ii`` stages' work in turn (``digits`` bits a cycle: two bits of
-    x into the remainder, a trial subtraction of 4 root + 1). ``first`` is high in the
-    cycles a unit takes its predecessor's registers (those x is read in, modulo ``ii``).
-    An x of 2**(2 root_bits) or more gives all ones, as the stages do."""
+    """``sqrt_stages``' root (the same integers, the same latency) at initiation interval
+    ``ii`` > 1: one unit does ``ii`` stages' work in turn, ``digits`` bits a cycle (two
+    bits of x into the remainder, a trial subtraction of 4 root + 1). ``first`` is high
+    in the cycles the first unit takes x (those x is read in, modulo ``ii``); every unit
+    then takes its predecessor's registers in that phase and iterates on its own in the
+    other ``ii - 1`` cycles. An x of 2**(2 root_bits) or more gives all ones, as the
+    stages do (the datapath's roots never have one)."""
     stages = -(-root_bits // digits)
     rb = stages * digits
-    rw = rb + 2  # the remainder is at most 2 root
+    rw = rb + 1  # the remainder is at most 2 root
     sat = (x >> (2 * root_bits)) != 0 if len(x) > 2 * root_bits else Const(0, 1)
-    xs = x[:2 * rb] if len(x) >= 2 * rb else Cat(x, Const(0, 2 * rb - len(x)))
+    bits = x[:2 * rb] if len(x) >= 2 * rb else Cat(x, Const(0, 2 * rb - len(x)))
     rem, root = Const(0, rw), Const(0, rb)
 
     def top(v):  # x's bits still to come are the top of 2 rb bits (below them zeros)
         return Cat(Const(0, 2 * rb - len(v)), v)
     for u in range(-(-stages // ii)):
         done = min(stages, (u + 1) * ii) * digits  # root bits after this unit: trimmed widths
-        rem_u = Signal(unsigned(min(rw, done + 2)), name=f"{name}_u{u}_rem", reset_less=True)
+        rem_u = Signal(unsigned(min(rw, done + 1)), name=f"{name}_u{u}_rem", reset_less=True)
         root_u = Signal(unsigned(done), name=f"{name}_u{u}_root", reset_less=True)
-        xs_u = Signal(unsigned(2 * (rb - (u * ii + 1) * digits)), name=f"{name}_u{u}_x", reset_less=True)
+        bits_u = Signal(unsigned(2 * (rb - (u * ii + 1) * digits)), name=f"{name}_u{u}_x", reset_less=True)
         sat_u = Signal(name=f"{name}_u{u}_sat", reset_less=True)
-        a, r, b = Mux(first, rem, rem_u), Mux(first, root, root_u), Mux(first, top(xs), top(xs_u))
-        a, r = a.as_unsigned()[:rw], r.as_unsigned()[:rb]
+        rem_n, root_n = Mux(first, rem, rem_u).as_unsigned()[:rw], Mux(first, root, root_u).as_unsigned()[:rb]
+        bits_n = Mux(first, top(bits), top(bits_u))
         for _ in range(digits):
-            t = Cat(b[-2:], a)  # rem << 2 | the next two bits of x
-            diff = t - Cat(Const(1, 2), r)  # minus 4 root + 1
+            shifted = Cat(bits_n[-2:], rem_n)  # rem << 2 | the next two bits of x
+            diff = shifted - Cat(Const(1, 2), root_n)  # minus 4 root + 1
             take = ~diff[-1]
-            a, r, b = Mux(take, diff[:rw], t[:rw]), Cat(take, r[:-1]), Cat(Const(0, 2), b[:-2])
-        sync(rem_u.eq(a), root_u.eq(r), xs_u.eq(b[len(b) - len(xs_u):]), sat_u.eq(Mux(first, sat, sat_u)))
-        rem, root, xs, sat = rem_u, root_u, xs_u, sat_u
+            rem_n, root_n = Mux(take, diff[:rw], shifted[:rw]), Cat(take, root_n[:-1])
+            bits_n = Cat(Const(0, 2), bits_n[:-2])
+        sync(rem_u.eq(rem_n), root_u.eq(root_n), bits_u.eq(bits_n[len(bits_n) - len(bits_u):]),
+             sat_u.eq(Mux(first, sat, sat_u)))
+        rem, root, bits, sat = rem_u, root_u, bits_u, sat_u
     return Mux(sat, (1 << root_bits) - 1, root[:root_bits])
-
 
 class SatMul(wiring.Component):
     """Rounded, saturated signed product ``sat(round_shift(a * b, shift), out_width)``.

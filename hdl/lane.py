@@ -244,15 +244,12 @@ class _LaneBuilder:
 
     def _load_at(self, t):
         """The enable of a register that takes a value there at cycle t: ``en``, and at
-        ii > 1 only in t's phase."""
-        return self.en if self.ii == 1 else self.en & self._phase_is(t)
-
-    def _phase_is(self, t):
-        """High in the cycles of t's phase (ii > 1; time 0 is phase 1: a particle enters
-        at phase 0)."""
+        ii > 1 only in t's phase (time 0 is phase 1: a particle enters at phase 0)."""
+        if self.ii == 1:
+            return self.en
         if self._phase is None:
             self._phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_delay_phase")
-        return self._phase == (1 + t) % self.ii
+        return self.en & (self._phase == (1 + t) % self.ii)
 
     def _memory_delay(self, members, srcs, t0, d):
         """A circular buffer of depth d (when deep: an input register, d - 2 and an output
@@ -539,22 +536,30 @@ class _LaneBuilder:
         args = (self.m, self._sync, num, den, s, div_quotient_bits(n), n.fmt.lo, n.fmt.hi, self.digits)
         if self.ii == 1:
             value, clip = divider_stages(*args, f"{self.prefix}_{name}")
-        else:  # its units take over in the cycle after the operands are read
-            first = self._phase_is(self.t[n.index] - self.lat[n.index] + 1)
+        else:  # the first unit takes over in the cycle after the operands are read
+            first = self._unit_phase(n, 1, name)
             value, clip = divider_iterated(*args, self.ii, first, f"{self.prefix}_{name}")
         out = self._reg(shape_of(n.fmt), name)
         self._sync(out.eq(value))
         return out, clip
 
+    def _unit_phase(self, n, offset, name):
+        """High in the cycles, ``offset`` after op n reads its operands, in which the first
+        unit of its divider or square root (ii > 1) takes over: a phase counter of its own
+        (all count alike), as the units' input muxes are many."""
+        phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_{name}_phase")
+        return phase == (1 + self.t[n.index] - self.lat[n.index] + offset) % self.ii
+
     def _sqrt(self, n, a, afmt, name):
-        """hdl.arith's square-root stages on max(a, 0) << s, then round/saturate."""
+        """hdl.arith's square-root stages on max(a, 0) << s (at ii > 1 a unit does ``ii``
+        stages in turn), then saturate."""
         s = 2 * n.fmt.frac - afmt.frac
         rb = sqrt_root_bits(n)
         x = Mux(a < 0, 0, a) << s
         if self.ii == 1:
             root = sqrt_stages(self.m, self._sync, x, rb, self.digits, f"{self.prefix}_{name}")
-        else:  # its first unit takes x in the cycle it is read
-            first = self._phase_is(self.t[n.index] - self.lat[n.index])
+        else:  # the first unit takes x in the cycle it is read
+            first = self._unit_phase(n, 0, name)
             root = sqrt_iterated(self.m, self._sync, x, rb, self.digits, self.ii, first,
                                  f"{self.prefix}_{name}")
         v, clip = _cast(self.m, root, Fmt(rb + 1, n.fmt.frac), n.fmt, f"{self.prefix}_{name}")

@@ -24,7 +24,16 @@ from streams import run_bounded, stream_get, stream_put
 
 from golden.fixed import dataflow as df
 from golden.fixed.dataflow import Fmt
-from hdl.arith import PipelinedDivider, PipelinedSqrt, SatMul
+from hdl.arith import (
+    PipelinedDivider,
+    PipelinedSqrt,
+    SatMul,
+    divider_iterated,
+    divider_stages,
+    enabled,
+    sqrt_iterated,
+    sqrt_stages,
+)
 
 # --- stream helpers ------------------------------------------------------------------
 
@@ -366,6 +375,111 @@ def test_sqrt_signature():
         PipelinedSqrt(0)
     with pytest.raises(TypeError, match="width"):
         PipelinedSqrt(True)
+
+
+# --- divider_iterated, sqrt_iterated (a unit doing ii stages in turn) -----------------
+
+def _iterated_bench(ii, digits, seed, cycles=360, stall=0.3):
+    """Random dividers and roots, each unrolled (``divider_stages``, ``sqrt_stages``) and
+    iterated at ``ii`` beside it on the same operands: new operands every cycle (so the
+    cycles between a unit's phases carry other values), ``en`` low 30% of the cycles, each
+    iterated one at a random phase. Returns (mismatches, results compared); every
+    unrolled result is also checked against Python's integers."""
+    from amaranth.hdl import Module, Mux, Signal
+    rnd = random.Random(seed)
+    m, en = Module(), Signal()
+    phase = Signal(range(ii))
+    with m.If(en):
+        m.d.sync += phase.eq(Mux(phase == ii - 1, 0, phase + 1))
+    sync = enabled(m, en)
+    divs, roots = [], []
+    for i in range(10):
+        wn, wd, shift = rnd.randint(2, 9), rnd.randint(2, 7), rnd.randint(0, 4)
+        nb = wn + shift  # quotient bits below, at and above the dividend's
+        qbits = rnd.choice([nb, max(1, nb - rnd.randint(1, 4)), nb + rnd.randint(1, 3), rnd.randint(1, nb)])
+        w, p = rnd.randint(2, qbits + 2), rnd.randrange(ii)
+        num = Signal(signed(wn) if rnd.random() < 0.85 else unsigned(wn), name=f"num{i}")
+        den = Signal(signed(wd), name=f"den{i}")
+        lo, hi = -(1 << (w - 1)), (1 << (w - 1)) - 1
+        want = divider_stages(m, sync, num, den, shift, qbits, lo, hi, digits, f"s{i}")
+        got = divider_iterated(m, sync, num, den, shift, qbits, lo, hi, digits, ii, phase == p, f"i{i}")
+        divs.append((num, den, shift, qbits, lo, hi, p, want, got))
+    for i in range(8):
+        rb = rnd.randint(1, 9)  # inputs narrower than 2 rb, as wide and wider (all ones)
+        x = Signal(rnd.choice([2 * rb, 2 * rb + 1, 2 * rb - 1, 2 * rb + 3, max(1, 2 * rb - 4)]), name=f"x{i}")
+        p = rnd.randrange(ii)
+        roots.append((x, rb, p, sqrt_stages(m, sync, x, rb, digits, f"ss{i}"),
+                      sqrt_iterated(m, sync, x, rb, digits, ii, phase == p, f"si{i}")))
+    log = []
+
+    async def bench(ctx):
+        n = 0  # enabled cycles so far
+        for _ in range(cycles):
+            e = rnd.random() >= stall
+            ctx.set(en, e)
+            ins = []
+            for num, den, *_ in divs:
+                a = rnd.randrange(1 << len(num)) - ((1 << len(num) - 1) if num.shape().signed else 0)
+                lo_d, hi_d = -(1 << len(den) - 1), (1 << len(den) - 1) - 1
+                b = rnd.choice([0, 1, -1, lo_d, hi_d, rnd.randint(lo_d, hi_d)])
+                ctx.set(num, a), ctx.set(den, b)
+                ins.append((a, b))
+            for x, *_ in roots:
+                v = rnd.choice([rnd.randrange(1 << len(x)), max(0, (1 << len(x)) - 1 - rnd.randrange(3))])
+                ctx.set(x, v)
+                ins.append(v)
+            outs = [(ctx.get(w[0]), ctx.get(w[1]), ctx.get(g[0]), ctx.get(g[1])) for *_, w, g in divs]
+            outs += [(ctx.get(w), ctx.get(g)) for *_, w, g in roots]
+            log.append((n, e, ins, outs))
+            await ctx.tick()
+            n += e
+    sim = Simulator(m)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    operands = {n: ins for n, e, ins, _ in log if e}  # those of the n-th enabled cycle
+    bad = compared = 0
+    for n, _, _, outs in log:
+        for i, (num, den, shift, qbits, lo, hi, p, *_) in enumerate(divs):
+            j = n - 1 - -(-qbits // digits)  # the enabled cycle the operands were read in
+            if j not in operands:
+                continue
+            a, b = operands[j][i]
+            pos = (a < 0) == (b < 0)
+            if not b:
+                ref = (hi if a >= 0 else lo), 1
+            elif abs(a << shift) // abs(b) >= 1 << qbits:  # more than the quotient's bits
+                ref = (hi if pos else lo), 1
+            else:
+                q = abs(a << shift) // abs(b) * (1 if pos else -1)
+                ref = min(max(q, lo), hi), int(not lo <= q <= hi)
+            v1, f1, v2, f2 = outs[i]
+            bad += (v1, f1) != ref
+            if j % ii == (p - 1) % ii:  # an operand the iterated one took
+                compared += 1
+                bad += (v2, f2) != (v1, f1)
+        for k, (x, rb, p, *_) in enumerate(roots):
+            j = n - -(-rb // digits)
+            if j not in operands:
+                continue
+            v1, v2 = outs[len(divs) + k]
+            bad += v1 != min(math.isqrt(operands[j][len(divs) + k]), (1 << rb) - 1)
+            if j % ii == p:
+                compared += 1
+                bad += v2 != v1
+    return bad, compared
+
+
+@pytest.mark.parametrize("ii, digits", [(2, 1), (3, 1), (4, 2), (5, 3), (7, 2), (3, 4)])
+def test_iterated_units_equal_the_stages(ii, digits):
+    """At ii > 1 a divider's or a square root's unit does ii stages in turn: for dividends,
+    divisors and quotient widths of every relation (signs, zero divisors, quotients too
+    large, quotient bits below and above the dividend's, padded to digits) and roots of
+    inputs past 2 root_bits (all ones), with stalls, the same results in the same cycle as
+    the unrolled stages, which equal Python's integers."""
+    for seed in (1, 2):
+        bad, compared = _iterated_bench(ii, digits, seed=100 * ii + 10 * digits + seed)
+        assert bad == 0 and compared > 600
 
 
 # --- the mirror (the dataflow's semantics) against Python integers ------------------

@@ -204,10 +204,10 @@ def test_paced_delays_with_many_taps_equal_model(chain, ii):
 @pytest.mark.parametrize("ii, digits", [(2, 1), (3, 1), (4, 1), (2, 2), (3, 3), (5, 2)])
 def test_iterated_dividers_and_roots_equal_model(ii, digits):
     """At ii > 1 a divider's or a square root's unit does ii stages' work in turn
-    (``hdl.arith.divider_iterated``, ``sqrt_iterated``): quotients and roots of every
-    sign, zero divisors, quotients that saturate and roots of inputs past the root's
-    bits equal ``evaluate``, with stalls, at two start phases; and the units hold fewer
-    register bits than the stages."""
+    (``hdl.arith.divider_iterated``, ``sqrt_iterated``), in a lane: quotients of every
+    sign, zero divisors, quotients that saturate and roots their cast clips equal
+    ``evaluate``, with stalls, at two start phases; and the units hold fewer register
+    bits than the stages (the units' own cases: tests/test_hdl_arith.py)."""
     import re
 
     from amaranth.back import rtlil
