@@ -94,7 +94,8 @@ def divider_stages(m, sync, num, den, shift, quotient_bits, lo, hi, digits=1, na
             take = ~diff[-1]
             r, q = Mux(take, diff[:len(r)], r), q | (take << k)
         k = ks[-1]
-        r2 = Signal(unsigned(min(nb, dw - 1 + k)), name=f"{name}_r{k}", reset_less=True)
+        # after bit k the remainder is below D << k: |den| <= 2**(dw-1) if den is signed
+        r2 = Signal(unsigned(min(nb, dw - den.shape().signed + k)), name=f"{name}_r{k}", reset_less=True)
         q2 = Signal(unsigned(qb), name=f"{name}_q{k}", reset_less=True)
         d2 = Signal(unsigned(dw), name=f"{name}_d{k}", reset_less=True)
         f2 = Signal(4, name=f"{name}_flags{k}", reset_less=True)  # neg, num_neg, dz, big

@@ -399,7 +399,7 @@ def _iterated_bench(ii, digits, seed, cycles=360, stall=0.3):
         qbits = rnd.choice([nb, max(1, nb - rnd.randint(1, 4)), nb + rnd.randint(1, 3), rnd.randint(1, nb)])
         w, p = rnd.randint(2, qbits + 2), rnd.randrange(ii)
         num = Signal(signed(wn) if rnd.random() < 0.85 else unsigned(wn), name=f"num{i}")
-        den = Signal(signed(wd), name=f"den{i}")
+        den = Signal(signed(wd) if rnd.random() < 0.8 else unsigned(wd), name=f"den{i}")
         lo, hi = -(1 << (w - 1)), (1 << (w - 1)) - 1
         want = divider_stages(m, sync, num, den, shift, qbits, lo, hi, digits, f"s{i}")
         got = divider_iterated(m, sync, num, den, shift, qbits, lo, hi, digits, ii, phase == p, f"i{i}")
@@ -420,8 +420,9 @@ def _iterated_bench(ii, digits, seed, cycles=360, stall=0.3):
             ins = []
             for num, den, *_ in divs:
                 a = rnd.randrange(1 << len(num)) - ((1 << len(num) - 1) if num.shape().signed else 0)
-                lo_d, hi_d = -(1 << len(den) - 1), (1 << len(den) - 1) - 1
-                b = rnd.choice([0, 1, -1, lo_d, hi_d, rnd.randint(lo_d, hi_d)])
+                sd = den.shape().signed
+                lo_d, hi_d = -(1 << len(den) - 1) if sd else 0, (1 << len(den) - sd) - 1
+                b = rnd.choice([0, 1, max(lo_d, -1), lo_d, hi_d, rnd.randint(lo_d, hi_d)])
                 ctx.set(num, a), ctx.set(den, b)
                 ins.append((a, b))
             for x, *_ in roots:
@@ -473,7 +474,8 @@ def _iterated_bench(ii, digits, seed, cycles=360, stall=0.3):
 @pytest.mark.parametrize("ii, digits", [(2, 1), (3, 1), (4, 2), (5, 3), (7, 2), (3, 4)])
 def test_iterated_units_equal_the_stages(ii, digits):
     """At ii > 1 a divider's or a square root's unit does ii stages in turn: for dividends,
-    divisors and quotient widths of every relation (signs, zero divisors, quotients too
+    divisors and quotient widths of every relation (signs, unsigned divisors with their
+    top bit set, zero divisors, quotients too
     large, quotient bits below and above the dividend's, padded to digits) and roots of
     inputs past 2 root_bits (all ones), with stalls, the same results in the same cycle as
     the unrolled stages, which equal Python's integers."""
