@@ -71,6 +71,28 @@ def enabled(m, en):
     return sync
 
 
+def _magnitudes(sync, num, den, shift, name):
+    """A divider's first registers: ``|num| << shift``, ``|den|``, the quotient's sign,
+    ``num < 0`` and ``den == 0``."""
+    r = Signal(unsigned(len(num) + shift), name=f"{name}_r", reset_less=True)
+    d = Signal(unsigned(len(den)), name=f"{name}_d", reset_less=True)
+    neg, num_neg, dz = (Signal(name=f"{name}_{k}", reset_less=True) for k in ("neg", "nneg", "dz"))
+    # |min| = 2**(width-1) fits the unsigned register of the same width
+    sync(r.eq(Mux(num < 0, -num, num) << shift), d.eq(Mux(den < 0, -den, den)),
+         neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
+    return r, d, neg, num_neg, dz
+
+
+def _signed_quotient(q, neg, num_neg, dz, big, lo, hi):
+    """The magnitude q signed and saturated to [lo, hi] (``den == 0``: hi if ``num >= 0``
+    else lo; ``big``: the quotient needs more bits than q), and its overflow flag."""
+    signed_q = Mux(neg, -q, q)
+    over, under = signed_q > hi, signed_q < lo
+    value = Mux(dz, Mux(num_neg, lo, hi), Mux(big, Mux(neg, lo, hi),
+                                              Mux(over, hi, Mux(under, lo, signed_q))))
+    return value, dz | big | over | under
+
+
 def divider_stages(m, sync, num, den, shift, quotient_bits, lo, hi, digits=1, name="div"):
     """Restoring division ``trunc((num << shift) / den)`` of signed values, unrolled:
     one stage registers the magnitudes and signs, then ``ceil(quotient_bits / digits)``
@@ -78,12 +100,7 @@ def divider_stages(m, sync, num, den, shift, quotient_bits, lo, hi, digits=1, na
     ``(value, ovf)`` of the last stage, saturated to [lo, hi] (``den == 0``: hi if
     ``num >= 0`` else lo, flagged), for the caller's output register."""
     nb, qb, dw = len(num) + shift, quotient_bits, len(den)
-    r = Signal(unsigned(nb), name=f"{name}_r", reset_less=True)
-    d = Signal(unsigned(dw), name=f"{name}_d", reset_less=True)
-    neg, num_neg, dz = (Signal(name=f"{name}_{k}", reset_less=True) for k in ("neg", "nneg", "dz"))
-    # |min| = 2**(width-1) fits the unsigned register of the same width
-    sync(r.eq(Mux(num < 0, -num, num) << shift), d.eq(Mux(den < 0, -den, den)),
-         neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
+    r, d, neg, num_neg, dz = _magnitudes(sync, num, den, shift, name)
     q, big = Const(0, qb), Const(0, 1)  # big: the quotient needs more than qb bits
     bits = list(reversed(range(qb)))
     for stage in range(0, qb, digits):
@@ -102,11 +119,7 @@ def divider_stages(m, sync, num, den, shift, quotient_bits, lo, hi, digits=1, na
         sync(r2.eq(r), q2.eq(q), d2.eq(d), f2.eq(Cat(neg, num_neg, dz, big_next)))
         r, q, d = r2, q2, d2
         neg, num_neg, dz, big = f2[0], f2[1], f2[2], f2[3]
-    signed_q = Mux(neg, -q, q)
-    over, under = signed_q > hi, signed_q < lo
-    value = Mux(dz, Mux(num_neg, lo, hi), Mux(big, Mux(neg, lo, hi),
-                                              Mux(over, hi, Mux(under, lo, signed_q))))
-    return value, dz | big | over | under
+    return _signed_quotient(q, neg, num_neg, dz, big, lo, hi)
 
 
 def sqrt_stages(m, sync, x, root_bits, digits=1, name="sqrt"):
@@ -142,11 +155,7 @@ def divider_iterated(m, sync, num, den, shift, quotient_bits, lo, hi, digits, ii
     nb, dw = len(num) + shift, len(den)
     stages = -(-quotient_bits // digits)
     qb = stages * digits  # bits above quotient_bits are 0 unless big (saturated anyway)
-    r = Signal(unsigned(nb), name=f"{name}_r", reset_less=True)
-    d = Signal(unsigned(dw), name=f"{name}_d", reset_less=True)
-    neg, num_neg, dz = (Signal(name=f"{name}_{k}", reset_less=True) for k in ("neg", "nneg", "dz"))
-    sync(r.eq(Mux(num < 0, -num, num) << shift), d.eq(Mux(den < 0, -den, den)),
-         neg.eq((num < 0) ^ (den < 0)), num_neg.eq(num < 0), dz.eq(den == 0))
+    r, d, neg, num_neg, dz = _magnitudes(sync, num, den, shift, name)
     big = r >= (d << quotient_bits) if nb > quotient_bits else Const(0, 1)
     # the state: rem (< d), and low: the dividend's bits still to come, then the quotient's
     rem = (r >> qb)[:dw] if nb > qb else Const(0, dw)
@@ -167,11 +176,7 @@ def divider_iterated(m, sync, num, den, shift, quotient_bits, lo, hi, digits, ii
         rem, low, d, flags = rem_u, low_u, d_u, f_u
     neg, num_neg, dz, big = flags[0], flags[1], flags[2], flags[3]
     q = low[:quotient_bits]
-    signed_q = Mux(neg, -q, q)
-    over, under = signed_q > hi, signed_q < lo
-    value = Mux(dz, Mux(num_neg, lo, hi), Mux(big, Mux(neg, lo, hi),
-                                              Mux(over, hi, Mux(under, lo, signed_q))))
-    return value, dz | big | over | under
+    return _signed_quotient(q, neg, num_neg, dz, big, lo, hi)
 
 
 def sqrt_iterated(m, sync, x, root_bits, digits, ii, first, name="sqrt"):

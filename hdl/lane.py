@@ -179,6 +179,12 @@ def _phase(m, en, ii, name):
     return phase
 
 
+def _in_phase(phase, t, ii):
+    """High in the cycles of time t's phase, modulo ii: a particle enters at phase 0, so
+    time 0 is phase 1."""
+    return phase == (1 + t) % ii
+
+
 class _LaneBuilder:
     """Builds one lane of the graph into module ``m``: registers, delay lines, flags."""
 
@@ -244,12 +250,12 @@ class _LaneBuilder:
 
     def _load_at(self, t):
         """The enable of a register that takes a value there at cycle t: ``en``, and at
-        ii > 1 only in t's phase (time 0 is phase 1: a particle enters at phase 0)."""
+        ii > 1 only in t's phase."""
         if self.ii == 1:
             return self.en
         if self._phase is None:
             self._phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_delay_phase")
-        return self.en & (self._phase == (1 + t) % self.ii)
+        return self.en & _in_phase(self._phase, t, self.ii)
 
     def _memory_delay(self, members, srcs, t0, d):
         """A circular buffer of depth d (when deep: an input register, d - 2 and an output
@@ -445,7 +451,7 @@ class _LaneBuilder:
             phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_mul{group}_phase")
             a, b = ops[members[0]]
             for i in members[1:]:
-                at_i = phase == (1 + self.tile[i][2]) % self.ii  # time 0 is phase 1
+                at_i = _in_phase(phase, self.tile[i][2], self.ii)
                 a, b = Mux(at_i, ops[i][0], a), Mux(at_i, ops[i][1], b)
             self._shared[group] = self._multiply(a, b, f"mul{group}"), ops
         p, ops = self._shared[group]
@@ -548,7 +554,7 @@ class _LaneBuilder:
         unit of its divider or square root (ii > 1) takes over: a phase counter of its own
         (all count alike), as the units' input muxes are many."""
         phase = _phase(self.m, self.en, self.ii, f"{self.prefix}_{name}_phase")
-        return phase == (1 + self.t[n.index] - self.lat[n.index] + offset) % self.ii
+        return _in_phase(phase, self.t[n.index] - self.lat[n.index] + offset, self.ii)
 
     def _sqrt(self, n, a, afmt, name):
         """hdl.arith's square-root stages on max(a, 0) << s (at ii > 1 a unit does ``ii``
