@@ -403,7 +403,7 @@ def _iterated_bench(ii, digits, seed, cycles=360, stall=0.3):
         lo, hi = -(1 << (w - 1)), (1 << (w - 1)) - 1
         want = divider_stages(m, sync, num, den, shift, qbits, lo, hi, digits, f"s{i}")
         got = divider_iterated(m, sync, num, den, shift, qbits, lo, hi, digits, ii, phase == p, f"i{i}")
-        divs.append((num, den, shift, qbits, lo, hi, p, want, got))
+        divs.append((num, den, shift, qbits, w, p, want, got))
     for i in range(8):
         rb = rnd.randint(1, 9)  # inputs narrower than 2 rb, as wide and wider (all ones)
         x = Signal(rnd.choice([2 * rb, 2 * rb + 1, 2 * rb - 1, 2 * rb + 3, max(1, 2 * rb - 4)]), name=f"x{i}")
@@ -441,19 +441,15 @@ def _iterated_bench(ii, digits, seed, cycles=360, stall=0.3):
     operands = {n: ins for n, e, ins, _ in log if e}  # those of the n-th enabled cycle
     bad = compared = 0
     for n, _, _, outs in log:
-        for i, (num, den, shift, qbits, lo, hi, p, *_) in enumerate(divs):
+        for i, (num, den, shift, qbits, w, p, *_) in enumerate(divs):
             j = n - 1 - -(-qbits // digits)  # the enabled cycle the operands were read in
             if j not in operands:
                 continue
             a, b = operands[j][i]
-            pos = (a < 0) == (b < 0)
-            if not b:
-                ref = (hi if a >= 0 else lo), 1
-            elif abs(a << shift) // abs(b) >= 1 << qbits:  # more than the quotient's bits
-                ref = (hi if pos else lo), 1
+            if b and abs(a << shift) // abs(b) >= 1 << qbits:  # more than the quotient's bits
+                ref = _py_sat((1 if (a < 0) == (b < 0) else -1) << w, w)
             else:
-                q = abs(a << shift) // abs(b) * (1 if pos else -1)
-                ref = min(max(q, lo), hi), int(not lo <= q <= hi)
+                ref = _py_div(a, b, shift, w)
             v1, f1, v2, f2 = outs[i]
             bad += (v1, f1) != ref
             if j % ii == (p - 1) % ii:  # an operand the iterated one took

@@ -219,7 +219,7 @@ def test_iterated_dividers_and_roots_equal_model(ii, digits):
     g.input("unused", D.Fmt(2, 0), "meas")
     q1 = g.div(n, d, D.Fmt(19, 9))            # saturates often
     q2 = g.div(g.add(n, n, D.Fmt(21, 6)), d, D.Fmt(36, 12))  # later start, another phase
-    r1 = g.sqrt(a, D.Fmt(9, 5))               # roots past 9 bits: all ones, clipped
+    r1 = g.sqrt(a, D.Fmt(9, 5))               # roots above s9.5: the cast clips them
     r2 = g.sqrt(g.add(a, a, D.Fmt(25, 10)), D.Fmt(22, 8))
     f = D.Fmt(48, 12)
     g.output("ll", g.sum([g.cast(x, f) for x in (q1, q2, r1)], f))
