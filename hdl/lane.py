@@ -73,17 +73,20 @@ def result_layout(graph):
                               "r": shape_of(graph.outputs["r"].fmt), "flags": unsigned(8)})
 
 
-def _cast(m, x, a, fmt, name):
+def _cast(m, x, a, fmt, name, clamp=True):
     """(value, clipped) expressions of x (format a) cast to fmt: golden.fixed.dataflow.cast_int.
 
     The range test looks at the bits above the target width (all equal to the sign:
-    in range), a tree of gates rather than two comparators' carry chains."""
+    in range), a tree of gates rather than two comparators' carry chains. ``clamp``
+    False: a value that fits by construction (a ``scale``'s ``fits``), its low bits."""
     s = fmt.frac - a.frac
     if s > 0:
         x = x << s
     elif s < 0:
         x = (x >> -s) + x[-s - 1]
     shape = x.shape()
+    if not clamp:
+        return (x[:fmt.width].as_signed() if fmt.signed else x[:fmt.width]), Const(0, 1)
     if not fmt.signed:
         hi, lo = x > fmt.hi, x < fmt.lo
         return Mux(hi, fmt.hi, Mux(lo, fmt.lo, x)), hi | lo
@@ -389,12 +392,14 @@ class _LaneBuilder:
             self._sync(out.eq(v))
         elif op in ("cast", "scale"):  # a scale is a cast of the integer read k bits coarser
             a = fmts[0] if op == "cast" else scaled_fmt(fmts[0], n.attrs["k"])
-            v, clip = _cast(m, args[0], a, n.fmt, f"{self.prefix}_{name}")
+            v, clip = _cast(m, args[0], a, n.fmt, f"{self.prefix}_{name}", clamp=not n.attrs.get("fits"))
             emit(v)
         elif op == "shl":  # a barrel shifter by a measurement register
             self._sync(out.eq(args[0] << args[1]))
         elif op == "shr":  # the combinational ones (hdl.schedule.COMBINATIONAL)
             out = args[0] >> n.attrs["k"]
+        elif op == "wire":
+            out, _ = _cast(m, args[0], scaled_fmt(fmts[0], n.attrs["k"]), n.fmt, f"{self.prefix}_{name}")
         elif op == "eqk":
             out = args[0] == n.attrs["k"]
         elif op == "and":

@@ -5,7 +5,7 @@ from typing import NamedTuple
 
 from golden.fixed.dataflow import div_quotient_bits, sqrt_root_bits
 
-COMBINATIONAL = ("shr", "eqk", "and", "or", "not")  # wiring and single gates
+COMBINATIONAL = ("shr", "wire", "eqk", "and", "or", "not")  # wiring and single gates
 CHAINABLE = ("add", "sub", "lt", "cast", "scale", "mux")  # a carry chain or a LUT level
 
 

@@ -86,3 +86,57 @@ def test_scale_is_the_value_times_two_to_the_k_saturated_in_both_evaluators():
     run = compile_graph(g)
     c_out, c_ovf = run({"x": xs}, {}, {})
     assert all(np.array_equal(c_out[k], out[k]) for k in out) and np.array_equal(c_ovf, ovf)
+
+
+def _wire_and_fits_graph(guard_both_sides=True):
+    """x (s7.4): its half and a widening by wires; doubled where |x| < 64 by a scale
+    built as fitting under that guard (only x >= -64 with ``guard_both_sides`` False)."""
+    g = D.Graph()
+    x = g.input("x", D.Fmt(12, 4))
+    g.output("half", g.wire(x, D.Fmt(12, 5), -1))
+    g.output("wide", g.wire(x, D.Fmt(16, 6)))
+    small = g.not_(g.lt(x, g.const(-64.0, x.fmt)))
+    if guard_both_sides:
+        small = g.and_(g.lt(x, g.const(64.0, x.fmt)), small)
+    with g.guard(small):
+        up = g.scale(x, 1, x.fmt, fits=True)
+    g.output("up", g.mux(small, up, x))
+    return g
+
+
+def test_wires_and_a_fitting_scale_in_both_evaluators(monkeypatch):
+    """``Graph.wire`` (an average's halving, an exact widening: the same bits) is x 2**k;
+    a ``scale`` built as fitting under its guard (the bisection's doubling while the
+    coefficients are small) is x 2**k where its guard holds and flags nothing, in NumPy
+    (masked or not) and the compiled kernel. A wire that would not be exact, or a fitting
+    scale that clips where its guard holds, is an error, not a silent wrap."""
+    monkeypatch.setattr(D, "COMPILED_MIN_ROWS", None)  # evaluate: NumPy's path
+    g = _wire_and_fits_graph()
+    xs = np.arange(-2048, 2048, dtype=np.int64)
+    want_up = np.where((xs >= -1024) & (xs < 1024), 2 * xs, xs)
+    run = compile_graph(g)
+    for out, ovf in [D.evaluate(g, {"x": xs}, {}, masked=m) for m in (True, False)] + [run({"x": xs}, {}, {})]:
+        assert np.array_equal(out["half"], xs) and np.array_equal(out["wide"], xs << 2)
+        assert np.array_equal(out["up"], want_up) and not ovf.any()
+    x = g.inputs["x"]
+    for fmt, k in ((D.Fmt(11, 4), 0), (D.Fmt(12, 3), 0), (D.Fmt(12, 4), 1)):
+        with pytest.raises(ValueError, match="does not hold"):
+            g.wire(x, fmt, k)
+    bad = _wire_and_fits_graph(guard_both_sides=False)  # x in [64, 128) doubled: clips
+    for masked in (True, False):
+        with pytest.raises(AssertionError, match="clips on 1024 of those rows"):
+            D.evaluate(bad, {"x": xs}, {}, masked=masked)
+    with pytest.raises(AssertionError, match="built as fitting where its guard holds"):
+        compile_graph(bad)({"x": xs}, {}, {})
+
+
+def test_a_rounding_carry_past_the_top_is_flagged():
+    """A cast to fewer fractional bits and as many integer bits: the largest values round
+    up past the range, so it saturates and is flagged (both evaluators)."""
+    g = D.Graph()
+    x = g.input("x", D.Fmt(10, 4))
+    g.output("y", g.cast(x, D.Fmt(8, 2)))
+    xs = np.arange(-512, 512, dtype=np.int64)
+    want = np.minimum((xs + 2) >> 2, 127)
+    for out, ovf in (D.evaluate(g, {"x": xs}, {}, masked=False), compile_graph(g)({"x": xs}, {}, {})):
+        assert np.array_equal(out["y"], want) and np.array_equal(ovf, (xs + 2) >> 2 > 127)

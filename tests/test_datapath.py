@@ -324,3 +324,53 @@ def test_the_batch_sum_equals_its_measurements_across_anchor_cells(model):
     got = model.log_lik_sum(code, R_e, p_e, l, delta, c, Batch.stack(ms, w, CONST), CONST)
     want = sum(wh * model.log_lik(code, R_e, p_e, l, delta, c, mh, CONST)[0] for mh, wh in zip(ms, w))
     assert np.allclose(got, want, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("k", [1, 5, 12])
+def test_a_bisection_step_is_exact_de_casteljau_rounded_once(k):
+    """One Bernstein step (``_bisect_step``) against exact integers: the halves at 1/2
+    (de Casteljau, no rounding), the one whose ends P changes sign between, rounded half
+    up once to ``_step_fmt(k)``, then doubled while all seven fit half the range (at
+    most twice); coefficients of every size, ties and zeros at the midpoint."""
+    from math import comb
+
+    from golden.fixed.dataflow import BOOL
+    from golden.fixed.datapath import _bisect_step, _step_fmt
+    fi, fo = _step_fmt(k - 1), _step_fmt(k)
+    g = Graph()
+    b = [g.input(f"b{m}", fi) for m in range(7)]
+    outside = g.input("outside", BOOL)
+    half, go = _bisect_step(g, b, outside, k)
+    for j, h in enumerate(half):
+        g.output(f"h{j}", h)
+    g.output("go", go)
+    rng = np.random.default_rng(k)
+    n = 3000
+    scale = 2.0 ** rng.integers(0, fi.width - 1, (n, 1))  # small ones get doubled
+    raw = np.clip(np.round(rng.uniform(-1, 1, (n, 7)) * scale), fi.lo, fi.hi).astype(np.int64)
+    raw[:200] = rng.choice([fi.lo, fi.hi, 0, 1, -1], (200, 7))  # extremes, zero midpoints
+    out_bit = rng.integers(0, 2, n)
+    got, ovf = evaluate(g, {**{f"b{m}": raw[:, m] for m in range(7)}, "outside": out_bit}, {})
+    s = fo.frac - fi.frac  # <= 0: the halves are rounded to fewer fractional bits
+    lim = 1 << (fo.width - 2)  # half the range of fo (BERN_INT integer bits)
+    clipped = np.zeros(n, dtype=bool)  # a half at the top of the range rounds past it
+    for i in range(n):
+        c = [int(x) for x in raw[i]]
+        # level j of de Casteljau at 1/2, times 2**j: exact integers
+        left = [sum(comb(j, t) * c[t] for t in range(j + 1)) for j in range(7)]
+        right = [sum(comb(6 - j, t) * c[j + t] for t in range(7 - j)) for j in range(7)]
+        mid = left[6]
+        go_i = mid > 0 if out_bit[i] else mid < 0
+        exact = [(right[j], 6 - j) if go_i else (left[j], j) for j in range(7)]  # (num, log2 den)
+        h = []
+        for num, e in exact:  # round half up: floor(num / 2**(e - s) + 1/2)
+            d = e - s
+            v = (2 * num + (1 << d)) >> (d + 1) if d > 0 else num << -d
+            clipped[i] |= not fo.lo <= v <= fo.hi
+            h.append(min(max(v, fo.lo), fo.hi))
+        for _ in range(2):
+            if all(-lim <= v < lim for v in h):
+                h = [2 * v for v in h]
+        assert [int(got[f"h{j}"][i]) for j in range(7)] == h, i
+        assert bool(got["go"][i]) == go_i, i
+    assert np.array_equal(ovf, clipped) and clipped.any(), (ovf.sum(), clipped.sum(), (ovf & ~clipped).sum())

@@ -167,6 +167,32 @@ def test_unsigned_and_mixed_sign_products_alone_and_shared(deep):
         assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"]), ii
 
 
+@pytest.mark.parametrize("chain, ii", [(0, 1), (2, 1), (2, 2)])
+def test_wires_fitting_scales_and_rounding_carries_equal_model(chain, ii):
+    """The bisection step's new pieces in a lane: wires (a halving, a widening: no logic,
+    no register), a doubling built as fitting under its guard (no clamp: its low bits)
+    and casts whose rounding carries past the top (saturated, flagged), with stalls."""
+    from golden.fixed import dataflow as D
+    g = D.Graph()
+    x, y = g.input("x", D.Fmt(12, 4)), g.input("y", D.Fmt(10, 4))
+    g.input("unused", D.Fmt(2, 0), "meas")
+    small = g.and_(g.lt(x, g.const(64.0, x.fmt)), g.not_(g.lt(x, g.const(-64.0, x.fmt))))
+    with g.guard(small):
+        up = g.scale(x, 1, x.fmt, fits=True)
+    f = D.Fmt(24, 6)
+    half = g.wire(g.add(x, g.cast(y, x.fmt), D.Fmt(13, 4)), D.Fmt(13, 5), -1)  # an average
+    g.output("ll", g.sum([g.wire(half, f), g.wire(g.mux(small, up, x), f)], f))
+    g.output("r", g.add(g.cast(y, D.Fmt(8, 2)), g.wire(x, D.Fmt(14, 5)), D.Fmt(16, 5)))
+    rng = np.random.default_rng(chain + 10 * ii)
+    regs = {"x": rng.integers(-2048, 2048, 300), "y": rng.integers(-512, 512, 300)}
+    regs["y"][:20] = 511  # rounds past s5.2's top: flagged
+    want, want_ovf = D.evaluate(g, regs, {"unused": 0}, masked=False)
+    with RtlDatapath(g, stall=0.3, seed=ii, digits=1, deep=True, chain=chain, ii=ii) as rtl:
+        ll, r, flags, _ = rtl.run(regs, {"unused": 0})
+    assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"])
+    assert np.array_equal(flags & FX.FLAG_OVERFLOW != 0, want_ovf) and want_ovf[:20].all()
+
+
 @pytest.mark.parametrize("chain, ii", [(0, 2), (0, 3), (2, 2), (3, 3), (2, 4)])
 def test_paced_delays_with_many_taps_equal_model(chain, ii):
     """At ii > 1 a delay run takes a register every ii cycles (``Lanes._delay``): a value
@@ -298,7 +324,7 @@ def test_the_bisection_lane_on_shared_multipliers_equals_model():
     total, rtl = _check_equal(general=True, lanes=1, stall=0.3, n_surface=1000, n_edge_rounds=1, seed=27,
                               digits=1, deep=True, chain=2, ii=2)
     assert total >= 1500
-    # chaining: 438 cycles where one register an operation takes 644 (12 steps and the chord)
+    # chaining: 444 cycles where one register an operation takes 656 (12 steps and the chord)
     assert rtl.latency < 0.72 * Lanes(FixedModel(NOISE, general=True).graph, digits=1, deep=True).latency
 
 

@@ -90,7 +90,7 @@ def _source(graph):
             _cast(body, k, a[0], f[0], n.fmt)
         elif op == "shr":
             body.append(f"v{k} = {a[0]} >> {n.attrs['k']}")
-        elif op == "scale":
+        elif op in ("scale", "wire"):
             _cast(body, k, a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt)
         elif op == "shl":
             _fits(n.fmt.width)
@@ -143,6 +143,10 @@ def _source(graph):
             gate = "" if n.guard is None else f" and v{n.guard.index} != 0"
             body.append(f"if c{k}{gate}:")
             body.append("    ovf = True")
+        if n.attrs.get("fits"):  # the builder's claim (dataflow's ``scale``), checked here too
+            gate = "" if n.guard is None else f" and v{n.guard.index} != 0"
+            body.append(f"if c{k}{gate}:")
+            body.append(f"    raise AssertionError('{n!r}: built as fitting where its guard holds, but it clips')")
     outs = list(graph.outputs.items())
     for j, (name, node) in enumerate(outs):
         floor = graph.overflow_floor.get(name)

@@ -12,8 +12,12 @@ The operations and their exact semantics (the HDL implements the same ones):
                    (floor(x / 2**s + 1/2)); then saturate to the width (flagged)
 ``shr``            arithmetic right shift by a constant (floor), same format
 ``scale``          times 2**k (a constant): ``cast`` of the integer read at k fewer
-                   fractional bits (a block exponent's shift), saturated (flagged)
+                   fractional bits (a block exponent's shift), saturated (flagged);
+                   ``fits``: the builder's claim that it cannot clip where its guard
+                   holds (``evaluate`` raises if it does), so the HDL builds no clamp
 ``shl``            exact left shift by an unsigned node (a run-time exponent), wider
+``wire``           times 2**k (a constant) in a format that holds every value exactly:
+                   the same bits, no logic (an average's halving, an exact widening)
 ``div``            trunc(a * 2**(fo - fa + fb) / b), saturated; b == 0 saturates to
                    the sign of a (flagged)
 ``sqrt``           floor(sqrt(a)) at the output's fraction (a < 0 counts as 0)
@@ -186,9 +190,21 @@ class Graph:
     def shr(self, a, k, name=""):
         return self._add("shr", (a,), a.fmt, name, k=int(k))
 
-    def scale(self, a, k, fmt, name=""):
-        """a * 2**k (k a constant integer) cast to fmt."""
+    def scale(self, a, k, fmt, name="", fits=False):
+        """a * 2**k (k a constant integer) cast to fmt. ``fits``: it never clips where
+        its guard holds (the guard is the test that it fits), so it needs no saturation:
+        ``evaluate`` checks the claim on every row it evaluates."""
+        if fits:
+            return self._add("scale", (a,), fmt, name, k=int(k), fits=True)
         return self._add("scale", (a,), fmt, name, saturates=_can_clip(scaled_fmt(a.fmt, k), fmt), k=int(k))
+
+    def wire(self, a, fmt, k=0, name=""):
+        """a * 2**k in fmt, exactly: fmt must hold all of a's values times 2**k (at least
+        their fraction and integer bits), so the HDL only rewires a's bits."""
+        src = scaled_fmt(a.fmt, k)
+        if fmt.frac < src.frac or _can_clip(src, fmt):
+            raise ValueError(f"wire {name}: {fmt} does not hold {a.fmt} times 2**{k} exactly")
+        return self._add("wire", (a,), fmt, name, k=int(k))
 
     def shl(self, a, k, e0, name=""):
         """a * 2**(k + e0), exact: a shifted left by the unsigned node k (a run-time
@@ -306,9 +322,10 @@ def scaled_fmt(a, k):
 
 
 def _can_clip(a, fmt):
-    """Whether casting format a to fmt can leave fmt's range."""
+    """Whether casting format a to fmt can leave fmt's range (a rounding's carry too:
+    the largest value of a rounds up past fmt's when their integer bits are equal)."""
     ia, io = a.width - a.frac - (1 if a.signed else 0), fmt.width - fmt.frac - (1 if fmt.signed else 0)
-    return a.signed and not fmt.signed or ia > io
+    return a.signed and not fmt.signed or ia > io or (ia == io and fmt.frac < a.frac)
 
 
 # -- NumPy semantics ------------------------------------------------------------
@@ -400,7 +417,7 @@ def _eval_node(n, vals, tables=None):
         return cast_int(a[0], f[0], n.fmt)
     if op == "shr":
         return a[0] >> n.attrs["k"], None
-    if op == "scale":
+    if op in ("scale", "wire"):
         return cast_int(a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt)
     if op == "shl":
         return np.left_shift(_int(np.asarray(a[0]), n.fmt.width), np.asarray(a[1])), None
@@ -438,6 +455,12 @@ def _check_input(node, src):
     if np.any((v < node.fmt.lo) | (v > node.fmt.hi)):
         raise ValueError(f"input {node.name!r} has values outside {node.fmt}")
     return v
+
+
+def _check_fits(n, clipped):
+    if np.any(clipped):
+        raise AssertionError(f"{n}: built as fitting where its guard holds, but it clips on "
+                             f"{int(np.sum(clipped))} of those rows")
 
 
 def evaluate(graph, particle, meas, masked=True, clips=None, tables=None):
@@ -499,6 +522,9 @@ def evaluate(graph, particle, meas, masked=True, clips=None, tables=None):
             if clipped is not None and n.saturates:
                 ovf[rows] |= clipped
                 clipped = ovf[:0] if not clipped.any() else clipped
+        if n.attrs.get("fits") and clipped is not None:
+            _check_fits(n, clipped if rows is not None or n.guard is None
+                        else clipped & vals[n.guard.index].astype(bool))
         if clips is not None and clipped is not None and n.saturates and np.any(clipped):
             key = f"{n.op}:{n.name or n.index}"
             clips[key] = clips.get(key, 0) + int(np.sum(clipped))

@@ -322,12 +322,13 @@ def _general(g, gi, q, steps, is_gen):
             return T, g.sub(one_t, u, t_f, "one_minus_u")
 
         coef = _bernstein(g, a, w, uhi, gi["cone"])
-        acc = F["u_acc"]  # u = uhi s, s's bits the steps' choices: exact sums of uhi 2**-k
-        uhi_x = g.cast(uhi, acc)
-        lo = g.zero(acc)
+        acc = F["u_acc"]
+        sf = Fmt(steps + 2, steps)  # s = sum_k go_k 2**-k in [0, 1): the steps' choices
+        s = g.zero(sf)
         for k in range(1, steps + 1):
             coef, go = _bisect_step(g, coef, outside, k)
-            lo = g.mux(go, g.add(lo, g.shr(uhi_x, k), acc, f"mid{k}"), lo, f"lo{k}")
+            s = g.mux(go, g.add(s, g.const(2.0**-k, sf), sf, f"mid{k}"), s, f"s{k}")
+        lo = g.mul(uhi, s, acc, "lo")  # the bracket's left end uhi s (exact to 28 steps)
         u = g.cast(g.add(lo, g.shr(_chord(g, coef, uhi, acc), steps), acc), u_f, "u")
         T, om = factors(u)
         T_k = g.mux(g.eq(pk, 0), T[0], g.mux(g.eq(pk, 1), T[1], T[2]))
@@ -435,9 +436,14 @@ def _scale_if_small(g, xs, shift, top, fmt):
     lim = top * 2.0**-shift
     hi, lo = g.const(lim, fmt), g.const(-lim, fmt)
     small = _all(g, [g.and_(g.lt(x, hi), g.not_(g.lt(x, lo))) for x in xs])
-    with g.guard(small):
-        up = [g.scale(x, shift, fmt) for x in xs]
+    with g.guard(small):  # where they are small, the doubling fits: no clamp
+        up = [g.scale(x, shift, fmt, fits=True) for x in xs]
     return [g.mux(small, u, x) for u, x in zip(up, xs)]
+
+
+def _widen(g, x, fmt):
+    """x in ``fmt``, which holds it exactly (no node if it is x's own)."""
+    return x if x.fmt == fmt else g.wire(x, fmt)
 
 
 def _step_fmt(k):
@@ -455,15 +461,20 @@ def _bisect_step(g, b, outside, k):
     twice) while all of it fits half the range. Returns (coefficients, go right)."""
     f = b[0].fmt
     levels = [b]
-    for r in range(1, 7):  # averages, exact: a level is one bit finer and two wider
-        fr = Fmt(f.width + 2 * r, f.frac + r)
+    for r in range(1, 7):  # averages, exact: a level is one bit finer and one wider
+        fs = Fmt(f.width + r, f.frac + r - 1)  # the sum, at the level above's fraction
         prev = levels[-1]
-        levels.append([g.shr(g.add(prev[i], prev[i + 1], fr), 1) for i in range(len(prev) - 1)])
+        levels.append([g.wire(g.add(prev[i], prev[i + 1], fs), Fmt(fs.width, fs.frac + 1), -1)
+                       for i in range(len(prev) - 1)])
     mid = levels[6][0]
     zero = g.zero(mid.fmt)
     go = g.mux(outside, g.lt(zero, mid), g.lt(mid, zero), f"go{k}")
     nf = _step_fmt(k)
-    half = [g.mux(go, g.cast(levels[6 - j][j], nf), g.cast(levels[j][0], nf)) for j in range(7)]
+    half = []
+    for j in range(7):  # chosen at the deeper level's format (exact), then rounded once
+        m = max(j, 6 - j)
+        right, left = (_widen(g, x, levels[m][0].fmt) for x in (levels[6 - j][j], levels[j][0]))
+        half.append(g.cast(g.mux(go, right, left), nf))
     top = 2.0**FX.BERN_INT
     for _ in range(2):
         half = _scale_if_small(g, half, 1, top, nf)
