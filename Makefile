@@ -75,7 +75,7 @@ scenes: $(STAMP)
 # Bitstream for BOARD (constraints/$(BOARD).toml) with the YoWASP tools of the venv:
 # $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.
 bitstream: $(STAMP)
-	$(if $(filter-out closed,$(LANE)),$(error LANE=$(LANE): only the closed-form lane (LANE=closed) has a board configuration yet: the bisection lane does not fit the ECP5-85F at an initiation interval up to 8 (chain 2, ii 2: 215 MULT18X18D of 156, 96,713 LUT4 and 106,424 flip-flops of 83,640; ii 4: 78,408 and 85,722, before the engine's ~15,000 LUT4 and ~6,000 flip-flops; make lane-size LANE=general CHAIN=2 II=4, README 'Toward the bisection lane on the board')))
+	$(if $(filter-out closed,$(LANE)),$(error LANE=$(LANE): only the closed-form lane (LANE=closed) has a board configuration yet: the bisection lane with the engine does not fit the ECP5-85F at an initiation interval up to 8 (chain 2, ii 2: 215 MULT18X18D of 156, 96,431 LUT4 and 98,855 flip-flops of 83,640; ii 4: 78,150 and 78,204; ii 8: 68,171 and 69,957; the engine adds ~15,000 LUT4 and ~6,000 flip-flops; make lane-size LANE=general CHAIN=2 II=4, README 'Toward the bisection lane on the board')))
 	$(BIN)/python -m quadpf.bitstream --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR)) $(if $(LANES),--lanes $(LANES))
 
 # The board's datapath alone through yosys, no place and route (minutes, where a

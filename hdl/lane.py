@@ -85,7 +85,9 @@ def _cast(m, x, a, fmt, name, clamp=True):
     elif s < 0:
         x = (x >> -s) + x[-s - 1]
     shape = x.shape()
-    if not clamp:
+    if not clamp:  # narrower than fmt: as it is (extended by its own sign); else its low bits
+        if shape.width < fmt.width:
+            return x, Const(0, 1)
         return (x[:fmt.width].as_signed() if fmt.signed else x[:fmt.width]), Const(0, 1)
     if not fmt.signed:
         hi, lo = x > fmt.hi, x < fmt.lo
@@ -398,8 +400,8 @@ class _LaneBuilder:
             self._sync(out.eq(args[0] << args[1]))
         elif op == "shr":  # the combinational ones (hdl.schedule.COMBINATIONAL)
             out = args[0] >> n.attrs["k"]
-        elif op == "wire":
-            out, _ = _cast(m, args[0], scaled_fmt(fmts[0], n.attrs["k"]), n.fmt, f"{self.prefix}_{name}")
+        elif op == "wire":  # exact by construction: the bits, shifted
+            out = args[0] << (n.fmt.frac - scaled_fmt(fmts[0], n.attrs["k"]).frac)
         elif op == "eqk":
             out = args[0] == n.attrs["k"]
         elif op == "and":

@@ -9,6 +9,16 @@ COMBINATIONAL = ("shr", "wire", "eqk", "and", "or", "not")  # wiring and single 
 CHAINABLE = ("add", "sub", "lt", "cast", "scale", "mux")  # a carry chain or a LUT level
 
 
+def combinational(node):
+    """Whether a node is wiring or a single gate (latency 0, no chain slot):
+    ``COMBINATIONAL``, and a ``scale`` built as fitting that only shifts left (no clamp,
+    no rounding: its bits, moved)."""
+    if node.op in COMBINATIONAL:
+        return True
+    return (node.op == "scale" and node.attrs.get("fits", False)
+            and node.args[0].fmt.frac - node.attrs["k"] <= node.fmt.frac)
+
+
 def latency(node, digits=1, deep=False):
     """Clock cycles an operation takes in the HDL (0: combinational, else its output
     is a register); dividers and square roots resolve ``digits`` result bits a stage.
@@ -16,7 +26,7 @@ def latency(node, digits=1, deep=False):
     product is split into 18 x 18 partial products, each with its own operand
     registers and two product registers (placement: the multipliers sit in rows across
     the die, so the nets to and from them get a cycle each)."""
-    if node.op in ("input", "const") or node.op in COMBINATIONAL:
+    if node.op in ("input", "const") or combinational(node):
         return 0
     if node.op == "mul":
         if not deep:
@@ -92,11 +102,11 @@ def schedule(graph, digits=1, deep=False, chain=0, ii=1):
         start = max([t[a.index] for a in n.args if t[a.index] is not None], default=0)
         # the chain so far at start (operands from earlier cycles come from registers)
         d = max([depth[a.index] for a in n.args if t[a.index] == start], default=0)
-        if chain and n.op in CHAINABLE:
+        if combinational(n):
+            lat[n.index], depth[n.index] = 0, d
+        elif chain and n.op in CHAINABLE:
             lat[n.index] = 0 if d + 1 < chain else 1
             depth[n.index] = d + 1 if d + 1 < chain else 0
-        elif n.op in COMBINATIONAL:
-            lat[n.index], depth[n.index] = 0, d
         else:
             if d:
                 start += 1  # its operands get a register first

@@ -89,7 +89,7 @@ def test_scale_is_the_value_times_two_to_the_k_saturated_in_both_evaluators():
 
 
 def _wire_and_fits_graph(guard_both_sides=True):
-    """x (s7.4): its half and a widening by wires; doubled where |x| < 64 by a scale
+    """x (s12.4): its half and a widening by wires; doubled where |x| < 64 by a scale
     built as fitting under that guard (only x >= -64 with ``guard_both_sides`` False)."""
     g = D.Graph()
     x = g.input("x", D.Fmt(12, 4))

@@ -185,12 +185,17 @@ def test_wires_fitting_scales_and_rounding_carries_equal_model(chain, ii):
     g.output("r", g.add(g.cast(y, D.Fmt(8, 2)), g.wire(x, D.Fmt(14, 5)), D.Fmt(16, 5)))
     rng = np.random.default_rng(chain + 10 * ii)
     regs = {"x": rng.integers(-2048, 2048, 300), "y": rng.integers(-512, 512, 300)}
-    regs["y"][:20] = 511  # rounds past s5.2's top: flagged
+    regs["y"][:20] = 511  # rounds past s8.2's top: flagged
     want, want_ovf = D.evaluate(g, regs, {"unused": 0}, masked=False)
     with RtlDatapath(g, stall=0.3, seed=ii, digits=1, deep=True, chain=chain, ii=ii) as rtl:
         ll, r, flags, _ = rtl.run(regs, {"unused": 0})
     assert np.array_equal(ll, want["ll"]) and np.array_equal(r, want["r"])
     assert np.array_equal(flags & FX.FLAG_OVERFLOW != 0, want_ovf) and want_ovf[:20].all()
+    from hdl.schedule import schedule
+    lat = schedule(g, digits=1, deep=True, chain=chain, ii=ii).lat
+    free = [n for n in g.nodes if n.op == "wire" or n.attrs.get("fits")]
+    assert len(free) == 5 and all(lat[n.index] == 0 for n in free)  # no register, no chain slot
+    assert not any(n.saturates for n in free)
 
 
 @pytest.mark.parametrize("chain, ii", [(0, 2), (0, 3), (2, 2), (3, 3), (2, 4)])

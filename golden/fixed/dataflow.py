@@ -34,10 +34,12 @@ and (wd, 0) to (w, frac); ``PipelinedSqrt``: ``sqrt_int`` of unsigned (w, 0) to
 unsigned ((w + 1) // 2, 0)). Values that could exceed 62 bits are computed with Python
 integers, so nothing overflows.
 
-Saturation is the only way a value leaves its range: every ``cast`` records a bit,
-and ``Graph.overflow`` ORs the bits of the operations whose guard is true (a guard is
-the condition under which an operation's result is used, e.g. "this particle is a
-general quadric"). Nothing wraps.
+Saturation is the only way a value leaves its range: every ``cast`` that can clip
+records a bit, and ``Graph.overflow`` ORs the bits of the operations whose guard is
+true (a guard is the condition under which an operation's result is used, e.g. "this
+particle is a general quadric"). Nothing wraps: a ``scale`` built with ``fits`` has no
+bit because its guard is the test that it fits (``evaluate`` raises if it clips where
+the guard holds; where it does not, the HDL's wrapped value is never used).
 
 The HDL gives every operation a latency (``hdl.schedule``), schedules the graph as soon
 as possible and delays operands so they meet; the NumPy model evaluates node by node,

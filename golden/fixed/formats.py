@@ -92,7 +92,7 @@ FORMATS = {
     "qn2": Fmt(52, 40),      # l'_i p'_i^2 and p'_k^2 of the hard case's fill (< 1024)
     "bern_a": Fmt(42, 30),   # a_i = l'_i q'_i^2 (< 1024) and f(q'): 2 chunks and 8 bits
     "u": Fmt(34, 32),        # the root parameter u in [0, 1)
-    "u_acc": Fmt(62, 60),    # ... summed from uhi 2**-k as the bisection chooses (exact)
+    "u_acc": Fmt(62, 60),    # ... the bracket's left end uhi s (s: the steps' choices), the chord's offset
     "t": Fmt(34, 30),        # T = 1 + u w in (0, 2) on the bracket; 1 - u
     # P(u) on [0, uhi] in Bernstein form: x = 1 - s, y = s, u = uhi s
     "bern_t": Fmt(32, 28),   # t_j = T_j(uhi) in [0, 2], o^2
