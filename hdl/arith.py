@@ -215,6 +215,7 @@ def sqrt_iterated(m, sync, x, root_bits, digits, ii, first, name="sqrt"):
         rem, root, bits, sat = rem_u, root_u, bits_u, sat_u
     return Mux(sat, (1 << root_bits) - 1, root[:root_bits])
 
+
 class SatMul(wiring.Component):
     """Rounded, saturated signed product ``sat(round_shift(a * b, shift), out_width)``.
 

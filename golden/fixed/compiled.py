@@ -139,12 +139,11 @@ def _source(graph):
                      f"v{k} = {t}[j]"]
         else:
             raise _TooWide  # an operation this compiler does not know: NumPy's path
+        gate = "" if n.guard is None else f" and v{n.guard.index} != 0"
         if n.saturates and op in ("add", "sub", "mul", "cast", "scale", "div", "sqrt"):
-            gate = "" if n.guard is None else f" and v{n.guard.index} != 0"
             body.append(f"if c{k}{gate}:")
             body.append("    ovf = True")
         if n.attrs.get("fits"):  # the builder's claim (dataflow's ``scale``), checked here too
-            gate = "" if n.guard is None else f" and v{n.guard.index} != 0"
             body.append(f"if c{k}{gate}:")
             body.append(f"    raise AssertionError('{n!r}: built as fitting where its guard holds, but it clips')")
     outs = list(graph.outputs.items())

@@ -202,10 +202,13 @@ class Graph:
 
     def wire(self, a, fmt, k=0, name=""):
         """a * 2**k in fmt, exactly: fmt must hold all of a's values times 2**k (at least
-        their fraction and integer bits), so the HDL only rewires a's bits."""
+        their fraction and integer bits), so the HDL only rewires a's bits (a itself, no
+        node, where it is a's own format)."""
         src = scaled_fmt(a.fmt, k)
         if fmt.frac < src.frac or _can_clip(src, fmt):
             raise ValueError(f"wire {name}: {fmt} does not hold {a.fmt} times 2**{k} exactly")
+        if k == 0 and fmt == a.fmt:
+            return a
         return self._add("wire", (a,), fmt, name, k=int(k))
 
     def shl(self, a, k, e0, name=""):

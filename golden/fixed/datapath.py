@@ -441,11 +441,6 @@ def _scale_if_small(g, xs, shift, top, fmt):
     return [g.mux(small, u, x) for u, x in zip(up, xs)]
 
 
-def _widen(g, x, fmt):
-    """x in ``fmt``, which holds it exactly (no node if it is x's own)."""
-    return x if x.fmt == fmt else g.wire(x, fmt)
-
-
 def _step_fmt(k):
     """The Bernstein coefficients' format after step k: the block-scaled values keep
     BERN_INT integer bits; the word narrows by BERN_SHRINK bits a step down to BERN_MIN
@@ -473,7 +468,7 @@ def _bisect_step(g, b, outside, k):
     half = []
     for j in range(7):  # chosen at the deeper level's format (exact), then rounded once
         m = max(j, 6 - j)
-        right, left = (_widen(g, x, levels[m][0].fmt) for x in (levels[6 - j][j], levels[j][0]))
+        right, left = (g.wire(x, levels[m][0].fmt) for x in (levels[6 - j][j], levels[j][0]))
         half.append(g.cast(g.mux(go, right, left), nf))
     top = 2.0**FX.BERN_INT
     for _ in range(2):
