@@ -27,6 +27,7 @@ from amaranth.lib.wiring import In, Out
 
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, div_quotient_bits, scaled_fmt, sqrt_root_bits
+from golden.fixed.ops import Op
 
 from .arith import divider_iterated, divider_stages, sqrt_iterated, sqrt_stages
 from .schedule import operand_bits, schedule, wider_first
@@ -321,21 +322,21 @@ class _LaneBuilder:
     # -- operations -----------------------------------------------------------------
     def build(self, t_out):
         for n in self.g.nodes:
-            if n.op == "input" and n.attrs["scope"] == "particle":
+            if n.op is Op.INPUT and n.attrs["scope"] == "particle":
                 r = self._reg(shape_of(n.fmt), n.name)
                 self._sync(r.eq(getattr(self.p_in, n.name)))
                 self.sig[n.index] = r
-            elif n.op == "input":
+            elif n.op is Op.INPUT:
                 self.sig[n.index] = getattr(self.meas, n.name)
-            elif n.op == "const":
+            elif n.op is Op.CONST:
                 self.sig[n.index] = Const(n.attrs["value"], shape_of(n.fmt))
         need = self._plan_taps(t_out)
         for n in self.g.nodes:
-            if n.op == "input" and n.attrs["scope"] == "particle" and n.index in need:
+            if n.op is Op.INPUT and n.attrs["scope"] == "particle" and n.index in need:
                 self._delay(n.index, need[n.index])
         ovf_bits = {}  # time -> [clip & guard]
         for n in self.g.nodes:
-            if n.op in ("input", "const"):
+            if n.op in (Op.INPUT, Op.CONST):
                 continue
             clip = self._op(n)
             if n.index in need:
@@ -373,46 +374,46 @@ class _LaneBuilder:
                 self._sync(out.eq(v))
             else:
                 m.d.comb += out.eq(v)
-        if op in ("add", "sub", "lt"):
+        if op in (Op.ADD, Op.SUB, Op.LT):
             frac = max(f.frac for f in fmts)
             x, y = (_align(a, f, frac) for a, f in zip(args, fmts))
-            if op == "lt":
+            if op is Op.LT:
                 emit(x < y)
             else:
                 width = max(f.width + frac - f.frac for f in fmts) + 1
-                s = x + y if op == "add" else x - y
+                s = x + y if op is Op.ADD else x - y
                 if lat == 2:  # deep: the sum's carry chain, then the saturation's compares
                     r = Signal(signed(width), name=f"{self.prefix}_{name}_sum", reset_less=True)
                     self._sync(r.eq(s))
                     s = r
                 v, clip = _cast(m, s, Fmt(width, frac), n.fmt, f"{self.prefix}_{name}")
                 emit(v)
-        elif op == "mul":
+        elif op is Op.MUL:
             pw = fmts[0].width + fmts[1].width
             p = self._product(n, args, name)  # an integer of at least pw bits
             v, clip = _cast(m, p, Fmt(pw, fmts[0].frac + fmts[1].frac), n.fmt, f"{self.prefix}_{name}")
             self._sync(out.eq(v))
-        elif op in ("cast", "scale"):  # a scale is a cast of the integer read k bits coarser
-            a = fmts[0] if op == "cast" else scaled_fmt(fmts[0], n.attrs["k"])
+        elif op in (Op.CAST, Op.SCALE):  # a scale is a cast of the integer read k bits coarser
+            a = fmts[0] if op is Op.CAST else scaled_fmt(fmts[0], n.attrs["k"])
             v, clip = _cast(m, args[0], a, n.fmt, f"{self.prefix}_{name}", clamp=not n.attrs.get("fits"))
             emit(v)
-        elif op == "shl":  # a barrel shifter by a measurement register
+        elif op is Op.SHL:  # a barrel shifter by a measurement register
             self._sync(out.eq(args[0] << args[1]))
-        elif op == "shr":  # the combinational ones (hdl.schedule.COMBINATIONAL)
+        elif op is Op.SHR:  # the combinational ones (golden.fixed.ops.COMBINATIONAL)
             out = args[0] >> n.attrs["k"]
-        elif op == "wire":  # exact by construction: the bits, shifted
+        elif op is Op.WIRE:  # exact by construction: the bits, shifted
             out = args[0] << (n.fmt.frac - scaled_fmt(fmts[0], n.attrs["k"]).frac)
-        elif op == "eqk":
+        elif op is Op.EQK:
             out = args[0] == n.attrs["k"]
-        elif op == "and":
+        elif op is Op.AND:
             out = args[0] & args[1]
-        elif op == "or":
+        elif op is Op.OR:
             out = args[0] | args[1]
-        elif op == "not":
+        elif op is Op.NOT:
             out = ~args[0]
-        elif op == "mux":
+        elif op is Op.MUX:
             emit(Mux(args[0], args[1], args[2]))
-        elif op == "lut":
+        elif op is Op.LUT:
             table = n.attrs["table"]
             mem = Memory(shape=shape_of(n.fmt), depth=len(table), init=table)
             m.submodules[f"{self.prefix}_{name}_rom"] = mem
@@ -433,9 +434,9 @@ class _LaneBuilder:
                 addr = Mux(idx < 0, 0, Mux(idx > size - 1, size - 1, idx))
             m.d.comb += [rp.addr.eq(addr), rp.en.eq(self.en)]
             out = rp.data
-        elif op == "div":
+        elif op is Op.DIV:
             out, clip = self._div(n, args[0], args[1], fmts, name)
-        elif op == "sqrt":
+        elif op is Op.SQRT:
             out, clip = self._sqrt(n, args[0], fmts[0], name)
         else:
             raise AssertionError(op)

@@ -4,18 +4,16 @@ to meet. The graph's values are ``golden.fixed.dataflow``'s; only the timing is 
 from typing import NamedTuple
 
 from golden.fixed.dataflow import div_quotient_bits, sqrt_root_bits
-
-COMBINATIONAL = ("shr", "wire", "eqk", "and", "or", "not")  # wiring and single gates
-CHAINABLE = ("add", "sub", "lt", "cast", "scale", "mux")  # a carry chain or a LUT level
+from golden.fixed.ops import CHAINABLE, COMBINATIONAL, Op
 
 
 def combinational(node):
-    """Whether a node is wiring or a single gate (latency 0, no chain slot):
-    ``COMBINATIONAL``, and a ``scale`` built as fitting that only shifts left (no clamp,
-    no rounding: its bits, moved)."""
+    """Whether a node is wiring or a single gate (latency 0, no chain slot): the
+    ``COMBINATIONAL`` operations (``golden.fixed.ops``), and a ``scale`` built as
+    fitting that only shifts left (no clamp, no rounding: its bits, moved)."""
     if node.op in COMBINATIONAL:
         return True
-    return (node.op == "scale" and node.attrs.get("fits", False)
+    return (node.op is Op.SCALE and node.attrs.get("fits", False)
             and node.args[0].fmt.frac - node.attrs["k"] <= node.fmt.frac)
 
 
@@ -26,19 +24,19 @@ def latency(node, digits=1, deep=False):
     product is split into 18 x 18 partial products, each with its own operand
     registers and two product registers (placement: the multipliers sit in rows across
     the die, so the nets to and from them get a cycle each)."""
-    if node.op in ("input", "const") or combinational(node):
+    if node.op in (Op.INPUT, Op.CONST) or combinational(node):
         return 0
-    if node.op == "mul":
+    if node.op is Op.MUL:
         if not deep:
             return 2  # registered product, then round/saturate
         a, b = (operand_bits(x.fmt) for x in node.args)
         # operands, partials, their copies, the adder tree, cast
         return 3 + (mul_chunks(a) * mul_chunks(b) - 1).bit_length() + 1
-    if node.op in ("add", "sub"):
+    if node.op in (Op.ADD, Op.SUB):
         return 2 if deep else 1
-    if node.op == "sqrt":
+    if node.op is Op.SQRT:
         return -(-sqrt_root_bits(node) // digits) + 1
-    if node.op == "div":
+    if node.op is Op.DIV:
         return -(-div_quotient_bits(node) // digits) + 2
     return 1
 
@@ -93,10 +91,10 @@ def schedule(graph, digits=1, deep=False, chain=0, ii=1):
     t, lat, depth = {}, {}, {}  # depth: chained operations since the last register
     groups = []  # [tiling key, {start modulo ii: node index}]
     for n in graph.nodes:
-        if n.op == "const" or (n.op == "input" and n.attrs["scope"] == "meas"):
+        if n.op is Op.CONST or (n.op is Op.INPUT and n.attrs["scope"] == "meas"):
             t[n.index], lat[n.index], depth[n.index] = None, 0, 0
             continue
-        if n.op == "input":
+        if n.op is Op.INPUT:
             t[n.index], lat[n.index], depth[n.index] = 0, 0, 0
             continue
         start = max([t[a.index] for a in n.args if t[a.index] is not None], default=0)
@@ -111,7 +109,7 @@ def schedule(graph, digits=1, deep=False, chain=0, ii=1):
             if d:
                 start += 1  # its operands get a register first
             lat[n.index], depth[n.index] = latency(n, digits, deep), 0
-            if n.op == "mul" and ii > 1:
+            if n.op is Op.MUL and ii > 1:
                 start += _join(groups, tiling(n), start, ii, n.index)
         t[n.index] = start + lat[n.index]
     tile = {}

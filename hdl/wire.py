@@ -207,7 +207,7 @@ def graph_id(graph):
     for n in graph.nodes:
         attrs = ",".join(f"{k}={attr(n, k)}" for k in sorted(n.attrs))
         guard = -1 if n.guard is None else n.guard.index
-        lines.append(f"{n.index}:{n.op}:{n.fmt!r}:{[a.index for a in n.args]}:{guard}:"
+        lines.append(f"{n.index}:{n.op.value}:{n.fmt!r}:{[a.index for a in n.args]}:{guard}:"
                      f"{n.name}:{int(n.saturates)}:{attrs}")
     for name, n in graph.outputs.items():
         lines.append(f"out:{name}:{n.index}")

@@ -19,6 +19,7 @@ from golden.fixed.datapath import (
     prepare_particles,
 )
 from golden.fixed.formats import FORMATS as F
+from golden.fixed.ops import Op
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, log_lik
 from golden.model.prior import Noise
@@ -198,7 +199,7 @@ def test_the_particle_inputs_are_the_documented_ones():
     """The full lane holds R_e, the fast one its axis column (the record's fields)."""
     for general, want in ((True, PARTICLE_INPUTS + GENERAL_INPUTS), (False, FAST_PARTICLE_INPUTS)):
         g = build_lane(general=general)
-        assert [n.name for n in g.nodes if n.op == "input" and n.attrs["scope"] == "particle"] == want
+        assert [n.name for n in g.nodes if n.op is Op.INPUT and n.attrs["scope"] == "particle"] == want
 
 
 def test_the_formats_table_sets_the_hardware_widths():

@@ -9,6 +9,7 @@ from cases import edge_batch, saturating_measurement, surface_batch
 
 from golden.fixed import formats as FX
 from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.fixed.ops import Op
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants
 from golden.model.prior import Noise
@@ -193,7 +194,7 @@ def test_wires_fitting_scales_and_rounding_carries_equal_model(chain, ii):
     assert np.array_equal(flags & FX.FLAG_OVERFLOW != 0, want_ovf) and want_ovf[:20].all()
     from hdl.schedule import schedule
     lat = schedule(g, digits=1, deep=True, chain=chain, ii=ii).lat
-    free = [n for n in g.nodes if n.op == "wire" or n.attrs.get("fits")]
+    free = [n for n in g.nodes if n.op is Op.WIRE or n.attrs.get("fits")]
     assert len(free) == 5 and all(lat[n.index] == 0 for n in free)  # no register, no chain slot
     assert not any(n.saturates for n in free)
 
@@ -280,7 +281,7 @@ def test_shared_multipliers_have_one_tiling_and_distinct_phases():
     for i, (g, members, phase) in timing.tile.items():
         assert (timing.time[i] - timing.lat[i]) % 4 == phase and i in members
         groups[g] = members
-    assert len(groups) < sum(n.op == "mul" for n in graph.nodes) / 3
+    assert len(groups) < sum(n.op is Op.MUL for n in graph.nodes) / 3
     for members in groups.values():
         assert 1 <= len(members) <= 4
         assert len({tiling(graph.nodes[i]) for i in members}) == 1

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .dataflow import INT64_BITS, _shift_bits, root_bits, scaled_fmt
+from .ops import SATURATING, Op
 
 _KERNELS = {}
 
@@ -68,34 +69,34 @@ def _source(graph):
     for n in graph.nodes:
         k, op, f = n.index, n.op, [x.fmt for x in n.args]
         a = [f"v{x.index}" for x in n.args]
-        if op == "input":
+        if op is Op.INPUT:
             src = (f"P[{p_inputs.index(n.name)}, i]" if n.attrs["scope"] == "particle"
                    else f"M[{m_inputs.index(n.name)}, i]")
             body.append(f"v{k} = {src}")
-        elif op == "const":
+        elif op is Op.CONST:
             body.append(f"v{k} = {int(n.attrs['value'])}")
-        elif op in ("add", "sub"):
+        elif op in (Op.ADD, Op.SUB):
             frac = max(f[0].frac, f[1].frac)
             bits = max(f[0].width + frac - f[0].frac, f[1].width + frac - f[1].frac) + 1
             _fits(bits)
-            sign = "+" if op == "add" else "-"
+            sign = "+" if op is Op.ADD else "-"
             body.append(f"x = {_aligned(a[0], f[0], frac)} {sign} {_aligned(a[1], f[1], frac)}")
             _cast(body, k, "x", type(n.fmt)(bits, frac), n.fmt)
-        elif op == "mul":
+        elif op is Op.MUL:
             bits = f[0].width + f[1].width
             _fits(bits)
             body.append(f"x = {a[0]} * {a[1]}")
             _cast(body, k, "x", type(n.fmt)(bits, f[0].frac + f[1].frac), n.fmt)
-        elif op == "cast":
+        elif op is Op.CAST:
             _cast(body, k, a[0], f[0], n.fmt)
-        elif op == "shr":
+        elif op is Op.SHR:
             body.append(f"v{k} = {a[0]} >> {n.attrs['k']}")
-        elif op in ("scale", "wire"):
+        elif op in (Op.SCALE, Op.WIRE):
             _cast(body, k, a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt)
-        elif op == "shl":
+        elif op is Op.SHL:
             _fits(n.fmt.width)
             body.append(f"v{k} = {a[0]} << {a[1]}")
-        elif op == "div":
+        elif op is Op.DIV:
             s = n.fmt.frac - f[0].frac + f[1].frac
             _fits(f[0].width + s)
             body += [f"num = {a[0]} << {s}", f"den = {a[1]}",
@@ -104,7 +105,7 @@ def _source(graph):
             _cast(body, k, "q", n.fmt, n.fmt)
             body += ["if den == 0:", f"    v{k} = {n.fmt.hi} if {a[0]} >= 0 else {n.fmt.lo}",
                      f"    c{k} = True"]
-        elif op == "sqrt":
+        elif op is Op.SQRT:
             s = _shift_bits(f[0], n.fmt)
             _fits(f[0].width + s)
             root_bits(f[0], n.fmt)
@@ -114,21 +115,21 @@ def _source(graph):
                      "    if r * r > x:", "        r -= 1",
                      "    if (r + 1) * (r + 1) <= x:", "        r += 1"]
             _cast(body, k, "r", n.fmt, n.fmt)
-        elif op == "mux":
+        elif op is Op.MUX:
             body.append(f"v{k} = {a[1]} if {a[0]} != 0 else {a[2]}")
-        elif op == "lt":
+        elif op is Op.LT:
             frac = max(f[0].frac, f[1].frac)
             _fits(max(f[0].width + frac - f[0].frac, f[1].width + frac - f[1].frac))
             body.append(f"v{k} = 1 if {_aligned(a[0], f[0], frac)} < {_aligned(a[1], f[1], frac)} else 0")
-        elif op == "eqk":
+        elif op is Op.EQK:
             body.append(f"v{k} = 1 if {a[0]} == {int(n.attrs['k'])} else 0")
-        elif op == "and":
+        elif op is Op.AND:
             body.append(f"v{k} = {a[0]} & {a[1]}")
-        elif op == "or":
+        elif op is Op.OR:
             body.append(f"v{k} = {a[0]} | {a[1]}")
-        elif op == "not":
+        elif op is Op.NOT:
             body.append(f"v{k} = 1 - {a[0]}")
-        elif op == "lut":
+        elif op is Op.LUT:
             t = f"T{len(tables)}"
             tables.append(np.array(n.attrs["table"], dtype=np.int64))
             table_nodes.append(n.index)
@@ -140,7 +141,7 @@ def _source(graph):
         else:
             raise _TooWide  # an operation this compiler does not know: NumPy's path
         gate = "" if n.guard is None else f" and v{n.guard.index} != 0"
-        if n.saturates and op in ("add", "sub", "mul", "cast", "scale", "div", "sqrt"):
+        if n.saturates and op in SATURATING:
             body.append(f"if c{k}{gate}:")
             body.append("    ovf = True")
         if n.attrs.get("fits"):  # the builder's claim (dataflow's ``scale``), checked here too

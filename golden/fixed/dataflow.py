@@ -51,6 +51,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .ops import Op
+
 INT64_BITS = 62  # intermediate results up to this many bits are computed in int64
 # batches of at least this many rows run the graph compiled by Numba (``compiled``),
 # when it fits int64; None: always NumPy
@@ -100,7 +102,7 @@ BOOL = Fmt(1, 0, signed=False)
 
 @dataclass(eq=False)
 class Node:
-    op: str
+    op: Op
     args: tuple
     fmt: Fmt
     attrs: dict = field(default_factory=dict)
@@ -110,7 +112,7 @@ class Node:
     saturates: bool = False  # records an overflow bit (a cast that can clip)
 
     def __repr__(self):
-        return f"<{self.op} {self.name or self.index} {self.fmt}>"
+        return f"<{self.op.value} {self.name or self.index} {self.fmt}>"
 
 
 def _shift_bits(a_fmt, out_fmt):
@@ -169,36 +171,36 @@ class Graph:
     def input(self, name, fmt, scope="particle"):
         if name in self.inputs:
             raise ValueError(f"input {name!r} declared twice")
-        node = self._add("input", (), fmt, name, scope=scope)
+        node = self._add(Op.INPUT, (), fmt, name, scope=scope)
         self.inputs[name] = node
         return node
 
     def const(self, value, fmt, name=""):
         """A constant given as a real number (quantised to ``fmt``)."""
-        return self._add("const", (), fmt, name, value=int(fmt.quantise(value, name or "const")))
+        return self._add(Op.CONST, (), fmt, name, value=int(fmt.quantise(value, name or "const")))
 
     def cast(self, a, fmt, name=""):
-        return self._add("cast", (a,), fmt, name, saturates=_can_clip(a.fmt, fmt))
+        return self._add(Op.CAST, (a,), fmt, name, saturates=_can_clip(a.fmt, fmt))
 
     def add(self, a, b, fmt, name=""):
-        return self._add("add", (a, b), fmt, name, saturates=True)
+        return self._add(Op.ADD, (a, b), fmt, name, saturates=True)
 
     def sub(self, a, b, fmt, name=""):
-        return self._add("sub", (a, b), fmt, name, saturates=True)
+        return self._add(Op.SUB, (a, b), fmt, name, saturates=True)
 
     def mul(self, a, b, fmt, name=""):
-        return self._add("mul", (a, b), fmt, name, saturates=True)
+        return self._add(Op.MUL, (a, b), fmt, name, saturates=True)
 
     def shr(self, a, k, name=""):
-        return self._add("shr", (a,), a.fmt, name, k=int(k))
+        return self._add(Op.SHR, (a,), a.fmt, name, k=int(k))
 
     def scale(self, a, k, fmt, name="", fits=False):
         """a * 2**k (k a constant integer) cast to fmt. ``fits``: it never clips where
         its guard holds (the guard is the test that it fits), so it needs no saturation:
         ``evaluate`` checks the claim on every row it evaluates."""
         if fits:
-            return self._add("scale", (a,), fmt, name, k=int(k), fits=True)
-        return self._add("scale", (a,), fmt, name, saturates=_can_clip(scaled_fmt(a.fmt, k), fmt), k=int(k))
+            return self._add(Op.SCALE, (a,), fmt, name, k=int(k), fits=True)
+        return self._add(Op.SCALE, (a,), fmt, name, saturates=_can_clip(scaled_fmt(a.fmt, k), fmt), k=int(k))
 
     def wire(self, a, fmt, k=0, name=""):
         """a * 2**k in fmt, exactly: fmt must hold all of a's values times 2**k (at least
@@ -209,7 +211,7 @@ class Graph:
             raise ValueError(f"wire {name}: {fmt} does not hold {a.fmt} times 2**{k} exactly")
         if k == 0 and fmt == a.fmt:
             return a
-        return self._add("wire", (a,), fmt, name, k=int(k))
+        return self._add(Op.WIRE, (a,), fmt, name, k=int(k))
 
     def shl(self, a, k, e0, name=""):
         """a * 2**(k + e0), exact: a shifted left by the unsigned node k (a run-time
@@ -217,38 +219,38 @@ class Graph:
         with e0 fewer fractional bits."""
         if k.fmt.signed or k.fmt.frac:
             raise ValueError(f"shl {name}: the shift must be an unsigned integer, not {k.fmt}")
-        return self._add("shl", (a, k), Fmt(a.fmt.width + 2**k.fmt.width - 1, a.fmt.frac - int(e0)),
+        return self._add(Op.SHL, (a, k), Fmt(a.fmt.width + 2**k.fmt.width - 1, a.fmt.frac - int(e0)),
                          name, e0=int(e0))
 
     def div(self, a, b, fmt, name=""):
         if fmt.frac - a.fmt.frac + b.fmt.frac < 0:
             raise ValueError(f"div {name}: output fraction too small for {a.fmt}/{b.fmt}")
-        return self._add("div", (a, b), fmt, name, saturates=True)
+        return self._add(Op.DIV, (a, b), fmt, name, saturates=True)
 
     def sqrt(self, a, fmt, name=""):
         if _shift_bits(a.fmt, fmt) < 0:
             raise ValueError(f"sqrt {name}: need 2*frac_out >= frac_in ({a.fmt} -> {fmt})")
-        return self._add("sqrt", (a,), fmt, name, saturates=True)
+        return self._add(Op.SQRT, (a,), fmt, name, saturates=True)
 
     def mux(self, sel, a, b, name=""):
         if a.fmt != b.fmt:
             raise ValueError(f"mux {name}: operand formats differ ({a.fmt}, {b.fmt})")
-        return self._add("mux", (sel, a, b), a.fmt, name)
+        return self._add(Op.MUX, (sel, a, b), a.fmt, name)
 
     def lt(self, a, b, name=""):
-        return self._add("lt", (a, b), BOOL, name)
+        return self._add(Op.LT, (a, b), BOOL, name)
 
     def eq(self, a, k, name=""):
-        return self._add("eqk", (a,), BOOL, name, k=int(k))
+        return self._add(Op.EQK, (a,), BOOL, name, k=int(k))
 
     def and_(self, a, b, name=""):
-        return self._add("and", (a, b), BOOL, name)
+        return self._add(Op.AND, (a, b), BOOL, name)
 
     def or_(self, a, b, name=""):
-        return self._add("or", (a, b), BOOL, name)
+        return self._add(Op.OR, (a, b), BOOL, name)
 
     def not_(self, a, name=""):
-        return self._add("not", (a,), BOOL, name)
+        return self._add(Op.NOT, (a,), BOOL, name)
 
     def lut(self, a, table, fmt, lo, step_log2, name="", loadable=False):
         """``table[clamp(round((a - lo) / 2**step_log2), 0, len - 1)]``; ``table`` holds
@@ -261,13 +263,13 @@ class Graph:
         if loadable and not name:
             raise ValueError("a loadable lut needs a name (the tables' key)")
         table = fmt.quantise(np.asarray(table, dtype=float), f"lut {name} table")
-        return self._add("lut", (a,), fmt, name, table=tuple(int(v) for v in table),
+        return self._add(Op.LUT, (a,), fmt, name, table=tuple(int(v) for v in table),
                          lo=int(a.fmt.quantise(lo)), shift=shift, loadable=bool(loadable))
 
     @property
     def tables(self):
         """The loadable luts by name."""
-        return {n.name: n for n in self.nodes if n.op == "lut" and n.attrs["loadable"]}
+        return {n.name: n for n in self.nodes if n.op is Op.LUT and n.attrs["loadable"]}
 
     def check_tables(self, tables):
         """``tables`` (name -> int array) for the loadable luts, checked: every name a
@@ -407,51 +409,56 @@ def sqrt_int(x, a, fmt):
     return cast_int(r, Fmt(root_bits(a, fmt) + 1, fmt.frac), fmt)
 
 
+def _aligned_pair(a, f, extra):
+    """Both operands at the finer fraction, as integers of the wider width (+ extra)."""
+    frac = max(f[0].frac, f[1].frac)
+    bits = max(f[0].width + frac - f[0].frac, f[1].width + frac - f[1].frac) + extra
+    return _int(_align(a[0], f[0], frac), bits), _int(_align(a[1], f[1], frac), bits), Fmt(bits, frac)
+
+
+def _eval_add(n, a, f, tables):
+    x, y, fmt = _aligned_pair(a, f, 1)
+    return cast_int(x + y if n.op is Op.ADD else x - y, fmt, n.fmt)
+
+
+def _eval_lt(n, a, f, tables):
+    x, y, _ = _aligned_pair(a, f, 0)
+    return np.asarray(x < y).astype(np.int64), None
+
+
+def _eval_lut(n, a, f, tables):
+    table = tables.get(n.index) if tables else None
+    table = np.array(n.attrs["table"], dtype=np.int64) if table is None else table
+    s = n.attrs["shift"]
+    idx = (a[0] - n.attrs["lo"] + (1 << (s - 1))) >> s
+    return table[np.clip(idx, 0, len(table) - 1)], None
+
+
+# Each operation's exact semantics: (node, operand values, operand formats, tables) ->
+# (value, clip bits or None). INPUT and CONST are the evaluator's own.
+_EVAL = {
+    Op.ADD: _eval_add,
+    Op.SUB: _eval_add,
+    Op.MUL: lambda n, a, f, t: mul_int(a[0], f[0], a[1], f[1], n.fmt),
+    Op.CAST: lambda n, a, f, t: cast_int(a[0], f[0], n.fmt),
+    Op.SHR: lambda n, a, f, t: (a[0] >> n.attrs["k"], None),
+    Op.SCALE: lambda n, a, f, t: cast_int(a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt),
+    Op.WIRE: lambda n, a, f, t: cast_int(a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt),
+    Op.SHL: lambda n, a, f, t: (np.left_shift(_int(np.asarray(a[0]), n.fmt.width), np.asarray(a[1])), None),
+    Op.DIV: lambda n, a, f, t: div_int(a[0], f[0], a[1], f[1], n.fmt),
+    Op.SQRT: lambda n, a, f, t: sqrt_int(a[0], f[0], n.fmt),
+    Op.MUX: lambda n, a, f, t: (np.where(a[0].astype(bool), a[1], a[2]).astype(np.int64), None),
+    Op.LT: _eval_lt,
+    Op.EQK: lambda n, a, f, t: ((a[0] == n.attrs["k"]).astype(np.int64), None),
+    Op.AND: lambda n, a, f, t: (a[0] & a[1], None),
+    Op.OR: lambda n, a, f, t: (a[0] | a[1], None),
+    Op.NOT: lambda n, a, f, t: (1 - a[0], None),
+    Op.LUT: _eval_lut,
+}
+
+
 def _eval_node(n, vals, tables=None):
-    a = [vals[x.index] for x in n.args]
-    f = [x.fmt for x in n.args]
-    op = n.op
-    if op in ("add", "sub"):
-        frac = max(f[0].frac, f[1].frac)
-        bits = max(f[0].width + frac - f[0].frac, f[1].width + frac - f[1].frac) + 1
-        x, y = _int(_align(a[0], f[0], frac), bits), _int(_align(a[1], f[1], frac), bits)
-        return cast_int(x + y if op == "add" else x - y, Fmt(bits, frac), n.fmt)
-    if op == "mul":
-        return mul_int(a[0], f[0], a[1], f[1], n.fmt)
-    if op == "cast":
-        return cast_int(a[0], f[0], n.fmt)
-    if op == "shr":
-        return a[0] >> n.attrs["k"], None
-    if op in ("scale", "wire"):
-        return cast_int(a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt)
-    if op == "shl":
-        return np.left_shift(_int(np.asarray(a[0]), n.fmt.width), np.asarray(a[1])), None
-    if op == "div":
-        return div_int(a[0], f[0], a[1], f[1], n.fmt)
-    if op == "sqrt":
-        return sqrt_int(a[0], f[0], n.fmt)
-    if op == "mux":
-        return np.where(a[0].astype(bool), a[1], a[2]).astype(np.int64), None
-    if op == "lt":
-        frac = max(f[0].frac, f[1].frac)
-        bits = max(f[0].width + frac - f[0].frac, f[1].width + frac - f[1].frac)
-        x, y = _int(_align(a[0], f[0], frac), bits), _int(_align(a[1], f[1], frac), bits)
-        return np.asarray(x < y).astype(np.int64), None
-    if op == "eqk":
-        return (a[0] == n.attrs["k"]).astype(np.int64), None
-    if op == "and":
-        return a[0] & a[1], None
-    if op == "or":
-        return a[0] | a[1], None
-    if op == "not":
-        return 1 - a[0], None
-    if op == "lut":
-        table = tables.get(n.index) if tables else None
-        table = np.array(n.attrs["table"], dtype=np.int64) if table is None else table
-        s = n.attrs["shift"]
-        idx = (a[0] - n.attrs["lo"] + (1 << (s - 1))) >> s
-        return table[np.clip(idx, 0, len(table) - 1)], None
-    raise AssertionError(f"unknown op {op}")
+    return _EVAL[n.op](n, [vals[x.index] for x in n.args], [x.fmt for x in n.args], tables)
 
 
 def _check_input(node, src):
@@ -499,11 +506,11 @@ def evaluate(graph, particle, meas, masked=True, clips=None, tables=None):
     zero.setflags(write=False)
     rows_of = {}  # guard index -> the rows where it holds (None: all)
     for n in graph.nodes:
-        if n.op == "input":
+        if n.op is Op.INPUT:
             src = particle if n.attrs["scope"] == "particle" else meas
             vals[n.index] = np.broadcast_to(_check_input(n, src), (n_rows,))
             continue
-        if n.op == "const":
+        if n.op is Op.CONST:
             vals[n.index] = np.full(n_rows, n.attrs["value"], dtype=np.int64)
             continue
         rows = None
@@ -531,7 +538,7 @@ def evaluate(graph, particle, meas, masked=True, clips=None, tables=None):
             _check_fits(n, clipped if rows is not None or n.guard is None
                         else clipped & vals[n.guard.index].astype(bool))
         if clips is not None and clipped is not None and n.saturates and np.any(clipped):
-            key = f"{n.op}:{n.name or n.index}"
+            key = f"{n.op.value}:{n.name or n.index}"
             clips[key] = clips.get(key, 0) + int(np.sum(clipped))
         vals[n.index] = np.asarray(v, dtype=np.int64)
     out = {k: vals[node.index] for k, node in graph.outputs.items()}
