@@ -1,5 +1,5 @@
 """The likelihood datapath in Amaranth: ``Lanes`` turns the dataflow graph of
-``golden.fixed.datapath.build_lane`` into ``lanes`` identical pipelines that accept one
+``golden.fixed.lane.build_lane`` into ``lanes`` identical pipelines that accept one
 particle each every ``ii`` clocks (the initiation interval; 1 by default, and then every
 product has its own multiplier; with ``ii`` > 1 up to ``ii`` products of one tiling share
 one, each reading its operands at its own phase of a counter modulo ``ii``).

@@ -2,7 +2,7 @@
 chaining the clock allows, measured by place and route rather than guessed.
 
 ``bisection_slice(steps)`` is a graph of ``steps`` Bernstein steps
-(``golden.fixed.datapath._bisect_step``) on seven coefficients; ``ProbeTop`` puts it on
+(``golden.fixed.bisection.bisect_step``) on seven coefficients; ``ProbeTop`` puts it on
 the board as the lane builds it (deep, radix 2, ``chain``): a 384-bit linear cellular
 automaton (rules 90 and 150, so no two input bits are equal and yosys merges none of the
 lane's input registers) feeds a particle a clock, and every result bit is XOR-reduced by
@@ -19,8 +19,8 @@ from pathlib import Path
 from amaranth.hdl import Cat, Module, Signal
 from amaranth.lib import io, wiring
 
+from golden.fixed.bisection import bisect_step, step_fmt
 from golden.fixed.dataflow import BOOL, Fmt, Graph
-from golden.fixed.datapath import _bisect_step, _step_fmt
 
 from . import build as hb
 from .lane import Lanes
@@ -32,16 +32,16 @@ XOR_FAN_IN = 16
 
 
 def bisection_slice(steps=4):
-    """``steps`` bisection steps from coefficients b0..b6 (``_step_fmt(0)``) and the
+    """``steps`` bisection steps from coefficients b0..b6 (``step_fmt(0)``) and the
     ``outside`` bit; outputs ``ll``, the sum of the last coefficients, and ``r``, the
     last go bits (so every coefficient and every step's choice reaches a pin)."""
     g = Graph()
-    b = [g.input(f"b{m}", _step_fmt(0)) for m in range(7)]
+    b = [g.input(f"b{m}", step_fmt(0)) for m in range(7)]
     outside = g.input("outside", BOOL)
     g.input("unused", BOOL, "meas")
     gos = []
     for k in range(1, steps + 1):
-        b, go = _bisect_step(g, b, outside, k)
+        b, go = bisect_step(g, b, outside, k)
         gos.append(go)
     f, gf = b[0].fmt, Fmt(steps + 2, 0)
     g.output("ll", g.sum(b, Fmt(f.width + 3, f.frac), "ll"))

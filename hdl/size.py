@@ -13,7 +13,7 @@ from pathlib import Path
 
 from amaranth.back import rtlil
 
-from golden.fixed.datapath import build_lane
+from golden.fixed.lane import build_lane
 
 from .build import BuildError, _run_tool, _tool_versions
 from .lane import Lanes

@@ -32,7 +32,8 @@ from amaranth.hdl import EnableInserter, Module, Signal
 from amaranth.lib import io, stream, wiring
 from amaranth.lib.wiring import In, Out, connect, flipped
 
-from golden.fixed.datapath import build_lane, check_noise
+from golden.fixed.host import check_noise
+from golden.fixed.lane import build_lane
 
 from .engine import Controller, ParticleStore, Responder, ResultCollector, Sequencer, Summaries
 from .engine.store import check_geometry
@@ -70,7 +71,7 @@ class ParticleEngine(wiring.Component):
     Parameters
     ----------
     graph : golden.fixed.dataflow.Graph
-        The lane (``golden.fixed.datapath.build_lane``).
+        The lane (``golden.fixed.lane.build_lane``).
     lanes : int, a power of two, 1..16
         Particles per beat; the stores are split into ``lanes`` memories (particle i
         in memory ``i % lanes`` at address ``i // lanes``), read together.

@@ -66,7 +66,7 @@ SET_TABLE (0x07)    :data:`LoadHeaderLayout`,    (none)                         
 ==================  ===========================  =============================  =================================
 
 SET_TABLE writes entries start.. of the lane's loadable table (the cone normaliser's,
-``golden.fixed.datapath.cone_table``: 512 entries of 3 bytes) into every lane; the
+``golden.fixed.host.cone_table``: 512 entries of 3 bytes) into every lane; the
 noise constants travel in each measurement record. So the noise model is run-time
 data: the host loads the table for its noise model after connecting. Any other cmd:
 UNKNOWN_CMD.  The summary is the last run's: per kind code 0..15 (15: no

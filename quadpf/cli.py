@@ -51,10 +51,11 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
         raise UsageError("--vcd needs --simulator amaranth (the Verilator build writes no waveforms)")
     if name == "float":
         return None
-    from golden.fixed.datapath import GENERAL_CODES, FixedModel
+    from golden.fixed.lane import GENERAL_CODES
+    from golden.fixed.model import FixedModel
     from golden.model.kinds import KINDS
     general = any(KINDS[o.kind].code in GENERAL_CODES for o in prior.objects)
-    from golden.fixed.datapath import DatapathInputError, check_noise
+    from golden.fixed.host import DatapathInputError, check_noise
     try:
         check_noise(prior.noise)
     except DatapathInputError as e:
@@ -81,7 +82,7 @@ def _simulated_board(prior, simulator, baud):
     behind its UART pair at ``baud``, through the ``Driver`` (which loads the prior's
     noise model). One lane, where the bitstream has ``hdl.top.DEFAULT_LANES``: the
     results are the same bit for bit (tests/test_top.py), the simulation half the size."""
-    from golden.fixed.datapath import build_lane
+    from golden.fixed.lane import build_lane
     from hdl.build import load_board
     from hdl.top import BoardTop
     from sim.transport import SimTransport

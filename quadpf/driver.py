@@ -4,7 +4,7 @@
 ``Driver(transport)`` speaks the commands (``status``, ``load_particles``,
 ``set_measurement``, ``run``, ``read_results``, ``read_summary``) and serves as a
 likelihood backend of the golden filter: ``log_lik`` and ``evaluate_regs`` have the
-signatures of ``golden.fixed.datapath.FixedModel``'s and return the board's numbers (batches
+signatures of ``golden.fixed.model.FixedModel``'s and return the board's numbers (batches
 larger than the board's store are split; loads and reads are cut to its maximum
 payload).  ``log_lik_sum`` (the resample-move's history re-evaluation) is the host's
 bit-equal NumPy model, as in the ``rtl`` backend.
@@ -155,7 +155,7 @@ class Driver:
         The noise model: run-time data, loaded into the board (``set_noise``: its cone
         table; its constants travel in each measurement). Default ``Noise()``.
     steps, general :
-        The lane the board was built with (``golden.fixed.datapath.build_lane``; general
+        The lane the board was built with (``golden.fixed.lane.build_lane``; general
         None: the board's, from its features); checked against the board's graph id
         when ``check`` is true.
     cache : bool
@@ -167,8 +167,8 @@ class Driver:
 
     def __init__(self, transport, noise=None, steps=None, general=None, *, check=True,
                  cache=True, poll_limit=10000):
-        from golden.fixed.datapath import build_lane
         from golden.fixed.formats import BISECTION_STEPS
+        from golden.fixed.lane import build_lane
         from golden.model.prior import Noise
         self.transport = transport
         self.poll_limit = poll_limit
@@ -206,9 +206,9 @@ class Driver:
     def set_noise(self, noise):
         """Make ``noise`` the board's noise model: its cone table over SET_TABLE (the
         constants 1/sigma go with each measurement). A noise model outside the formats'
-        ranges is refused (``golden.fixed.datapath.DatapathInputError``) before anything
+        ranges is refused (``golden.fixed.host.DatapathInputError``) before anything
         is sent."""
-        from golden.fixed.datapath import cone_table
+        from golden.fixed.host import cone_table
         table = cone_table(noise)
         layout = W.table_entry_layout(self.graph)
         per = (self.max_payload - W.LOAD_HEADER_BYTES) // W.record_bytes(layout)
@@ -223,7 +223,7 @@ class Driver:
     def check_kinds(self, prior):
         """A LinkError naming the objects of ``prior`` whose kinds this board's lane does
         not carry (a general quadric on the closed-form configuration)."""
-        from golden.fixed.datapath import GENERAL_CODES
+        from golden.fixed.lane import GENERAL_CODES
         from golden.model.kinds import KINDS
         if self.general:
             return
@@ -299,7 +299,7 @@ class Driver:
         self._board_records = None
 
     def load_particles(self, regs, start=0):
-        """Store particles (a dict of int arrays, ``golden.fixed.datapath.prepare_particles``'s
+        """Store particles (a dict of int arrays, ``golden.fixed.host.prepare_particles``'s
         registers) at ``start``..; returns the board's stored count."""
         n = _rows(regs, self.p_layout)
         if start < 0 or start + n > self.capacity:
@@ -338,7 +338,7 @@ class Driver:
         return stored
 
     def set_measurement(self, meas_regs):
-        """Set the measurement registers (``golden.fixed.datapath.prepare_measurement``)."""
+        """Set the measurement registers (``golden.fixed.host.prepare_measurement``)."""
         missing = [k for k in self.m_layout.members if k not in meas_regs]
         if missing:
             raise ValueError(f"measurement registers {missing} are missing")
@@ -398,8 +398,8 @@ class Driver:
 
     def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
         """``golden.model.likelihood.log_lik`` through the board: (log L, flags)."""
-        from golden.fixed.datapath import prepare
         from golden.fixed.formats import FORMATS
+        from golden.fixed.host import prepare
         ll, _, flags = self.evaluate_regs(*prepare(kind, R_e, p_e, l, delta, c, meas, const,
                                                    self.general))
         return FORMATS["ll"].real(ll), flags
@@ -407,7 +407,7 @@ class Driver:
     def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):
         """The resample-move's history sum: the host's bit-equal model (``FixedModel``)."""
         if self._host_model is None:
-            from golden.fixed.datapath import FixedModel
+            from golden.fixed.model import FixedModel
             self._host_model = FixedModel(self.noise, self.steps, self.general)
         return self._host_model.log_lik_sum(kind, R_e, p_e, l, delta, c, batch, const)
 

@@ -44,7 +44,8 @@ def _sets(n, seed):
 def bench_model(n=40_000, seed=0):
     """Evaluations per second of FixedModel.log_lik (host preparation included) and of
     the integer graph alone."""
-    from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
+    from golden.fixed.host import prepare_measurement, prepare_particles
+    from golden.fixed.model import FixedModel
     sets, meas, const, noise = _sets(n, seed)
     model = FixedModel(noise)
     out = {}
@@ -61,7 +62,8 @@ def bench_model(n=40_000, seed=0):
 def bench_rtl(seed=0):
     """Latency, II and simulation speed of the closed-form lane and of the full lane, in
     Amaranth's simulator and in Verilator (whose build, cached, is not timed)."""
-    from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
+    from golden.fixed.host import prepare_measurement, prepare_particles
+    from golden.fixed.model import FixedModel
     from sim.harness import RtlDatapath
     sets, meas, const, noise = _sets(20000, seed)
     out = {}

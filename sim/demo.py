@@ -14,7 +14,7 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from golden.fixed.datapath import FixedModel
+from golden.fixed.model import FixedModel
 from golden.model.filter import FilterConfig, run
 from golden.scenes.demo import make_demo
 from golden.scenes.score import param_differences

@@ -17,7 +17,8 @@ import numpy as np
 from amaranth.lib import data
 from amaranth.sim import Simulator
 
-from golden.fixed.datapath import KIND_NONE, FixedModel
+from golden.fixed.lane import KIND_NONE
+from golden.fixed.model import FixedModel
 from hdl.lane import Lanes
 from hdl.wire import (
     graph_id,
@@ -182,7 +183,7 @@ class RtlDatapath:
         return n
 
     def run(self, particle, meas):
-        """Integer registers in (as ``golden.fixed.datapath.prepare_*`` make them); returns
+        """Integer registers in (as ``golden.fixed.host.prepare_*`` make them); returns
         (ll, r, flags) int arrays (N,) and the cycles the batch took."""
         if self._closed:
             raise HarnessError("the simulation is closed")

@@ -147,7 +147,8 @@ def worst_errors(noise, kinds, rounds=6, seed=7, n=2000):
     medial axis, where the closest point jumps between two branches) is not a precision
     question: skipped."""
     from golden.fixed import formats as FX
-    from golden.fixed.datapath import FixedModel, anchor_point, prepare_measurement, prepare_particles
+    from golden.fixed.host import anchor_point, prepare_measurement, prepare_particles
+    from golden.fixed.model import FixedModel
     from golden.model.likelihood import Constants, log_lik
     model, const, F = FixedModel(noise), Constants.from_noise(noise), FX.FORMATS
     rng = np.random.default_rng(seed)

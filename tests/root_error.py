@@ -15,7 +15,9 @@ from cases import surface_batch
 
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import evaluate
-from golden.fixed.datapath import GENERAL_CODES, FixedModel, anchor_point, prepare_measurement, prepare_particles
+from golden.fixed.host import anchor_point, prepare_measurement, prepare_particles
+from golden.fixed.lane import GENERAL_CODES
+from golden.fixed.model import FixedModel
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants
 from golden.model.prior import Noise

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from golden.fixed.datapath import FixedModel
+from golden.fixed.model import FixedModel
 from golden.model.filter import FilterConfig, run
 from golden.scenes.score import param_differences
 

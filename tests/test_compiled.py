@@ -7,7 +7,8 @@ from cases import edge_batch, saturating_measurement, surface_batch
 
 import golden.fixed.dataflow as D
 from golden.fixed.compiled import compile_graph
-from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.fixed.host import prepare_measurement, prepare_particles
+from golden.fixed.model import FixedModel
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants
 from golden.model.prior import Noise

@@ -7,18 +7,10 @@ from root_error import root_errors
 
 from golden.fixed import formats as FX
 from golden.fixed.dataflow import Fmt, Graph, evaluate
-from golden.fixed.datapath import (
-    FAST_PARTICLE_INPUTS,
-    GENERAL_INPUTS,
-    PARTICLE_INPUTS,
-    DatapathInputError,
-    FixedModel,
-    anchor_point,
-    build_lane,
-    prepare_measurement,
-    prepare_particles,
-)
 from golden.fixed.formats import FORMATS as F
+from golden.fixed.host import DatapathInputError, anchor_point, prepare_measurement, prepare_particles
+from golden.fixed.lane import FAST_PARTICLE_INPUTS, GENERAL_INPUTS, PARTICLE_INPUTS, build_lane
+from golden.fixed.model import FixedModel
 from golden.fixed.ops import Op
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, log_lik
@@ -303,7 +295,7 @@ def test_a_sphere_beyond_the_local_range_is_far_not_an_overflow(model):
 def test_noise_constants_are_mantissa_and_exponent_over_their_ranges():
     """Each 1/sigma = m 2**(k + e0), m in [1, 2) to 2**-17 relative, k within its 4 bits
     at both ends of the sigma's range (NOISE_SCALES' e0 is floor(log2(1/high)))."""
-    from golden.fixed.datapath import _mantissa_exponent
+    from golden.fixed.host import _mantissa_exponent
     for s, (sigma, e0) in FX.NOISE_SCALES.items():
         lo, hi = FX.NOISE_RANGES[sigma]
         assert e0 == int(np.floor(np.log2(1.0 / hi)))
@@ -329,19 +321,19 @@ def test_the_batch_sum_equals_its_measurements_across_anchor_cells(model):
 
 @pytest.mark.parametrize("k", [1, 5, 12])
 def test_a_bisection_step_is_exact_de_casteljau_rounded_once(k):
-    """One Bernstein step (``_bisect_step``) against exact integers: the halves at 1/2
+    """One Bernstein step (``bisect_step``) against exact integers: the halves at 1/2
     (de Casteljau, no rounding), the one whose ends P changes sign between, rounded half
-    up once to ``_step_fmt(k)``, then doubled while all seven fit half the range (at
+    up once to ``step_fmt(k)``, then doubled while all seven fit half the range (at
     most twice); coefficients of every size, ties and zeros at the midpoint."""
     from math import comb
 
+    from golden.fixed.bisection import bisect_step, step_fmt
     from golden.fixed.dataflow import BOOL
-    from golden.fixed.datapath import _bisect_step, _step_fmt
-    fi, fo = _step_fmt(k - 1), _step_fmt(k)
+    fi, fo = step_fmt(k - 1), step_fmt(k)
     g = Graph()
     b = [g.input(f"b{m}", fi) for m in range(7)]
     outside = g.input("outside", BOOL)
-    half, go = _bisect_step(g, b, outside, k)
+    half, go = bisect_step(g, b, outside, k)
     for j, h in enumerate(half):
         g.output(f"h{j}", h)
     g.output("go", go)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from cases import surface_batch
 
-from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.fixed.host import prepare_measurement, prepare_particles
+from golden.fixed.model import FixedModel
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, Measurement
 from golden.model.prior import Noise
@@ -195,7 +196,7 @@ def test_one_board_serves_two_noise_models():
     """Two priors of different sigmas, friction and force (so another cone table) on one
     simulated board, and back: each time the numbers of that noise model's bit-accurate
     model; a noise model outside the formats' ranges is refused before anything is sent."""
-    from golden.fixed.datapath import DatapathInputError
+    from golden.fixed.host import DatapathInputError
     engine = ParticleEngine(MODEL.graph, 1, 32, 128, 64, freeze_idle=True)
     sharp = Noise(distance=0.0005)
     wide = Noise(distance=0.0025, force=1.0, torque=0.05, friction=0.15)
@@ -219,7 +220,7 @@ def test_one_board_serves_two_noise_models():
 def test_set_table_frames_are_checked():
     """SET_TABLE: a length that is not 4 + 3k, or entries beyond the table's 512, are
     rejected (and change nothing); a partial write lands at its start."""
-    from golden.fixed.datapath import cone_table
+    from golden.fixed.host import cone_table
     from hdl.wire import LoadHeaderLayout, pack_record
     drv = sim_driver()
     entry = lambda values: pack_records(_table_layout(), {"value": np.asarray(values)}, len(values))  # noqa: E731

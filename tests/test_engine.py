@@ -30,7 +30,7 @@ from amaranth.lib.wiring import In, Out
 from amaranth.sim import Simulator
 from streams import run_bounded, stream_get, stream_put
 
-from golden.fixed.datapath import KIND_NONE
+from golden.fixed.lane import KIND_NONE
 from hdl import wire as W
 from hdl.engine import (
     Controller,

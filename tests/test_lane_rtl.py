@@ -8,7 +8,8 @@ from amaranth.sim import Simulator
 from cases import edge_batch, saturating_measurement, surface_batch
 
 from golden.fixed import formats as FX
-from golden.fixed.datapath import FixedModel, prepare_measurement, prepare_particles
+from golden.fixed.host import prepare_measurement, prepare_particles
+from golden.fixed.model import FixedModel
 from golden.fixed.ops import Op
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants
@@ -465,11 +466,11 @@ def test_the_timing_probe_is_the_bisection_steps_chained(capsys):
     """``hdl.probe``'s slice (four Bernstein steps, chained by 2 as the probe builds it)
     equals ``evaluate`` on random coefficients, with stalls; bad options are refused."""
     from golden.fixed import dataflow as D
-    from golden.fixed.datapath import _step_fmt
+    from golden.fixed.bisection import step_fmt
     from hdl.probe import bisection_slice, main
     g = bisection_slice(4)
     rng = np.random.default_rng(61)
-    f = _step_fmt(0)
+    f = step_fmt(0)
     regs = {f"b{m}": rng.integers(f.lo // 2, f.hi // 2, 400) for m in range(7)}
     regs["outside"] = rng.integers(0, 2, 400)
     want, _ = D.evaluate(g, regs, {"unused": 0}, masked=False)

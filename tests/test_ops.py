@@ -1,7 +1,7 @@
 """golden/fixed/ops.py: one table of the dataflow's operations, read by every
 implementation, and every operation exercised by the lanes the bit-exact tests run."""
 from golden.fixed import dataflow
-from golden.fixed.datapath import build_lane
+from golden.fixed.lane import build_lane
 from golden.fixed.ops import CHAINABLE, COMBINATIONAL, OPS, SATURATING, Op
 
 

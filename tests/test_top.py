@@ -16,7 +16,9 @@ from amaranth.lib import stream, wiring
 from amaranth.lib.wiring import In, Out
 from cases import surface_batch
 
-from golden.fixed.datapath import FixedModel, build_lane, prepare_measurement, prepare_particles
+from golden.fixed.host import prepare_measurement, prepare_particles
+from golden.fixed.lane import build_lane
+from golden.fixed.model import FixedModel
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, Measurement
 from golden.model.prior import Noise
@@ -176,7 +178,7 @@ def test_board_top_reports_its_initiation_interval():
 def test_make_top_with_a_noise_model():
     """noise=: only checked (the noise model is run-time data): the same design; a noise
     model outside the formats' ranges is refused."""
-    from golden.fixed.datapath import DatapathInputError
+    from golden.fixed.host import DatapathInputError
     from golden.scenes.demo import PRIOR
     board = load_board("ulx3s-85f")
     top = make_top(board, noise=PRIOR.noise)

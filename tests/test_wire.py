@@ -12,7 +12,8 @@ import pytest
 from amaranth.lib.crc import catalog
 from cases import surface_batch
 
-from golden.fixed.datapath import FixedModel, prepare_particles
+from golden.fixed.host import prepare_particles
+from golden.fixed.model import FixedModel
 from golden.model.kinds import KINDS
 from golden.model.prior import Noise
 from hdl import wire as W

@@ -4,7 +4,7 @@
 Each node becomes one line of int64 scalar code with the semantics of the module
 table in ``dataflow`` (the functions ``cast_int``, ``mul_int``, ``div_int``, ``sqrt_int``),
 evaluated on every row as the HDL does, its saturation bit gated by its guard (so
-it equals the masked NumPy evaluation for the inputs ``datapath.prepare_particles``
+it equals the masked NumPy evaluation for the inputs ``host.prepare_particles``
 makes, whose kinds the graph serves; a general kind on the closed-form graph is
 rejected there, as it would differ in a value that leaks past its guard).  A
 graph with an intermediate wider than 62 bits is not compiled (``compile_graph``

@@ -1,5 +1,5 @@
 """The fixed-point formats of the datapath: the one table that the NumPy model
-(``golden/fixed/datapath.py``) and the HDL (``hdl/lane.py``, through the same graph) read.
+(``golden/fixed/lane.py``) and the HDL (``hdl/lane.py``, through the same graph) read.
 
 ``Fmt(width, frac)`` is a signed two's-complement number, value = int * 2**-frac.
 Why each width (README, "Fixed-point error analysis", has the measured errors):
@@ -8,7 +8,7 @@ Why each width (README, "Fixed-point error analysis", has the measured errors):
   the geometry chain add only about 2.5 um at the largest distances that matter (dll/dr
   = r / s_d**2 = 2e4 per metre at 4.9 mm, s_d = 0.5 mm). World positions (p_m, p_e) are
   26 bits over +-8 m, but only their difference is used: the host slides p_e along the
-  surface's invariant axes to the point nearest p_m (``datapath.reanchor``: a plane's
+  surface's invariant axes to the point nearest p_m (``host.reanchor``: a plane's
   in-plane position, a cylinder's along its axis), so X - p_e is within the probe's
   reach of the object, and the lane works in ``local`` coordinates (+-LOCAL_MAX per
   axis, farther is FAR) at the same 0.24 um. Rotation entries carry 2**-19 (1e-6 rad,
@@ -126,7 +126,7 @@ NOISE_FORMATS = {
 NOISE_SCALES = {"sd": ("distance", 5), "sm": ("torque", -3), "sf": ("force", -5),
                 "sphi": ("pull_force", -4)}
 #: (low, high) of each noise-model sigma (the prior file's ``noise`` keys) the formats
-#: take; ``golden.fixed.datapath.check_noise`` names any that falls outside.
+#: take; ``golden.fixed.host.check_noise`` names any that falls outside.
 NOISE_RANGES = {"distance": (1e-4, 0.02), "torque": (5e-3, 5.0), "force": (0.05, 30.0),
                 "pull_force": (0.01, 10.0), "friction": (0.0, 1.0)}
 
@@ -140,7 +140,7 @@ FILL_BELOW = 2.0**-3   # the hard case: fill p'_k from the surface when T_k is b
 PHI_LUT_STEP_LOG2 = -3  # the cone normaliser's table: phi in steps of 1/8 N
 PHI_LUT_SIZE = 512      # ... over [0, 64) N
 CONE_SLOPE_MAX = 0.6    # largest friction / s_F (per N) the table's step serves
-BISECTION_STEPS = 12   # default number of bisection steps (then a chord step: datapath._chord)
+BISECTION_STEPS = 12   # default number of bisection steps (then a chord step: bisection._chord)
 BERN_INT = 1           # the bisection's Bernstein coefficients, block-scaled, lie in (-2, 2)
 BERN_WORD = 44         # ... in words of this many bits at the first step,
 BERN_SHRINK = 1        # ... this many fewer a step (the bracket's own precision),

@@ -101,7 +101,7 @@ class ParticleFilter:
     def __init__(self, prior: Prior, config: FilterConfig = FilterConfig(), seed: int = 0,
                  backend=None):
         """``backend``: the likelihood (an object with ``log_lik`` and ``log_lik_sum``
-        of ``golden.model.likelihood``'s signatures, e.g. ``golden.fixed.datapath.FixedModel``);
+        of ``golden.model.likelihood``'s signatures, e.g. ``golden.fixed.model.FixedModel``);
         None is the float model."""
         self.prior, self.config, self.backend = prior, config, backend
         self.rng = np.random.default_rng(seed)

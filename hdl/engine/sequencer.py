@@ -3,7 +3,7 @@ from amaranth.hdl import Cat, Const, Module, Mux, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
-from golden.fixed.datapath import KIND_NONE
+from golden.fixed.lane import KIND_NONE
 
 from .store import READ_LATENCY, check_geometry
 
