@@ -50,7 +50,7 @@ def bisection_slice(steps=4):
 
 
 class ProbeTop(wiring.Component):
-    """The slice's lane on ``board`` (a :class:`hdl.build.Board`), fed and observed."""
+    """The slice's lane on ``board`` (a :class:`hdl.board.Board`), fed and observed."""
 
     def __init__(self, board, chain=2, steps=4):
         self.board, self.chain, self.steps = board, chain, steps

@@ -15,8 +15,9 @@ from amaranth.back import rtlil
 
 from golden.fixed.lane import build_lane
 
-from .build import BuildError, _run_tool, _tool_versions
+from .board import BuildError
 from .lane import Lanes
+from .tools import run_tool, tool_versions
 
 __all__ = ["lane_size", "main"]
 
@@ -36,7 +37,7 @@ def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1):
     dp = Lanes(graph, lanes, digits=1, deep=True, chain=chain, ii=ii)
     (build_dir / "lane.il").write_text(rtlil.convert(dp, name="lane"))
     script = "read_rtlil lane.il; synth_ecp5 -top lane; tee -q -o stat.json stat -json"
-    seconds = _run_tool(["yosys", "-q", "-p", script], build_dir, build_dir / "yosys.log")
+    seconds = run_tool(["yosys", "-q", "-p", script], build_dir, build_dir / "yosys.log")
     stat = json.loads((build_dir / "stat.json").read_text())
     top = stat.get("design") or stat.get("modules", {}).get("\\lane")
     if not top or "num_cells_by_type" not in top:
@@ -47,7 +48,7 @@ def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1):
     out["lut4_equivalent"] = out["lut4"] + 2 * out["ccu2c"]
     out.update(general=bool(general), lanes=lanes, chain=chain, ii=ii, nodes=len(graph.nodes),
                latency_cycles=dp.latency, yosys_seconds=round(seconds, 1),
-               tool_versions=_tool_versions(["yosys"]))
+               tool_versions=tool_versions(["yosys"]))
     (build_dir / "lane_size.json").write_text(json.dumps(out, indent=1) + "\n")
     return out
 

@@ -25,11 +25,11 @@ _LFSR_TAPS = (63, 62, 60, 59)   # x^64 + x^63 + x^61 + x^60 + 1 (Fibonacci, bit 
 
 
 class SmokeTop(wiring.Component):
-    """The flow's smoke design for ``board`` (a :class:`hdl.build.Board`).
+    """The flow's smoke design for ``board`` (a :class:`hdl.board.Board`).
 
     Parameters
     ----------
-    board : hdl.build.Board
+    board : hdl.board.Board
         Uses its ``uart`` and ``leds`` resources and its ``sync_hz``.
     n_mul : int, 1..64, optional
         18x18 multiplies; default 8 on an ECP5, 2 on an iCE40 (8 SB_MAC16 in all, and

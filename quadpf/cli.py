@@ -83,7 +83,7 @@ def _simulated_board(prior, simulator, baud):
     noise model). One lane, where the bitstream has ``hdl.top.DEFAULT_LANES``: the
     results are the same bit for bit (tests/test_top.py), the simulation half the size."""
     from golden.fixed.lane import build_lane
-    from hdl.build import load_board
+    from hdl.board import load_board
     from hdl.top import BoardTop
     from sim.transport import SimTransport
 

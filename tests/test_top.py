@@ -22,7 +22,8 @@ from golden.fixed.model import FixedModel
 from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants, Measurement
 from golden.model.prior import Noise
-from hdl.build import REPORT_KEYS, load_board
+from hdl.board import load_board
+from hdl.build import REPORT_KEYS
 from hdl.lane import Lanes, meas_layout, particle_layout
 from hdl.top import (
     DEFAULT_CAPACITY,
