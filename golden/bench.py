@@ -76,8 +76,9 @@ def bench_step(n=80_000, seed=0, progress=True):
     without a resample-move are reported apart (the paper's filter has no move)."""
     import sys
 
-    from golden.model.filter import FilterConfig, ParticleFilter, refine_environment
+    from golden.model.filter import FilterConfig, ParticleFilter
     from golden.model.likelihood import Measurement
+    from golden.model.refine import refine_environment
     from golden.scenes.demo import make_demo
     demo = make_demo(seed)
     pf = ParticleFilter(demo.prior, FilterConfig(particles=n), seed)

@@ -53,6 +53,7 @@ from .wire import (
     StatusLayout,
     SummaryHeaderLayout,
     graph_id,
+    link_particles_per_step,
     meas_layout,
     particle_layout,
     record_bytes,
@@ -63,7 +64,7 @@ from .wire import (
 # re-exported here
 __all__ = ["VERSION", "DEFAULT_CAPACITY", "N_KINDS", "N_FLAGS", "STATUS_BYTES", "SUMMARY_BYTES",
            "SUMMARY_KIND_BYTES", "record_bytes", "graph_id", "ParticleEngine",
-           "SerialEngine", "BoardTop", "make_top"]
+           "SerialEngine", "board_engine", "BoardTop", "make_top"]
 
 class ParticleEngine(wiring.Component):
     """The accelerator behind a byte stream: commands in, responses out (``hdl.wire``).
@@ -250,6 +251,19 @@ DEFAULT_LANES = 2         # make_top's (make bitstream's): 120 M evaluations/s a
 DEFAULT_TIMEOUT_S = 0.02  # inter-byte timeout inside a frame (USB adapters pause)
 
 
+def board_engine(board, graph=None, lanes=1, capacity=DEFAULT_CAPACITY, max_payload=DEFAULT_MAX_PAYLOAD,
+                 baud=DEFAULT_BAUD, timeout_s=DEFAULT_TIMEOUT_S, chain=0, ii=1):
+    """The ``ParticleEngine`` a ``BoardTop`` on ``board`` holds, and its UART's divisor
+    at ``baud``: what a simulation of the board runs, without the pins around it. The
+    lane is ``graph`` (default the closed forms), one result bit a divider or root stage
+    and the deep pipeline, for timing."""
+    graph = graph if graph is not None else build_lane(general=False)
+    clock_hz = float(board.sync_hz)
+    engine = ParticleEngine(graph, lanes, capacity, max_payload, timeout=max(1, round(timeout_s * clock_hz)),
+                            digits=1, deep=True, chain=chain, ii=ii)
+    return engine, uart_divisor(clock_hz, baud)
+
+
 class BoardTop(wiring.Component):
     """``ParticleEngine`` on a board: its UART pins at ``baud``, a heartbeat LED.
 
@@ -263,14 +277,11 @@ class BoardTop(wiring.Component):
                  max_payload=DEFAULT_MAX_PAYLOAD, baud=DEFAULT_BAUD,
                  timeout_s=DEFAULT_TIMEOUT_S, chain=0, ii=1):
         self.board = board
-        self.graph = graph if graph is not None else build_lane(general=False)
         self.baud = baud
         self.clock_hz = float(board.sync_hz)
-        self.divisor = uart_divisor(self.clock_hz, baud)
-        # for timing: one result bit a divider/root stage, the deep pipeline
-        self.engine = ParticleEngine(self.graph, lanes, capacity, max_payload,
-                                     timeout=max(1, round(timeout_s * self.clock_hz)),
-                                     digits=1, deep=True, chain=chain, ii=ii)
+        self.engine, self.divisor = board_engine(board, graph, lanes, capacity, max_payload, baud,
+                                                 timeout_s, chain, ii)
+        self.graph = self.engine.graph
         super().__init__({})
 
     def report_fields(self):
@@ -287,7 +298,12 @@ class BoardTop(wiring.Component):
             "latency_cycles": e.latency,
             "clock_hz": self.clock_hz,
             "likelihood_evaluations_per_second": per_s,
-            "particles_at_100hz": int(min(e.capacity, per_s / 100)),
+            # the datapath's rate alone; through the UART, every step's records and
+            # results (or, the particles kept on the board, the results alone) bound it
+            "datapath_particles_at_100hz": int(min(e.capacity, per_s / 100)),
+            "link_particles_at_100hz": link_particles_per_step(e.graph, self.baud, 100.0, e.max_payload),
+            "link_particles_at_100hz_stored": link_particles_per_step(e.graph, self.baud, 100.0, e.max_payload,
+                                                                      send_particles=False),
             "general_quadrics": e.general,
             "general": e.general,
             "general_evaluations_per_second": per_s if e.general else 0.0,

@@ -31,7 +31,9 @@ offsets, each field two's complement, the first field at bit 0) as one little-en
 integer of ``ceil(size / 8)`` bytes (:func:`record_bytes`), the pad bits at the top zero
 (ignored on input).  Particles, the measurement and results are the lane graph's
 layouts (:func:`particle_layout`, :func:`meas_layout`, :func:`result_layout` of
-``hdl.lane``): on the fast lane 45, 81 and 8 bytes (``P``, ``M``, ``R`` below).
+``hdl.lane``): 24, 78 and 8 bytes on the closed-form lane, 74, 78 and 8 on the
+bisection lane (``P``, ``M``, ``R`` below; ``docs/interfaces.md`` lists them, and a test
+holds the two to each other).
 
 Commands
 --------
@@ -89,7 +91,8 @@ __all__ = [
     "SummaryHeaderLayout", "SummaryKindLayout", "LoadHeaderLayout", "RunArgsLayout",
     "ReadArgsLayout", "CountLayout", "particle_layout", "meas_layout", "result_layout",
     "table_entry_layout",
-    "record_bytes", "response_cmd", "graph_id", "pack_records", "unpack_records",
+    "record_bytes", "response_cmd", "graph_id", "step_link_bytes", "link_particles_per_step",
+    "pack_records", "unpack_records",
     "pack_record", "unpack_record", "pack_words", "unpack_words", "describe",
     "STATUS_BYTES", "SUMMARY_HEADER_BYTES", "SUMMARY_KIND_BYTES", "SUMMARY_BYTES",
     "LOAD_HEADER_BYTES",
@@ -191,6 +194,37 @@ LOAD_HEADER_BYTES = record_bytes(LoadHeaderLayout)
 def response_cmd(request_cmd):
     """The cmd of the response to a request's ``request_cmd`` (an int)."""
     return request_cmd | RESPONSE_FLAG if request_cmd < 0x7F else ERROR_CMD
+
+
+def step_link_bytes(graph, particles, max_payload, send_particles=True):
+    """Bytes on the link, both ways, of one filter step of ``particles`` particles as the
+    host's driver makes it (``quadpf.driver.Driver.evaluate_regs``): SET_MEASUREMENT,
+    LOAD_PARTICLES of every record when ``send_particles`` (none when the board holds
+    them already), RUN, one STATUS poll, READ_RESULTS, each frame with its response.
+    The least a step needs: more polls while a run is busy add STATUS exchanges."""
+    p, m, r = (record_bytes(f(graph)) for f in (particle_layout, meas_layout, result_layout))
+    status_ok = OVERHEAD + 1  # a response: status byte, then its data
+    per_load = (max_payload - LOAD_HEADER_BYTES) // p
+    per_read = (max_payload - 1) // r
+    loads = -(-particles // per_load) if send_particles else 0
+    reads = -(-particles // per_read)
+    total = (OVERHEAD + m + status_ok                                    # SET_MEASUREMENT
+             + loads * (OVERHEAD + LOAD_HEADER_BYTES + status_ok + record_bytes(CountLayout))
+             + (particles * p if send_particles else 0)
+             + OVERHEAD + record_bytes(RunArgsLayout) + status_ok        # RUN
+             + OVERHEAD + status_ok + STATUS_BYTES                       # one STATUS poll
+             + reads * (OVERHEAD + record_bytes(ReadArgsLayout) + status_ok) + particles * r)
+    return total
+
+
+def link_particles_per_step(graph, baud, rate_hz, max_payload, send_particles=True):
+    """The most particles a step at ``rate_hz`` can carry over a UART at ``baud`` (8N1:
+    10 bits a byte), ``step_link_bytes``' traffic; 0 when not even one fits."""
+    budget = baud / 10.0 / rate_hz
+    n = 0
+    while step_link_bytes(graph, n + 1, max_payload, send_particles) <= budget:
+        n += 1
+    return n
 
 
 def graph_id(graph):

@@ -1,4 +1,4 @@
-"""The ``quadpf`` command line (INTERFACES.md): ``run``, ``demo`` and ``synth``."""
+"""The ``quadpf`` command line (``docs/interfaces.md``): ``run``, ``demo`` and ``synth``."""
 import argparse
 import sys
 import warnings
@@ -10,13 +10,17 @@ from golden.model.filter import ConfigError, FilterConfig
 from golden.model.filter import run as run_float
 from golden.model.resample import RESAMPLERS
 
-from .io import InputError, read_demo, read_prior, synthesize_scene, write_demo, write_prior, write_result
-
-BACKENDS = ("float", "fixed", "rtl", "board")
-
-
-class UsageError(ValueError):
-    """A request the command line cannot serve (named in the message)."""
+from .backends import BACKENDS, UsageError, make_backend
+from .io import (
+    InputError,
+    read_demo,
+    read_prior,
+    result_document,
+    synthesize_scene,
+    write_demo,
+    write_prior,
+    write_result,
+)
 
 
 def progress(total, quiet=False, desc="quadpf"):
@@ -27,113 +31,30 @@ def progress(total, quiet=False, desc="quadpf"):
                 disable=True if quiet else None, dynamic_ncols=True)
 
 
-def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulator=None):
-    """The likelihood of a backend name: None (float), the bit-accurate model, the
-    simulated datapath (with the bisection lane only if the prior has a general
-    quadric: plane, sphere and cylinder need only the closed forms; ``simulator``
-    verilator, the default, or amaranth), or a board (``hdl/top.py``; its lane must be
-    the one this prior's noise builds) on a serial port or, with ``simulator``, the
-    board's whole engine simulated behind its UART at ``baud``."""
-    if name not in BACKENDS:
-        raise UsageError(f"unknown backend {name!r}; available: {', '.join(BACKENDS)}")
-    if (lanes != 1 or vcd) and name != "rtl":
-        raise UsageError("--lanes and --vcd apply to the rtl backend only")
-    if simulator is not None and name not in ("rtl", "board"):
-        raise UsageError("--simulator applies to the rtl and board backends only")
-    if name == "board" and (port is None) == (simulator is None):
-        raise UsageError("the board backend needs --port (a real board) or --simulator "
-                         "(the board's engine simulated), not both")
-    if port is not None and name != "board":
-        raise UsageError("--port is only used by the board backend")
-    if not isinstance(lanes, int) or lanes < 1:
-        raise UsageError(f"--lanes must be a positive integer, not {lanes!r}")
-    if vcd and (simulator or "verilator") == "verilator":
-        raise UsageError("--vcd needs --simulator amaranth (the Verilator build writes no waveforms)")
-    if name == "float":
-        return None
-    from golden.fixed.lane import GENERAL_CODES
-    from golden.fixed.model import FixedModel
-    from golden.model.kinds import KINDS
-    general = any(KINDS[o.kind].code in GENERAL_CODES for o in prior.objects)
-    from golden.fixed.host import DatapathInputError, check_noise
-    try:
-        check_noise(prior.noise)
-    except DatapathInputError as e:
-        raise UsageError(f"{name} backend: {e}") from None
-    if name == "fixed":  # the closed forms alone give the same numbers, faster
-        return FixedModel(prior.noise, general=general)
-    if name == "board" and port is not None:
-        from .driver import Driver, SerialTransport
-        return _carrying(Driver(SerialTransport(port, baud), noise=prior.noise), prior)
-    from sim.harness import HarnessError
-    from sim.verilator import ToolMissing
-    try:
-        if name == "board":
-            return _simulated_board(prior, simulator, baud)
-        from sim.harness import RtlModel
-        return RtlModel(prior.noise, general=general, lanes=lanes, vcd=vcd,
-                        simulator=simulator or "verilator")
-    except (ToolMissing, HarnessError) as e:  # the user's to fix (a failed build is not)
-        raise UsageError(str(e)) from None
-
-
-def _simulated_board(prior, simulator, baud):
-    """The ULX3S-85F's engine (``hdl.top.BoardTop``, its closed-form lane) in a simulator
-    behind its UART pair at ``baud``, through the ``Driver`` (which loads the prior's
-    noise model). One lane, where the bitstream has ``hdl.top.DEFAULT_LANES``: the
-    results are the same bit for bit (tests/test_top.py), the simulation half the size."""
-    from golden.fixed.lane import build_lane
-    from hdl.board import load_board
-    from hdl.top import BoardTop
-    from sim.transport import SimTransport
-
-    from .driver import Driver
-    top = BoardTop(load_board("ulx3s-85f"), graph=build_lane(general=False), baud=baud)
-    top._MustUse__silence = True  # its engine is simulated, not the pins around it
-    transport = SimTransport(top.engine, uart_divisor=top.divisor, simulator=simulator)
-    return _carrying(Driver(transport, noise=prior.noise), prior)
-
-
-def _carrying(board, prior):
-    """``board`` if its lane carries every kind of ``prior``, else a UsageError naming them."""
-    from .driver import LinkError
-    try:
-        board.check_kinds(prior)
-    except LinkError as e:
-        board.close()
-        raise UsageError(str(e)) from None
-    return board
-
-
 def _cmd_run(args):
     demo = read_demo(args.demo)
     prior = read_prior(args.prior)
     config = FilterConfig(particles=args.particles, resampler=args.resampler)
-    backend = make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd, port=args.port,
-                           baud=args.baud, simulator=args.simulator)
     timings = {}
-    try:
-        with progress(len(demo.t), args.quiet, f"quadpf run ({args.backend})") as bar:
-            result = run_float(prior, demo.t, demo.p, demo.q, demo.wrench, config, args.seed,
+    with make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd, port=args.port, baud=args.baud,
+                      simulator=args.simulator) as backend:
+        with progress(len(demo), args.quiet, f"quadpf run ({args.backend})") as bar:
+            result = run_float(prior, demo, config, args.seed,
                                progress=None if bar.disable else lambda k, n: bar.update(k - bar.n),
                                backend=backend, refine=not args.no_refine, timings=timings)
-    finally:
-        if hasattr(backend, "rtl"):
-            backend.rtl.close()
-        elif hasattr(backend, "transport"):
-            backend.transport.close()
-    write_result(args.out, result)
+    doc = result_document(result)
+    write_result(args.out, doc)
     if args.plot:
         from .plot import plot_probabilities
-        plot_probabilities(result, args.plot, labels=demo.labels,
+        plot_probabilities(doc, args.plot, labels=demo.labels,
                            title=f"{args.demo}: {args.backend}, {args.particles} particles, seed {args.seed}")
     if not args.quiet:
-        s = result["stats"]
-        touched = ", ".join(o["name"] for o in result["objects"]) or "none"
-        ref = result.get("refinement")
+        s = result.stats
+        touched = ", ".join(o.name for o in result.objects) or "none"
+        ref = result.refinement
         refined = (f"refined in {timings['refine_s']:.1f} s ({ref['iterations']} iterations"
                    f"{'' if ref['converged'] else ', not converged'})" if ref else "not refined")
-        print(f"quadpf: {len(demo.t)} steps in {timings['filter_s']:.1f} s; objects touched: {touched}; "
+        print(f"quadpf: {len(demo)} steps in {timings['filter_s']:.1f} s; objects touched: {touched}; "
               f"{refined}; resets {s['resets']}, resamples {s['resamples']}; wrote {args.out}", file=sys.stderr)
     return 0
 
@@ -142,7 +63,7 @@ def _cmd_demo(args):
     from golden.scenes.demo import make_demo
     demo = make_demo(args.seed)
     write_prior(args.prior_out, demo.prior)
-    write_demo(args.out, demo.t, demo.p, demo.q, demo.wrench, demo.labels)
+    write_demo(args.out, demo)
     return 0
 
 
@@ -150,7 +71,7 @@ def _cmd_synth(args):
     demo = synthesize_scene(args.scene, args.seed)  # the whole scene checked before anything is written
     write_prior(args.prior_out, demo.prior)
     try:
-        write_demo(args.out, demo.t, demo.p, demo.q, demo.wrench, demo.labels)
+        write_demo(args.out, demo)
     except BaseException:  # leave no prior without its demonstration
         Path(args.prior_out).unlink(missing_ok=True)
         raise

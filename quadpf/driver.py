@@ -396,20 +396,19 @@ class Driver:
             outs.append(self.read_results(0, k))
         return tuple(np.concatenate([o[i] for o in outs]) for i in range(3))
 
-    def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
+    def log_lik(self, geometry, meas, const):
         """``golden.model.likelihood.log_lik`` through the board: (log L, flags)."""
         from golden.fixed.formats import FORMATS
         from golden.fixed.host import prepare
-        ll, _, flags = self.evaluate_regs(*prepare(kind, R_e, p_e, l, delta, c, meas, const,
-                                                   self.general))
+        ll, _, flags = self.evaluate_regs(*prepare(*geometry, meas, const, self.general))
         return FORMATS["ll"].real(ll), flags
 
-    def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):
+    def log_lik_sum(self, geometry, batch, const):
         """The resample-move's history sum: the host's bit-equal model (``FixedModel``)."""
         if self._host_model is None:
             from golden.fixed.model import FixedModel
             self._host_model = FixedModel(self.noise, self.steps, self.general)
-        return self._host_model.log_lik_sum(kind, R_e, p_e, l, delta, c, batch, const)
+        return self._host_model.log_lik_sum(geometry, batch, const)
 
     def close(self):
         self.transport.close()

@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from golden.bench import best_rate, cpu_name
+from golden.model.backend import Geometry
 
 
 def _sets(n, seed):
@@ -51,7 +52,7 @@ def bench_model(n=40_000, seed=0):
     out = {}
     for label, args in sets.items():
         count = args[0].size * len(meas)
-        out[label], _ = best_rate(lambda: [model.log_lik(*args, m, const) for m in meas], count, 3)
+        out[label], _ = best_rate(lambda: [model.log_lik(Geometry(*args), m, const) for m in meas], count, 3)
         regs = prepare_particles(*args)
         mregs = [prepare_measurement(m, const) for m in meas]
         out[label + ", graph only"], _ = best_rate(

@@ -354,3 +354,13 @@ class RtlModel(FixedModel):
     def evaluate_regs(self, particle, meas_regs):
         ll, r, flags, _ = self.rtl.run(particle, meas_regs)
         return ll, r, flags
+
+    def counters(self):
+        """The simulation's figures so far: the datapath's latency, the clock cycles and
+        the evaluations simulated, and the wall seconds in its batches."""
+        return {"latency": self.rtl.latency, "cycles": self.rtl.cycles, "evaluations": self.rtl.evaluations,
+                "seconds": self.rtl.seconds}
+
+    def close(self):
+        """End the simulation (and write out its VCD)."""
+        self.rtl.close()

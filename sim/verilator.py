@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from amaranth.hdl import Elaboratable, Module, Signal
+from amaranth.hdl import Elaboratable, Fragment, Module, Signal
 
 from golden.fixed.compiled import cache_root
 
@@ -138,7 +138,7 @@ def build(design, ports, harness, key, defines, jobs=None, opt=CXX_OPT):
             if not lib.exists():
                 _build(design, ports, harness, key, defines, jobs, opt, cxx, root, out)
                 return lib
-    _silence(design)  # not elaborated: the cached library is its build
+    _mark_used(design)  # not converted: the cached library is its build
     return lib
 
 
@@ -182,16 +182,11 @@ def _build(design, ports, harness, key, defines, jobs, opt, cxx, root, out):
         raise
 
 
-def _silence(obj, seen=None):
-    """Mark ``obj`` and the elaboratables it holds as used (Amaranth warns otherwise)."""
-    seen = set() if seen is None else seen
-    if id(obj) in seen or not isinstance(obj, Elaboratable):
-        return
-    seen.add(id(obj))
-    obj._MustUse__silence = True
-    for v in vars(obj).values():
-        for x in (v if isinstance(v, (list, tuple)) else [v]):
-            _silence(x, seen)
+def _mark_used(design):
+    """Elaborate ``design`` (well under a second for the closed-form lane, about one for
+    the bisection lane) so Amaranth does not warn that it and its parts were never used:
+    on a cache hit the cached library is its build, and nothing else elaborates it."""
+    Fragment.get(design, None)
 
 
 def load(lib):

@@ -1,5 +1,7 @@
-"""Stream helpers for the HDL tests (Amaranth 0.5 ships none)."""
+"""Simulation helpers for the HDL tests: driving ``lib.stream`` interfaces (Amaranth 0.5
+ships no stream helpers), bounded runs, the one ``simulate`` of a design and its benches."""
 import pytest
+from amaranth.sim import Simulator
 
 
 async def stream_put(ctx, s, payload):
@@ -24,3 +26,20 @@ def run_bounded(sim, max_cycles):
         if not sim.advance():
             return
     pytest.fail(f"simulation not finished after {max_cycles} cycles: hung or lost data")
+
+
+def simulate(dut, *testbenches, cycles=None, background=(), period=1e-6):
+    """Run ``testbenches`` (and the ``background`` ones) on ``dut`` with a clock of
+    ``period``: to the end (``cycles`` None), or failing after ``cycles`` cycles when
+    they are not done (``run_bounded``)."""
+    sim = Simulator(dut)
+    if period is not None:
+        sim.add_clock(period)
+    for bench in testbenches:
+        sim.add_testbench(bench)
+    for bench in background:
+        sim.add_testbench(bench, background=True)
+    if cycles is None:
+        sim.run()
+    else:
+        run_bounded(sim, cycles)

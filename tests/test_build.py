@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from amaranth.hdl import ClockDomain, Fragment, Module, ResetSignal, Signal
 from amaranth.lib import io
-from amaranth.sim import Simulator
+from streams import simulate
 
 from hdl import board as hboard
 from hdl import build as hb
@@ -132,9 +132,7 @@ def test_pll_domain_reset_release():
             ctx.set(platform.pin.i, 0)
             await ctx.delay(50e-9)
 
-    sim = Simulator(m)
-    sim.add_testbench(testbench)
-    sim.run()
+    simulate(m, testbench, period=None)
     assert seen == [1] * 7 + [0] * 13
 
 

@@ -17,7 +17,7 @@ def demo_files(tmp_path_factory):
     # A short stretch (the first table contact) keeps the test fast.
     full = read_demo(csv)
     short = d / "short.csv"
-    write_demo(short, full.t[:400], full.p[:400], full.q[:400], full.wrench[:400], full.labels[:400])
+    write_demo(short, full[:400])
     return short, prior
 
 
@@ -125,7 +125,7 @@ def test_rtl_result_is_identical_to_fixed(demo_files, tmp_path):
     full, prior = demo_files
     d = read_demo(full)
     short = tmp_path / "s.csv"
-    write_demo(short, d.t[40:100], d.p[40:100], d.q[40:100], d.wrench[40:100], d.labels[40:100])
+    write_demo(short, d[40:100])
     res = _run_backends(short, prior, tmp_path, 48, {
         "fixed": ["--backend", "fixed"], "verilator": ["--backend", "rtl"],
         "amaranth": ["--backend", "rtl", "--simulator", "amaranth"]})
@@ -146,7 +146,7 @@ def test_rtl_on_general_quadrics_at_2000_particles_is_identical_to_fixed(tmp_pat
     k = int(np.flatnonzero(general)[0])
     short = tmp_path / "s.csv"
     sl = slice(max(k - 10, 0), k + 40)  # the general lane's fixed model is slow (60-bit words)
-    write_demo(short, d.t[sl], d.p[sl], d.q[sl], d.wrench[sl], d.labels[sl])
+    write_demo(short, d[sl])
     res = _run_backends(short, prior, tmp_path, 2000, {
         "fixed": ["--backend", "fixed"], "rtl": ["--backend", "rtl", "--lanes", "2"]})
     assert res["rtl"] == res["fixed"]
@@ -162,7 +162,7 @@ def test_simulated_board_through_its_uart_is_identical_to_fixed(demo_files, tmp_
     full, prior = demo_files
     d = read_demo(full)
     short = tmp_path / "s.csv"
-    write_demo(short, d.t[60:72], d.p[60:72], d.q[60:72], d.wrench[60:72], d.labels[60:72])
+    write_demo(short, d[60:72])
     res = _run_backends(short, prior, tmp_path, 40, {
         "fixed": ["--backend", "fixed"],
         "board": ["--backend", "board", "--simulator", "verilator", "--baud", "3000000"]})

@@ -4,16 +4,14 @@ per-row measurements (the move step's history batches)."""
 import numpy as np
 import pytest
 from cases import edge_batch, saturating_measurement, surface_batch
+from common import CLOSED
 
 import golden.fixed.dataflow as D
 from golden.fixed.compiled import compile_graph
 from golden.fixed.host import prepare_measurement, prepare_particles
 from golden.fixed.model import FixedModel
-from golden.model.kinds import KINDS
 from golden.model.likelihood import Constants
 from golden.model.prior import Noise
-
-CLOSED = list(KINDS.values())[:3]
 
 
 def _batches(noise, seed):

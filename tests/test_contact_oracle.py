@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from oracle import multistart_distance, oracle_distance, oracle_solve  # tests/conftest.py
 
+from golden.model.contact import closest_point
 from golden.model.kinds import KINDS, shape_terms
 
 TOL = 1e-9  # m, on r and on p_cl
@@ -329,14 +330,8 @@ def test_oracle_against_multistart(kind):
 # The implementation under test.
 # ---------------------------------------------------------------------------------------
 
-def _closest_point():
-    contact = pytest.importorskip("golden.model.contact")
-    return contact.closest_point
-
-
 @pytest.mark.parametrize("q,l,delta,d2,p", _gt_cases())
 def test_closest_point_reference_values(q, l, delta, d2, p):
-    closest_point = _closest_point()
     p_cl, r = closest_point(np.array([q]), np.array([l]), np.array([delta]))
     p_cl, r = np.asarray(p_cl), np.asarray(r)
     assert p_cl.shape == (1, 3) and r.shape == (1,)
@@ -380,7 +375,6 @@ def _run_one(closest_point, q, l, d):
 
 @pytest.mark.parametrize("kind", QUADRICS)
 def test_closest_point_matches_oracle(kind):
-    closest_point = _closest_point()
     Q, L, D, labels, _, res = _cases(kind)
     bad, raised = [], set()
     try:
@@ -435,7 +429,6 @@ REGRESSIONS = [
 
 @pytest.mark.parametrize("kind,abc,q", REGRESSIONS)
 def test_closest_point_regressions(kind, abc, q):
-    closest_point = _closest_point()
     l, d = _terms(kind, abc)
     q = np.array(q)
     o = oracle_solve(q, l, d)
@@ -446,7 +439,6 @@ def test_closest_point_regressions(kind, abc, q):
 
 
 def test_closest_point_one_sheet_hyperboloid_split_points():
-    closest_point = _closest_point()
     l, delta = _terms("hyperboloid1", (0.1, 0.1, 0.1))
     rho = np.array([2.2, 2.5, 3.0, 5.0, 10.0])
     Q = np.zeros((len(rho), 3))

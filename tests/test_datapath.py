@@ -3,6 +3,7 @@ flags, saturation and input checks."""
 import numpy as np
 import pytest
 from cases import NOISE_MODELS, edge_batch, float_distance, saturating_measurement, surface_batch, worst_errors
+from common import CONST, NOISE
 from root_error import root_errors
 
 from golden.fixed import formats as FX
@@ -12,13 +13,12 @@ from golden.fixed.host import DatapathInputError, anchor_point, prepare_measurem
 from golden.fixed.lane import FAST_PARTICLE_INPUTS, GENERAL_INPUTS, PARTICLE_INPUTS, build_lane
 from golden.fixed.model import FixedModel
 from golden.fixed.ops import Op
+from golden.model.backend import Geometry
 from golden.model.kinds import KINDS
-from golden.model.likelihood import Constants, log_lik
+from golden.model.likelihood import log_lik
 from golden.model.prior import Noise
 from hdl.lane import particle_layout
 
-NOISE = Noise(distance=0.0005)
-CONST = Constants.from_noise(NOISE)
 ALL = list(KINDS.values())
 
 
@@ -222,7 +222,7 @@ def test_a_general_quadric_on_the_fast_lane_is_a_clear_error():
     rng = np.random.default_rng(13)
     *geo, meas = surface_batch(rng, 10, [KINDS["ellipsoid"]])
     with pytest.raises(DatapathInputError, match="general quadric"):
-        FixedModel(NOISE, general=False).log_lik(*geo, meas, CONST)
+        FixedModel(NOISE, general=False).log_lik(Geometry(*geo), meas, CONST)
 
 
 def test_bad_measurement_is_a_clear_error():
@@ -314,8 +314,8 @@ def test_the_batch_sum_equals_its_measurements_across_anchor_cells(model):
     ms = [Measurement(m.R_m, m.p_m + [0.07 * h, 0.0, -0.05 * h], m.force, m.torque) for h in range(6)]
     assert len({tuple(anchor_point(x.p_m)) for x in ms}) >= 3
     w = np.linspace(0.5, 1.5, len(ms))
-    got = model.log_lik_sum(code, R_e, p_e, l, delta, c, Batch.stack(ms, w, CONST), CONST)
-    want = sum(wh * model.log_lik(code, R_e, p_e, l, delta, c, mh, CONST)[0] for mh, wh in zip(ms, w))
+    got = model.log_lik_sum(Geometry(code, R_e, p_e, l, delta, c), Batch.stack(ms, w, CONST), CONST)
+    want = sum(wh * model.log_lik(Geometry(code, R_e, p_e, l, delta, c), mh, CONST)[0] for mh, wh in zip(ms, w))
     assert np.allclose(got, want, rtol=0, atol=1e-9)
 
 

@@ -3,6 +3,7 @@
 Geometry is recomputed here from the issue's numbers, independently of golden.scenes.demo.
 """
 from itertools import groupby
+from operator import attrgetter
 
 import numpy as np
 import pytest
@@ -70,10 +71,10 @@ def runs(labels):
 
 
 def contact_normals(demo, lab):
-    n = np.zeros_like(demo.tip)
+    n = np.zeros_like(demo.truth.tip)
     for name in NAMES:
         on = lab == name
-        n[on] = outward_normal(name, demo.tip[on])
+        n[on] = outward_normal(name, demo.truth.tip[on])
     return n
 
 
@@ -83,18 +84,19 @@ def test_sample_rate_and_shapes(demo):
     assert np.allclose(np.diff(demo.t), 0.01, atol=1e-12)
     assert 25.0 <= T / 100 <= 30.0
     assert demo.p.shape == (T, 3) and demo.q.shape == (T, 4) and demo.wrench.shape == (T, 6)
-    assert demo.tip.shape == (T, 3) and demo.normal_force.shape == (T,) and len(demo.labels) == T
+    assert demo.truth.tip.shape == (T, 3) and demo.truth.normal_force.shape == (T,) and len(demo.labels) == T
 
 
 def test_seed_reproducible_and_noise_varies(demo, seed):
     again, other = make_demo(seed), make_demo(seed + 1)
-    for f in ("t", "p", "q", "wrench", "tip", "normal_force", "p_true", "q_true", "wrench_true"):
-        assert np.array_equal(getattr(demo, f), getattr(again, f)), f
+    for f in ("t", "p", "q", "wrench", "truth.tip", "truth.normal_force", "truth.p", "truth.q", "truth.wrench"):
+        assert np.array_equal(attrgetter(f)(demo), attrgetter(f)(again)), f
     assert demo.labels == again.labels == other.labels
-    assert demo.truth == other.truth and demo.prior == other.prior
-    noise0, noise1 = demo.p - demo.p_true, other.p - other.p_true
+    assert demo.truth.objects == other.truth.objects and demo.truth.probe_length == other.truth.probe_length
+    assert demo.prior == other.prior
+    noise0, noise1 = demo.p - demo.truth.p, other.p - other.truth.p
     assert abs(np.corrcoef(noise0.ravel(), noise1.ravel())[0, 1]) < 0.1
-    assert not np.allclose(demo.wrench - demo.wrench_true, other.wrench - other.wrench_true)
+    assert not np.allclose(demo.wrench - demo.truth.wrench, other.wrench - other.truth.wrench)
 
 
 def test_label_sequence_and_durations(demo):
@@ -109,8 +111,8 @@ def test_label_sequence_and_durations(demo):
 
 def test_tip_on_labelled_surface(demo, lab):
     for name in NAMES:
-        assert np.abs(surface_distance(name, demo.tip[lab == name])).max() < 1e-9, name
-    q = (demo.tip[lab == "drum"] - P_DRUM) @ R_DRUM  # only the finite part of the drum
+        assert np.abs(surface_distance(name, demo.truth.tip[lab == name])).max() < 1e-9, name
+    q = (demo.truth.tip[lab == "drum"] - P_DRUM) @ R_DRUM  # only the finite part of the drum
     assert q[:, 1].min() >= -0.125 and q[:, 1].max() <= 0.005
 
 
@@ -118,11 +120,11 @@ def test_clearance_of_tip_and_probe(demo, lab):
     t_change = demo.t[np.flatnonzero(lab[1:] != lab[:-1]) + 1] - 0.005  # boundaries
     near = np.min(np.abs(demo.t[:, None] - t_change[None, :]), axis=1) < 0.15
     free = (lab == "no_contact") & ~near
-    z = quat_to_R(demo.q_true)[:, :, 2]
-    assert np.allclose(demo.p_true + C * z, demo.tip, atol=1e-12)
-    probe = demo.p_true[:, None] + C * np.linspace(0, 1, 21)[None, :, None] * z[:, None]
+    z = quat_to_R(demo.truth.q)[:, :, 2]
+    assert np.allclose(demo.truth.p + C * z, demo.truth.tip, atol=1e-12)
+    probe = demo.truth.p[:, None] + C * np.linspace(0, 1, 21)[None, :, None] * z[:, None]
     for name in NAMES:
-        d_tip, d_probe = surface_distance(name, demo.tip), surface_distance(name, probe)
+        d_tip, d_probe = surface_distance(name, demo.truth.tip), surface_distance(name, probe)
         other = (lab != name) & (lab != "no_contact")
         assert d_tip[other].min() >= 0.005 and d_tip[free].min() >= 0.005, name
         assert d_probe[other].min() >= 0.01 and d_probe[free].min() >= 0.005, name
@@ -130,18 +132,18 @@ def test_clearance_of_tip_and_probe(demo, lab):
 
 
 def test_noise_free_wrench_model(demo, lab):
-    R = quat_to_R(demo.q_true)
-    F = np.einsum("tij,tj->ti", R, demo.wrench_true[:, :3])
-    M = np.einsum("tij,tj->ti", R, demo.wrench_true[:, 3:])
-    n, phi, con = contact_normals(demo, lab), demo.normal_force, lab != "no_contact"
+    R = quat_to_R(demo.truth.q)
+    F = np.einsum("tij,tj->ti", R, demo.truth.wrench[:, :3])
+    M = np.einsum("tij,tj->ti", R, demo.truth.wrench[:, 3:])
+    n, phi, con = contact_normals(demo, lab), demo.truth.normal_force, lab != "no_contact"
     Fn = (F * n).sum(1)
     assert np.abs(Fn - phi)[con].max() < 1e-9
     Ft = np.linalg.norm(F - Fn[:, None] * n, axis=1)
     assert np.all(Ft[con] <= MU * phi[con] * (1 + 1e-9))
     assert np.abs(M - np.cross(C * R[:, :, 2], F)).max() < 1e-12
-    assert np.all(demo.wrench_true[~con] == 0) and np.all(phi[~con] == 0)
+    assert np.all(demo.truth.wrench[~con] == 0) and np.all(phi[~con] == 0)
     # Coulomb friction opposes the sliding: where the tip slides fast, |F_t| ~ mu phi.
-    v = np.gradient(demo.tip, 0.01, axis=0)
+    v = np.gradient(demo.truth.tip, 0.01, axis=0)
     v_t = v - (v * n).sum(1, keepdims=True) * n
     slide = con & (np.linalg.norm(v_t, axis=1) > 0.02)
     assert slide.sum() > 0.5 * con.sum()
@@ -150,7 +152,7 @@ def test_noise_free_wrench_model(demo, lab):
 
 
 def test_normal_force_profile(demo, lab):
-    phi, dips = demo.normal_force, 0
+    phi, dips = demo.truth.normal_force, 0
     for name, i0, n in runs(demo.labels):
         if name == "no_contact":
             continue
@@ -169,7 +171,7 @@ def test_normal_force_profile(demo, lab):
 
 
 def test_tilt_range(demo, lab):
-    z = quat_to_R(demo.q_true)[:, :, 2]
+    z = quat_to_R(demo.truth.q)[:, :, 2]
     cosang = np.clip((-z * contact_normals(demo, lab)).sum(1), -1, 1)
     ang = np.degrees(np.arccos(cosang))
     for name, i0, n in runs(demo.labels):
@@ -180,13 +182,13 @@ def test_tilt_range(demo, lab):
 
 def test_surface_coverage(demo, lab):
     first = runs(demo.labels)[1]
-    tab = (demo.tip[first[1]:first[1] + first[2]] - P_TABLE) @ R_TABLE
+    tab = (demo.truth.tip[first[1]:first[1] + first[2]] - P_TABLE) @ R_TABLE
     assert np.ptp(tab[:, 0]) > 0.08 and np.ptp(tab[:, 1]) > 0.08
     assert tab[:, 0].min() >= -0.12 and tab[:, 0].max() <= 0.02 and np.abs(tab[:, 1]).max() <= 0.1
-    q = (demo.tip[lab == "drum"] - P_DRUM) @ R_DRUM
+    q = (demo.truth.tip[lab == "drum"] - P_DRUM) @ R_DRUM
     th = np.degrees(np.arctan2(q[:, 0], q[:, 2]))
     assert th.min() < -50 and th.max() > 50 and np.abs(th).max() < 65 and np.ptp(q[:, 1]) > 0.08
-    b = demo.tip[lab == "ball"] - P_BALL
+    b = demo.truth.tip[lab == "ball"] - P_BALL
     colat = np.degrees(np.arccos(b[:, 2] / R_B))
     az = np.degrees(np.arctan2(b[:, 1], b[:, 0]))
     far = colat > 45
@@ -195,11 +197,11 @@ def test_surface_coverage(demo, lab):
 
 
 def test_noise_levels(demo):
-    assert np.std(demo.p - demo.p_true) == pytest.approx(90e-6, rel=0.2)
-    dR = np.swapaxes(quat_to_R(demo.q_true), 1, 2) @ quat_to_R(demo.q)
+    assert np.std(demo.p - demo.truth.p) == pytest.approx(90e-6, rel=0.2)
+    dR = np.swapaxes(quat_to_R(demo.truth.q), 1, 2) @ quat_to_R(demo.q)
     rotvec = 0.5 * np.stack([dR[:, 2, 1] - dR[:, 1, 2], dR[:, 0, 2] - dR[:, 2, 0], dR[:, 1, 0] - dR[:, 0, 1]], 1)
     assert np.std(rotvec) == pytest.approx(0.5e-3, rel=0.2)
-    e = demo.wrench - demo.wrench_true
+    e = demo.wrench - demo.truth.wrench
     assert np.std(e[:, :3]) == pytest.approx(0.3, rel=0.2)
     assert np.std(e[:, 3:]) == pytest.approx(0.02, rel=0.2)
 
@@ -211,8 +213,8 @@ def test_quaternions_unit(demo):
 
 def test_truth_and_prior(demo):
     truth = demo.truth
-    assert truth["probe_length"] == C
-    objs = {o["name"]: o for o in truth["objects"]}
+    assert truth.probe_length == C
+    objs = {o["name"]: o for o in truth.objects}
     assert {n: o["kind"] for n, o in objs.items()} == {"table": "plane", "drum": "cylinder", "ball": "sphere"}
     assert objs["table"]["params"] == pytest.approx({"pz": 0.010, "thx": 0.03, "thy": -0.02})
     assert objs["drum"]["params"] == pytest.approx({"px": 0.20, "pz": 0.075, "thx": 0.02, "thz": -0.05, "r": 0.05})

@@ -5,10 +5,11 @@ the UART path, and its errors."""
 import numpy as np
 import pytest
 from cases import surface_batch
+from common import CLOSED, CONST, MODEL, NOISE
 
 from golden.fixed.host import prepare_measurement, prepare_particles
 from golden.fixed.model import FixedModel
-from golden.model.kinds import KINDS
+from golden.model.backend import Geometry
 from golden.model.likelihood import Constants, Measurement
 from golden.model.prior import Noise
 from hdl.top import ParticleEngine
@@ -16,11 +17,6 @@ from hdl.wire import pack_records
 from quadpf import protocol as p
 from quadpf.driver import BoardError, Driver, DriverError, LinkError, SerialTransport
 from sim.transport import SimTransport
-
-NOISE = Noise(distance=0.0005)
-CONST = Constants.from_noise(NOISE)
-CLOSED = list(KINDS.values())[:3]
-MODEL = FixedModel(NOISE, general=False)
 
 
 def geometry(seed, n):
@@ -45,8 +41,8 @@ def test_log_lik_equals_fixed_model_across_chunks():
     drv = sim_driver(capacity=16)
     assert (drv.capacity, drv.max_load, drv.max_read) == (16, 5, 15)
     geo, meas = geometry(1, 40)
-    want_ll, want_flags = MODEL.log_lik(*geo, meas, CONST)
-    ll, flags = drv.log_lik(*geo, meas, CONST)
+    want_ll, want_flags = MODEL.log_lik(Geometry(*geo), meas, CONST)
+    ll, flags = drv.log_lik(Geometry(*geo), meas, CONST)
     assert ll.dtype == np.float64 and flags.dtype == np.uint8
     assert np.array_equal(ll, want_ll) and np.array_equal(flags, want_flags)
     assert len(set(ll.tolist())) > 20
@@ -67,8 +63,8 @@ def test_an_engine_with_shared_multipliers_gives_the_model_numbers():
     engine = ParticleEngine(MODEL.graph, 2, 32, 128, 64, freeze_idle=True, digits=1, deep=True, chain=2, ii=2)
     drv = Driver(SimTransport(engine), noise=NOISE)
     geo, meas = geometry(3, 27)
-    want = MODEL.log_lik(*geo, meas, CONST)
-    got = drv.log_lik(*geo, meas, CONST)
+    want = MODEL.log_lik(Geometry(*geo), meas, CONST)
+    got = drv.log_lik(Geometry(*geo), meas, CONST)
     assert all(np.array_equal(a, b) for a, b in zip(got, want))
     assert drv.status().evaluations == 27
 
@@ -77,27 +73,27 @@ def test_unchanged_particles_are_not_sent_again():
     drv = sim_driver(capacity=32, max_payload=256)
     geo, meas = geometry(2, 30)
     t = drv.transport
-    drv.log_lik(*geo, meas, CONST)
+    drv.log_lik(Geometry(*geo), meas, CONST)
     first = t.sent
     pb = drv.particle_bytes
     assert first > 30 * pb
     rng = np.random.default_rng(3)
     later = Measurement(meas.R_m, meas.p_m + rng.normal(0, 0.001, 3), meas.force, meas.torque)
-    ll, flags = drv.log_lik(*geo, later, CONST)
+    ll, flags = drv.log_lik(Geometry(*geo), later, CONST)
     assert t.sent - first < 400  # STATUS, the measurement, RUN, polls and reads only
-    assert np.array_equal(ll, MODEL.log_lik(*geo, later, CONST)[0])
+    assert np.array_equal(ll, MODEL.log_lik(Geometry(*geo), later, CONST)[0])
     # one particle changes: one record goes
     code, R_e, p_e, l, delta, c = geo
     c = c.copy()
     c[7] += 0.001
     before = t.sent
-    ll, _ = drv.log_lik(code, R_e, p_e, l, delta, c, later, CONST)
+    ll, _ = drv.log_lik(Geometry(code, R_e, p_e, l, delta, c), later, CONST)
     assert pb < t.sent - before < pb + 400
-    assert np.array_equal(ll, MODEL.log_lik(code, R_e, p_e, l, delta, c, later, CONST)[0])
+    assert np.array_equal(ll, MODEL.log_lik(Geometry(code, R_e, p_e, l, delta, c), later, CONST)[0])
     # with the cache off, everything is sent
     drv.cache = False
     before = t.sent
-    drv.log_lik(code, R_e, p_e, l, delta, c, later, CONST)
+    drv.log_lik(Geometry(code, R_e, p_e, l, delta, c), later, CONST)
     assert t.sent - before > 30 * pb
 
 
@@ -111,8 +107,8 @@ def test_log_lik_sum_is_the_host_model():
         p_m = np.stack([meas.p_m, meas.p_m + 0.001])
         force = np.stack([meas.force] * 2)
         torque = np.stack([meas.torque] * 2)
-    got = drv.log_lik_sum(code, *geo, Batch, CONST)
-    assert np.array_equal(got, MODEL.log_lik_sum(code, *geo, Batch, CONST))
+    got = drv.log_lik_sum(Geometry(code, *geo), Batch, CONST)
+    assert np.array_equal(got, MODEL.log_lik_sum(Geometry(code, *geo), Batch, CONST))
 
 
 def test_through_the_uart():
@@ -123,8 +119,8 @@ def test_through_the_uart():
     drv = Driver(t, noise=NOISE)
     assert drv.capacity == 8 and drv.status().line_errors == 0
     geo, meas = geometry(5, 2)
-    ll, flags = drv.log_lik(*geo, meas, CONST)
-    want = MODEL.log_lik(*geo, meas, CONST)
+    ll, flags = drv.log_lik(Geometry(*geo), meas, CONST)
+    want = MODEL.log_lik(Geometry(*geo), meas, CONST)
     assert np.array_equal(ll, want[0]) and np.array_equal(flags, want[1])
     assert t.cycles > 40 * t.received  # 10 bits of 4 cycles per byte, at least
 
@@ -206,8 +202,8 @@ def test_one_board_serves_two_noise_models():
     for name, noise in (("sharp", sharp), ("wide", wide), ("sharp again", sharp)):
         drv.set_noise(noise)
         const = Constants.from_noise(noise)
-        want = FixedModel(noise, general=False).log_lik(*geo, meas, const)
-        got[name] = drv.log_lik(*geo, meas, const)
+        want = FixedModel(noise, general=False).log_lik(Geometry(*geo), meas, const)
+        got[name] = drv.log_lik(Geometry(*geo), meas, const)
         assert all(np.array_equal(a, b) for a, b in zip(got[name], want)), name
     assert not np.array_equal(got["sharp"][0], got["wide"][0])
     assert np.array_equal(got["sharp"][0], got["sharp again"][0])
@@ -230,17 +226,17 @@ def test_set_table_frames_are_checked():
     assert drv.request(p.CMD_SET_TABLE, head(511) + entry([1, 2]))[0] == p.STATUS_BAD_ARGUMENT
     # the numbers still those of the driver's noise model
     geo, meas = geometry(4, 12)
-    want = MODEL.log_lik(*geo, meas, CONST)
-    assert all(np.array_equal(a, b) for a, b in zip(drv.log_lik(*geo, meas, CONST), want))
+    want = MODEL.log_lik(Geometry(*geo), meas, CONST)
+    assert all(np.array_equal(a, b) for a, b in zip(drv.log_lik(Geometry(*geo), meas, CONST), want))
     # the whole table replaced by zeros: the cone normaliser's term leaves log L
     zeros = np.zeros(512, np.int64)
     for s in range(0, 512, 40):
         assert drv.request(p.CMD_SET_TABLE, head(s) + entry(zeros[s:s + 40]))[0] == p.STATUS_OK
-    ll, _ = drv.log_lik(*geo, meas, CONST)
+    ll, _ = drv.log_lik(Geometry(*geo), meas, CONST)
     table = cone_table(NOISE)
     assert not np.array_equal(ll, want[0]) and np.isfinite(ll).all()
     drv.set_noise(NOISE)
-    assert np.array_equal(drv.log_lik(*geo, meas, CONST)[0], want[0])
+    assert np.array_equal(drv.log_lik(Geometry(*geo), meas, CONST)[0], want[0])
     assert table.size == 512
 
 

@@ -27,8 +27,7 @@ from amaranth.back import rtlil
 from amaranth.hdl import Module, Shape, signed
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
-from amaranth.sim import Simulator
-from streams import run_bounded, stream_get, stream_put
+from streams import simulate, stream_get, stream_put
 
 from golden.fixed.lane import KIND_NONE
 from hdl import wire as W
@@ -50,16 +49,6 @@ from quadpf import protocol as p
 P_LAYOUT = data.StructLayout({"x": 5, "kind": 4, "y": 7})        # 2 bytes; kind not at bit 0
 M_LAYOUT = data.StructLayout({"a": 16, "b": 4})                   # 3 bytes
 R_LAYOUT = data.StructLayout({"ll": signed(12), "r": 6, "flags": 8})  # 4 bytes
-
-
-def simulate(dut, *benches, cycles=2000, background=()):
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    for bench in benches:
-        sim.add_testbench(bench)
-    for bench in background:
-        sim.add_testbench(bench, background=True)
-    run_bounded(sim, cycles)
 
 
 def records(rng, layout, n):

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
-from test_top import MODEL, NOISE, P_LAYOUT, assert_results_equal, batch, numpy_summary
+from common import MODEL, NOISE, P_LAYOUT, assert_results_equal, batch, numpy_summary
 
 from hdl.top import DEFAULT_CAPACITY, DEFAULT_MAX_PAYLOAD, ParticleEngine
 from hdl.wire import (

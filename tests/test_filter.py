@@ -4,10 +4,12 @@ import json
 import numpy as np
 import pytest
 
+from golden.model.estimate import RunResult
 from golden.model.filter import FilterConfig, ParticleFilter, run
 from golden.model.likelihood import Measurement
 from golden.scenes.demo import make_demo
 from golden.scenes.score import score, segments
+from quadpf.io import result_document
 
 DEMO = make_demo(0)
 LABELS = np.array(DEMO.labels)
@@ -30,13 +32,13 @@ def test_first_table_contact_is_recognised_and_estimated():
     assert np.mean(np.argmax(prob[inner], axis=1) == 1) > 0.95
     assert np.all(np.argmax(prob[b + 25:], axis=1) == 0)
     objects, probe = pf.environment()
-    table = {o["name"]: o for o in objects}["table"]
-    truth = DEMO.truth["objects"][0]["params"]
-    assert abs(table["params"]["pz"] - truth["pz"]) < 3e-3
-    assert abs(table["params"]["thx"] - truth["thx"]) < 0.015
-    assert abs(probe["mean"] - DEMO.truth["probe_length"]) < 4e-3
+    table = {o.name: o for o in objects}["table"]
+    truth = DEMO.truth.objects[0]["params"]
+    assert abs(table.params["pz"] - truth["pz"]) < 3e-3
+    assert abs(table.params["thx"] - truth["thx"]) < 0.015
+    assert abs(probe.mean - DEMO.truth.probe_length) < 4e-3
     for p in truth:  # honest spread
-        assert abs(table["params"][p] - truth[p]) < 4 * table["std"][p]
+        assert abs(table.params[p] - truth[p]) < 4 * table.std[p]
 
 
 def test_an_object_without_particles_comes_back():
@@ -64,9 +66,8 @@ def test_numerical_faults_are_counted_and_the_run_goes_on():
 
 
 def test_same_seed_same_result_and_another_seed_differs():
-    ks = slice(0, 200)
-    args = (DEMO.prior, DEMO.t[ks], DEMO.p[ks], DEMO.q[ks], DEMO.wrench[ks], FilterConfig(particles=1000))
-    r1, r2, r3 = run(*args, seed=5), run(*args, seed=5), run(*args, seed=6)
+    args = (DEMO.prior, DEMO[0:200], FilterConfig(particles=1000))
+    r1, r2, r3 = (result_document(run(*args, seed=s)) for s in (5, 5, 6))
     assert json.dumps(r1) == json.dumps(r2)
     assert json.dumps(r1) != json.dumps(r3)
 
@@ -82,9 +83,7 @@ def test_short_demonstration_end_to_end():
     first = pf.memory[1]
     prob = np.vstack([prob, _steps(pf, range(first_visit_end, DEMO.t.size))])
     objects, probe = pf.environment()
-    names = pf.names
-    res = {"map": [names[i] for i in np.argmax(prob, axis=1)], "objects": objects,
-           "probe_length": probe}
+    res = RunResult(tuple(pf.names), DEMO.t, prob, objects, probe, "float", 6000, 0)
     m = score(DEMO, res)
     assert m["map_accuracy"] >= 0.97
     assert not m["missing_objects"]
@@ -130,7 +129,7 @@ def test_a_parameter_held_by_the_prior_stays_and_the_rest_still_moves():
     assert pf.stats["accepted"] > 0.1 * pf.stats["moves"] > 0
     assert np.all(pf.theta[pf.obj == 1, 4] == 0.0)
     objects, _ = pf.environment()
-    assert objects[0]["params"]["thy"] == 0.0 and objects[0]["std"]["thy"] == 0.0
+    assert objects[0].params["thy"] == 0.0 and objects[0].std["thy"] == 0.0
 
 
 def test_too_few_particles_for_the_objects_is_a_named_error():
@@ -145,17 +144,16 @@ def test_the_refinement_replaces_the_online_estimate_and_keeps_it_under_online()
     """run() refines the environment model over the samples the filter attributes (the
     table's first visit here); the filter's own estimate stays under ``online``; with
     refine=False the result is the online one alone."""
-    ks = slice(0, _segment("table")[1] + 30)
-    args = (DEMO.prior, DEMO.t[ks], DEMO.p[ks], DEMO.q[ks], DEMO.wrench[ks], FilterConfig(particles=3000))
-    ref, plain = run(*args, seed=3), run(*args, seed=3, refine=False)
+    args = (DEMO.prior, DEMO[0:_segment("table")[1] + 30], FilterConfig(particles=3000))
+    ref, plain = (result_document(r) for r in (run(*args, seed=3), run(*args, seed=3, refine=False)))
     (table,), (online,) = ref["objects"], plain["objects"]
     assert table["online"] == {"params": online["params"], "std": online["std"]}
     assert ref["probe_length"]["online"] == plain["probe_length"]
     assert "online" not in online and "refinement" not in plain
     summary = ref["refinement"]
     assert summary["converged"] and summary["samples"]["table"] > 300
-    truth = DEMO.truth["objects"][0]["params"]
+    truth = DEMO.truth.objects[0]["params"]
     for p, v in truth.items():
         assert abs(table["params"][p] - v) < 3 * table["std"][p], p
-    assert abs(ref["probe_length"]["mean"] - DEMO.truth["probe_length"]) < 3 * ref["probe_length"]["std"]
+    assert abs(ref["probe_length"]["mean"] - DEMO.truth.probe_length) < 3 * ref["probe_length"]["std"]
     assert table["params"] != online["params"]

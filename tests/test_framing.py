@@ -17,8 +17,8 @@ from amaranth.back import rtlil
 from amaranth.hdl import Module, Value
 from amaranth.lib import stream, wiring
 from amaranth.lib.wiring import In, Out
-from amaranth.sim import Simulator
-from streams import run_bounded, stream_get, stream_put
+from common import random_frames
+from streams import simulate, stream_get, stream_put
 
 from hdl.framing import CRC16, FRAME_HEADER, FrameReceiver, FrameTransmitter
 from hdl.uart import UARTRx, UARTTx
@@ -105,15 +105,12 @@ def run_exchanges(exchanges, *, seed, dut=None, top=None, source=None, settle=No
         counters.update(errors=ctx.get(dut.errors), dropped=ctx.get(dut.dropped))
         state["done"] = True
 
-    sim = Simulator(top if top is not None else dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(sender)
-    sim.add_testbench(consumer)
-    sim.add_testbench(stream_rules([dut.frame, dut.error], violations), background=True)
     budget = sum(sum(x if isinstance(x, int) else len(x) * (max_gap + 1)
                      for x in (e if isinstance(e, tuple) else (e,))) for e in exchanges)
     budget *= 40 if top is not None else 1
-    run_bounded(sim, budget + len(exchanges) * (settle + 10 * MAXP + 100))
+    simulate(top if top is not None else dut, sender, consumer,
+             cycles=budget + len(exchanges) * (settle + 10 * MAXP + 100),
+             background=[stream_rules([dut.frame, dut.error], violations)])
     assert violations == []
     return outcomes, counters
 
@@ -124,13 +121,6 @@ def frame_outcome(cmd, payload):
 
 def error_outcome(code):
     return [("error", code)]
-
-
-def random_frames(rng, n, max_len=MAXP):
-    lengths = [0, 1, max_len] + [rng.randrange(max_len + 1) for _ in range(n - 3)]
-    # every other payload starts with a 0xA5, which must not look like a sync byte
-    return [(rng.randrange(256), bytes([p.SYNC] * (i % 2)) + rng.randbytes(k - i % 2)
-             if k else b"") for i, k in enumerate(lengths)]
 
 
 # --- CRC16 -----------------------------------------------------------------------------
@@ -160,17 +150,14 @@ def test_crc16_component_matches_protocol():
         await ctx.tick()
         assert ctx.get(dut.crc) == p.crc16(b"1")
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    run_bounded(sim, 100)
+    simulate(dut, tb, cycles=100)
 
 
 # --- FrameReceiver ---------------------------------------------------------------------
 
 def test_receiver_accepts_good_frames():
     rng = random.Random(1)
-    frames = random_frames(rng, 30)
+    frames = random_frames(rng, 30, MAXP)
     outcomes, counters = run_exchanges([p.encode_frame(c, d) for c, d in frames], seed=1)
     assert outcomes == [frame_outcome(c, d) for c, d in frames]
     assert counters == {"errors": 0, "dropped": 0}
@@ -277,7 +264,7 @@ def test_receiver_timeout_is_exact():
 
 def test_receiver_good_frame_right_after_bad_crc():
     rng = random.Random(6)
-    frames = random_frames(rng, 8)
+    frames = random_frames(rng, 8, MAXP)
     exchanges, expected = [], []
     for cmd, data in frames:
         bad = bytearray(p.encode_frame(cmd, data))
@@ -326,10 +313,7 @@ def test_receiver_drops_bytes_while_a_frame_is_pending():
         assert await read_payload(ctx, 1) == b"\xa5"
         assert ctx.get(dut.dropped) == len(second)
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    run_bounded(sim, 200)
+    simulate(dut, tb, cycles=200)
 
 
 def test_receiver_error_stream_holds_first_fault_and_counters_saturate():
@@ -350,10 +334,7 @@ def test_receiver_error_stream_holds_first_fault_and_counters_saturate():
         await ctx.tick().repeat(3)
         assert not ctx.get(dut.error.valid) and not ctx.get(dut.frame.valid)
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    run_bounded(sim, 400)
+    simulate(dut, tb, cycles=400)
 
 
 def test_end_to_end_through_uart():
@@ -414,21 +395,15 @@ def run_transmitter(dut, frames, *, seed, gap=0.3, stall=0.3, n_out=None):
             cycle += 1
 
     cycles = []
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(headers)
-    sim.add_testbench(payload)
-    sim.add_testbench(consumer)
-    sim.add_testbench(stream_rules([dut.o], violations), background=True)
-    sim.add_testbench(transfers, background=True)
-    run_bounded(sim, 8 * n_out + 100)
+    simulate(dut, headers, payload, consumer, cycles=8 * n_out + 100,
+             background=[stream_rules([dut.o], violations), transfers])
     assert violations == []
     return bytes(out), cycles
 
 
 def test_transmitter_output_decodes_to_input():
     rng = random.Random(8)
-    frames = random_frames(rng, 25)
+    frames = random_frames(rng, 25, MAXP)
     dut = FrameTransmitter(MAXP)
     out, _ = run_transmitter(dut, frames, seed=8)
     assert out == b"".join(p.encode_frame(c, d) for c, d in frames)
@@ -462,10 +437,7 @@ def test_transmitter_clamps_len_to_max_payload():
             await ctx.tick()
         assert ctx.get(dut.header.ready) and ctx.get(dut.payload.valid)
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    run_bounded(sim, 40)
+    simulate(dut, tb, cycles=40)
     assert bytes(out) == p.encode_frame(7, b"\x33" * 4)
 
 

@@ -19,8 +19,7 @@ from amaranth.back import rtlil
 from amaranth.hdl import signed, unsigned
 from amaranth.lib import data, stream
 from amaranth.lib.wiring import In, Out
-from amaranth.sim import Simulator
-from streams import run_bounded, stream_get, stream_put
+from streams import simulate, stream_get, stream_put
 
 from golden.fixed import dataflow as df
 from golden.fixed.dataflow import Fmt
@@ -60,11 +59,7 @@ def run_random(dut, inputs, out_names, *, seed, gap=0.3, stall=0.3):
                 await ctx.tick().repeat(s)
             outputs.append(_fields(await stream_get(ctx, dut.o), out_names))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(producer)
-    sim.add_testbench(consumer)
-    run_bounded(sim, sum(gaps) + sum(stalls) + 2 * len(inputs) + dut.latency + 50)
+    simulate(dut, producer, consumer, cycles=sum(gaps) + sum(stalls) + 2 * len(inputs) + dut.latency + 50)
     return outputs
 
 
@@ -89,10 +84,7 @@ def run_back_to_back(dut, inputs, out_names):
                 outputs.append(_fields(op, out_names))
             cycle += 1
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    run_bounded(sim, len(inputs) + dut.latency + 50)
+    simulate(dut, tb, cycles=len(inputs) + dut.latency + 50)
     return in_cycles, out_cycles, outputs
 
 
@@ -118,10 +110,7 @@ def check_single_latency(dut, payload):
             n += 1
         measured.append(n)
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    run_bounded(sim, dut.latency + 50)
+    simulate(dut, tb, cycles=dut.latency + 50)
     assert measured == [dut.latency]
 
 
@@ -434,10 +423,7 @@ def _iterated_bench(ii, digits, seed, cycles=360, stall=0.3):
             log.append((n, e, ins, outs))
             await ctx.tick()
             n += e
-    sim = Simulator(m)
-    sim.add_clock(1e-6)
-    sim.add_testbench(bench)
-    sim.run()
+    simulate(m, bench)
     operands = {n: ins for n, e, ins, _ in log if e}  # those of the n-th enabled cycle
     bad = compared = 0
     for n, _, _, outs in log:

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from jsonschema import Draft202012Validator
 
+from golden.model.demonstration import Demonstration
 from golden.model.kinds import KINDS, PARAMS
 from golden.model.prior import Noise, ObjectPrior, Prior
 from quadpf.io import (
     DEMO_COLUMNS,
     PRIOR_SCHEMA,
-    DemoData,
     InputError,
     InputWarning,
     atomic_write,
@@ -56,12 +56,12 @@ def _err(path, match=None):
 @pytest.mark.parametrize("labels", [False, True])
 def test_demo_round_trip_exact(tmp_path, labels):
     t, p, q, w, lab = _demo(np.random.default_rng(1), labels=labels)
-    d = read_demo(write_demo(tmp_path / "sub" / "d.csv", t, p, q, w, lab))
-    assert isinstance(d, DemoData) and len(d) == 20
+    d = read_demo(write_demo(tmp_path / "sub" / "d.csv", Demonstration(t, p, q, w, lab)))
+    assert isinstance(d, Demonstration) and len(d) == 20
     for a, b in ((d.t, t), (d.p, p), (d.q, q), (d.wrench, w)):
         assert np.array_equal(a, b)
     assert d.labels == (tuple(lab) if labels else None)
-    assert d.path == str(tmp_path / "sub" / "d.csv")
+    assert d.source == str(tmp_path / "sub" / "d.csv")
     assert not d.q.flags.writeable
 
 
@@ -156,7 +156,7 @@ def test_write_demo_rejects_bad_input(tmp_path, change, match):
     args = dict(t=[0.0, 0.1], p=np.zeros((2, 3)), q=[[1, 0, 0, 0]] * 2, wrench=np.zeros((2, 6)),
                 labels=None) | change
     with pytest.raises(ValueError, match=match):
-        write_demo(tmp_path / "d.csv", **args)
+        write_demo(tmp_path / "d.csv", Demonstration(**args))
     assert list(tmp_path.iterdir()) == []
 
 

@@ -4,8 +4,9 @@ bit for bit, with random stalls on the output's ready, and the two simulators ta
 same cycles; its latency and interface checks."""
 import numpy as np
 import pytest
-from amaranth.sim import Simulator
 from cases import edge_batch, saturating_measurement, surface_batch
+from common import CLOSED
+from streams import simulate
 
 from golden.fixed import formats as FX
 from golden.fixed.host import prepare_measurement, prepare_particles
@@ -17,10 +18,9 @@ from golden.model.prior import Noise
 from hdl.lane import Lanes
 from sim.harness import HarnessError, RtlDatapath
 
-NOISE = Noise(distance=0.0005, force=1.0, friction=0.15)  # a cone table other than the default
-CONST = Constants.from_noise(NOISE)
+TABLE_NOISE = Noise(distance=0.0005, force=1.0, friction=0.15)  # a cone table other than the default
+TABLE_CONST = Constants.from_noise(TABLE_NOISE)
 ALL = list(KINDS.values())
-CLOSED = ALL[:3]
 
 
 def _batches(rng, kinds, n_surface, n_edge_rounds):
@@ -30,19 +30,19 @@ def _batches(rng, kinds, n_surface, n_edge_rounds):
     out = []
     code, *geo, meas = surface_batch(rng, n_surface, kinds)
     code = np.where(np.arange(code.size) % 9 == 0, -1, code)
-    out.append((prepare_particles(code, *geo, general=general), prepare_measurement(meas, CONST)))
+    out.append((prepare_particles(code, *geo, general=general), prepare_measurement(meas, TABLE_CONST)))
     for _ in range(n_edge_rounds):
         *geo, meas = edge_batch(rng, kinds)
         regs = prepare_particles(*geo, general=general)
-        out.append((regs, prepare_measurement(meas, CONST)))
-        out.append((regs, prepare_measurement(saturating_measurement(meas), CONST)))
+        out.append((regs, prepare_measurement(meas, TABLE_CONST)))
+        out.append((regs, prepare_measurement(saturating_measurement(meas), TABLE_CONST)))
     return out
 
 
 def _check_equal(general, lanes, stall, n_surface, n_edge_rounds, seed, simulators=("amaranth",), **dut):
     """The batches through each simulator: every result equal to the model's, and the
     cycles of every batch the same in every simulator."""
-    model = FixedModel(NOISE, general=general)
+    model = FixedModel(TABLE_NOISE, general=general)
     kinds = ALL if general else CLOSED
     batches = _batches(np.random.default_rng(seed), kinds, n_surface, n_edge_rounds)
     cycles = {}
@@ -97,7 +97,7 @@ def test_chained_lanes_equal_model_in_fewer_cycles():
     total, rtl = _check_equal(general=False, lanes=1, stall=0.3, n_surface=300, n_edge_rounds=1,
                               seed=17, simulators=("amaranth", "verilator"), chain=3, **dut)
     assert total >= 500
-    assert rtl.latency < Lanes(FixedModel(NOISE, general=False).graph, **dut).latency - 20
+    assert rtl.latency < Lanes(FixedModel(TABLE_NOISE, general=False).graph, **dut).latency - 20
 
 
 def test_chaining_registers_every_chain_th_operation():
@@ -140,7 +140,7 @@ def test_shared_multipliers_equal_model_a_particle_every_ii_cycles(ii):
     n = 200
     total, rtl = _check_equal(general=False, lanes=2, stall=0.0, n_surface=n, n_edge_rounds=0, seed=50 + ii, **dut)
     assert total == n and abs(rtl.cycles - (ii * n / 2 + rtl.latency)) < 40
-    graph = FixedModel(NOISE, general=False).graph
+    graph = FixedModel(TABLE_NOISE, general=False).graph
     tiles = [len(re.findall(r"cell \$mul ", rtlil.convert(Lanes(graph, **dict(dut, ii=k))))) for k in (1, ii)]
     assert tiles[1] <= tiles[0] / ii + 6
 
@@ -276,7 +276,7 @@ def test_iterated_dividers_and_roots_equal_model(ii, digits):
 
 def test_shared_multipliers_have_one_tiling_and_distinct_phases():
     from hdl.schedule import schedule, tiling
-    graph = FixedModel(NOISE, general=True).graph
+    graph = FixedModel(TABLE_NOISE, general=True).graph
     timing = schedule(graph, 1, True, chain=3, ii=4)
     groups = {}
     for i, (g, members, phase) in timing.tile.items():
@@ -332,16 +332,16 @@ def test_the_bisection_lane_on_shared_multipliers_equals_model():
                               digits=1, deep=True, chain=2, ii=2)
     assert total >= 1500
     # chaining: 444 cycles where one register an operation takes 656 (12 steps and the chord)
-    assert rtl.latency < 0.72 * Lanes(FixedModel(NOISE, general=True).graph, digits=1, deep=True).latency
+    assert rtl.latency < 0.72 * Lanes(FixedModel(TABLE_NOISE, general=True).graph, digits=1, deep=True).latency
 
 
 def test_latency_is_what_the_component_says():
-    model = FixedModel(NOISE, general=False)
+    model = FixedModel(TABLE_NOISE, general=False)
     dut = Lanes(model.graph, lanes=1)
     rng = np.random.default_rng(5)
     code, *geo, meas = surface_batch(rng, 1, CLOSED)
     regs = prepare_particles(code, *geo, general=False)
-    mregs = prepare_measurement(meas, CONST)
+    mregs = prepare_measurement(meas, TABLE_CONST)
     layout = dut.i.payload.shape()
     payload = layout.const([{k: int(v[0]) for k, v in regs.items()}])
     seen = []
@@ -358,29 +358,26 @@ def test_latency_is_what_the_component_says():
                 seen.append(cycle)
             await ctx.tick()
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-8)
-    sim.add_testbench(bench)
-    sim.run()
+    simulate(dut, bench, period=1e-8)
     assert seen == [dut.latency]
 
 
 def test_vcd_is_written_when_asked(tmp_path):
-    model = FixedModel(NOISE, general=False)
+    model = FixedModel(TABLE_NOISE, general=False)
     path = tmp_path / "lane.vcd"
     rtl = RtlDatapath(model.graph, vcd=path)
     rng = np.random.default_rng(6)
     code, *geo, meas = surface_batch(rng, 4, CLOSED)
-    rtl.run(prepare_particles(code, *geo, general=False), prepare_measurement(meas, CONST))
+    rtl.run(prepare_particles(code, *geo, general=False), prepare_measurement(meas, TABLE_CONST))
     rtl.close()
     assert path.stat().st_size > 10_000 and b"$enddefinitions" in path.read_bytes()[:200_000]
 
 
 def test_harness_rejects_bad_input():
-    model = FixedModel(NOISE, general=False)
+    model = FixedModel(TABLE_NOISE, general=False)
     rng = np.random.default_rng(7)
     code, *geo, meas = surface_batch(rng, 3, CLOSED)
-    regs, mregs = prepare_particles(code, *geo, general=False), prepare_measurement(meas, CONST)
+    regs, mregs = prepare_particles(code, *geo, general=False), prepare_measurement(meas, TABLE_CONST)
     with RtlDatapath(model.graph) as rtl:
         with pytest.raises(HarnessError, match="'c' is missing"):
             rtl.run({k: v for k, v in regs.items() if k != "c"}, mregs)
@@ -414,7 +411,7 @@ def test_board_lane_multipliers_fit_the_dsp_budget():
     import re
 
     from amaranth.back import rtlil
-    graph = FixedModel(NOISE, general=False).graph
+    graph = FixedModel(TABLE_NOISE, general=False).graph
     text = rtlil.convert(Lanes(graph, digits=1, deep=True))
     widths = [(int(a), int(b)) for a, b in re.findall(
         r"cell \$mul \S+\n(?:\s+parameter \\\w+ \d+\n)*?\s+parameter \\A_WIDTH (\d+)\n"
@@ -428,10 +425,10 @@ def test_board_lane_multipliers_fit_the_dsp_budget():
 def test_the_loaded_table_is_the_one_evaluated(simulator):
     """The cone table is run-time data: a lane left with its default (Noise()'s) differs
     from the model of another friction and force; loaded with that model's, it equals it."""
-    model = FixedModel(NOISE, general=False)
+    model = FixedModel(TABLE_NOISE, general=False)
     rng = np.random.default_rng(13)
     code, *geo, meas = surface_batch(rng, 200, CLOSED)
-    regs, mregs = prepare_particles(code, *geo, general=False), prepare_measurement(meas, CONST)
+    regs, mregs = prepare_particles(code, *geo, general=False), prepare_measurement(meas, TABLE_CONST)
     want = model.evaluate_regs(regs, mregs)[0]
     with RtlDatapath(model.graph, simulator=simulator) as rtl:
         default = rtl.run(regs, mregs)[0]

@@ -7,6 +7,7 @@ import binascii
 import random
 
 import pytest
+from common import random_frames
 
 from quadpf import protocol as p
 
@@ -66,11 +67,6 @@ def test_constants():
     assert p.ERROR_CMD == 0xFF and p.RESPONSE_FLAG == 0x80
 
 
-def random_frames(rng, n, max_len=40):
-    return [(rng.randrange(256), rng.randbytes(rng.choice([0, 1, rng.randrange(max_len)])))
-            for _ in range(n)]
-
-
 def chunks(rng, data):
     """``data`` cut at random points, empty chunks included."""
     cuts = sorted(rng.randrange(len(data) + 1) for _ in range(len(data) // 3))
@@ -79,7 +75,7 @@ def chunks(rng, data):
 
 def test_decoder_round_trip_any_chunking():
     rng = random.Random(1)
-    frames = random_frames(rng, 200)
+    frames = random_frames(rng, 200, 40)
     stream = b"".join(p.encode_frame(c, d) for c, d in frames)
     for trial in range(3):
         dec = p.FrameDecoder()
@@ -110,7 +106,7 @@ def test_decoder_bad_crc_names_both_values_and_resyncs():
 
 def test_decoder_faults_in_stream_order():
     rng = random.Random(2)
-    f1, f2, f3 = (p.encode_frame(c, d) for c, d in random_frames(rng, 3))
+    f1, f2, f3 = (p.encode_frame(c, d) for c, d in random_frames(rng, 3, 40))
     bad = bytearray(p.encode_frame(4, b"\x01\x02"))
     bad[4] ^= 0x80
     dec = p.FrameDecoder()

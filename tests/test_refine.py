@@ -8,11 +8,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from golden.model.estimate import ObjectEstimate, ProbeEstimate
 from golden.model.frames import R_to_quat, rotvec_to_R
 from golden.model.kinds import COL, PARAMS
 from golden.model.likelihood import Constants, Measurement
 from golden.model.prior import ObjectPrior
-from golden.model.refine import RefineConfig, attribute, refine, start_from_environment, velocities
+from golden.model.refine import (
+    RefineConfig,
+    attribute,
+    refine,
+    refine_environment,
+    start_from_environment,
+    velocities,
+)
 from golden.scenes.demo import C_TRUE, PRIOR, TRUTH, make_demo
 
 DEMO = make_demo(0)
@@ -30,7 +38,7 @@ def _row(params):
     return row
 
 
-TRUE_ROWS = {j: _row(o["params"]) for j, o in enumerate(DEMO.truth["objects"], start=1)}
+TRUE_ROWS = {j: _row(o["params"]) for j, o in enumerate(DEMO.truth.objects, start=1)}
 
 
 def _prob(labels=LABELS):
@@ -210,10 +218,9 @@ def test_a_parameter_fitted_to_the_box_edge_is_flagged():
 
 
 def test_start_from_environment_reads_the_filter_format():
-    objects = [{"name": "drum", "kind": "cylinder",
-                "params": {"px": 0.2, "pz": 0.07, "thx": 0.0, "thz": 0.1, "r": 0.05},
-                "std": {"px": 1e-3, "pz": 2e-3, "thx": 0.0, "thz": 0.01, "r": 3e-3}}]
-    start, c = start_from_environment(DEMO.prior, objects, {"mean": 0.1, "std": 0.002})
+    objects = [ObjectEstimate("drum", "cylinder", {"px": 0.2, "pz": 0.07, "thx": 0.0, "thz": 0.1, "r": 0.05},
+                              {"px": 1e-3, "pz": 2e-3, "thx": 0.0, "thz": 0.01, "r": 3e-3})]
+    start, c = start_from_environment(DEMO.prior, objects, ProbeEstimate(0.1, 0.002))
     theta, std = start[2]
     assert theta[COL["a"]] == 0.05 and std[COL["pz"]] == 2e-3 and c == (0.1, 0.002)
 
@@ -231,9 +238,9 @@ def test_sliding_friction_removes_the_cone_edge_bias():
     labels = np.array(demo.labels)
     prob = np.zeros((labels.size, len(demo.prior.names)))
     prob[np.arange(labels.size), [demo.prior.names.index(x) for x in labels]] = 1.0
-    truth = {o["name"]: o["params"] for o in demo.truth["objects"]}
+    truth = {o["name"]: o["params"] for o in demo.truth.objects}
     start = {demo.prior.names.index(n): (_row(p), np.full(len(PARAMS), 3e-3)) for n, p in truth.items()}
-    c = (demo.truth["probe_length"], 2e-3)
+    c = (demo.truth.probe_length, 2e-3)
 
     def worst(res):
         return max(abs(e["params"][p] - truth[e["name"]][p]) / e["std"][p]
@@ -245,7 +252,7 @@ def test_sliding_friction_removes_the_cone_edge_bias():
     assert held["friction_model"] == "cone" and sliding["friction_model"] == "sliding"
     assert worst(held) > 6.0
     assert worst(sliding) < 3.0
-    assert abs(sliding["probe_length"]["mean"] - demo.truth["probe_length"]) < 3 * sliding["probe_length"]["std"]
+    assert abs(sliding["probe_length"]["mean"] - demo.truth.probe_length) < 3 * sliding["probe_length"]["std"]
     for e in sliding["objects"].values():
         f = e["friction"]
         assert f["fitted"] and abs(f["mean"] - scene["friction"]) < 3 * f["std"], (e["name"], f)
@@ -297,17 +304,15 @@ def test_an_online_estimate_that_is_off_is_refined_not_emptied():
     """The filter's estimate of the ball 2 cm off (its samples all unexplained by it):
     they stay the ball's, and the refinement finds it (it used to drop every sample and
     keep the estimate that was off)."""
-    from golden.model.filter import refine_environment
-    objects, probe = [], {"mean": C_TRUE + 1e-3, "std": 2e-3}
-    for j, o in enumerate(DEMO.truth["objects"], start=1):
+    objects, probe = [], ProbeEstimate(C_TRUE + 1e-3, 2e-3)
+    for j, o in enumerate(DEMO.truth.objects, start=1):
         params = dict(o["params"])
         if o["name"] == "ball":
             params["pz"] += 0.02
-        objects.append({"name": o["name"], "kind": o["kind"], "params": params,
-                        "std": {p: 3e-3 for p in params}})
+        objects.append(ObjectEstimate(o["name"], o["kind"], params, {p: 3e-3 for p in params}))
     out, probe_out, summary, _ = refine_environment(DEMO.prior, CONST, MEAS, _prob(), objects, probe, DEMO.t)
-    ball = next(o for o in out if o["name"] == "ball")
-    truth = next(o for o in DEMO.truth["objects"] if o["name"] == "ball")["params"]
+    ball = next(o for o in out if o.name == "ball")
+    truth = next(o for o in DEMO.truth.objects if o["name"] == "ball")["params"]
     assert summary["samples"]["ball"] == np.count_nonzero(LABELS == "ball")
-    assert all(abs(ball["params"][p] - v) < 3 * ball["std"][p] for p, v in truth.items()), ball
-    assert abs(ball["params"]["pz"] - truth["pz"]) < 1e-3
+    assert all(abs(ball.params[p] - v) < 3 * ball.std[p] for p, v in truth.items()), ball
+    assert abs(ball.params["pz"] - truth["pz"]) < 1e-3

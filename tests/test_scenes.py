@@ -5,10 +5,9 @@ import numpy as np
 import pytest
 
 from golden.model.filter import FilterConfig, run
-from golden.scenes.family import family, family_demos
+from golden.scenes.family import FAMILY_SIZE, family, family_demos
 from golden.scenes.score import score
 
-SENSOR = list(zip([name for name, _ in family("sensor")], family_demos("sensor")))
 # Scene 07 (issue 10's blocked point, its elliptic cylinder): on some machines (the float
 # model is Numba's code for the CPU) the filter here finds the elliptic cylinder 1.5 s
 # late, MAP = label on 94.0% of the steps (measured on commit ca36fe5 and after), where
@@ -17,16 +16,17 @@ MAP_FLOOR = {"07": 0.93}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,demo", SENSOR, ids=[name for name, _ in SENSOR])
-def test_4096_particles_recognise_every_scene_and_find_the_probe_length(name, demo):
+@pytest.mark.parametrize("index", range(FAMILY_SIZE), ids=lambda i: f"{i:02d}")
+def test_4096_particles_recognise_every_scene_and_find_the_probe_length(index):
     """The sensors' sigmas (0.5 mm, 1 N, 0.05 Nm), 4,096 particles (half the board's store):
     the most probable object is the touched one on at least 95% of the steps more than
     0.2 s from a label change, every touched object is reported, the refined probe
     length is within 1 mm (issue 10's criteria at this count), and every surface within
     2 mm RMS of the true contact points (at 20,000 particles, 0.5 mm: make scenes)."""
-    res = run(demo.prior, demo.t, demo.p, demo.q, demo.wrench, FilterConfig(particles=4096), seed=0)
+    demo = family_demos("sensor")[index]  # (the family is synthesised once per process, when first used)
+    res = run(demo.prior, demo, FilterConfig(particles=4096), seed=0)
     m = score(demo, res)
-    assert m["map_accuracy"] >= MAP_FLOOR.get(name[:2], 0.95), m["map_accuracy"]
+    assert m["map_accuracy"] >= MAP_FLOOR.get(f"{index:02d}", 0.95), m["map_accuracy"]
     assert not m["missing_objects"]
     assert abs(m["probe_length_error"]) <= 1e-3, m["probe_length_error"]
     assert max(o["contact_rms"] for o in m["objects"].values()) <= 2e-3
@@ -34,7 +34,7 @@ def test_4096_particles_recognise_every_scene_and_find_the_probe_length(name, de
 
 def test_the_family_covers_every_kind_both_tilt_ends_and_the_settings():
     kinds = {o["kind"] for _, scene in family("sensor") for o in scene["objects"]}
-    assert len(SENSOR) >= 20 and len(kinds) == 9
+    assert FAMILY_SIZE == len(family("sensor")) >= 20 and len(kinds) == 9
     tilts = np.array([scene["tool"]["tilt_deg"] for _, scene in family("sensor")])
     assert tilts.min() <= 5.0 and tilts.max() >= 40.0 and np.any(tilts[:, 1] <= 15.0)
     paper = family_demos("paper")[0].prior.noise

@@ -6,6 +6,7 @@ conventions, independently of the synthesiser's parametrisations.
 import collections
 import itertools
 import json
+from operator import attrgetter
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ from quadpf.cli import main
 from quadpf.io import InputError, read_demo, read_prior, read_scene, scene_schema, synthesize_scene
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "scene.json"
-FIELDS = ("t", "p", "q", "wrench", "tip", "normal_force", "p_true", "q_true", "wrench_true")
+FIELDS = ("t", "p", "q", "wrench", "truth.tip", "truth.normal_force", "truth.p", "truth.q", "truth.wrench")
 
 # One object of each kind, upright, with the default path (two strokes each).
 OBJECTS = {
@@ -67,21 +68,22 @@ def normals(kind, params, X):
 def check_physics(demo, mu, tilt=None):
     """Tips on the labelled surfaces, the wrench model, the tilt range; returns the tilts."""
     lab = np.array(demo.labels)
-    R = quat_to_R(demo.q_true)
-    c = demo.truth["probe_length"]
-    n = np.zeros_like(demo.tip)
-    for o in demo.truth["objects"]:
+    R = quat_to_R(demo.truth.q)
+    c = demo.truth.probe_length
+    n = np.zeros_like(demo.truth.tip)
+    for o in demo.truth.objects:
         on = lab == o["name"]
         if on.any():
-            assert np.abs(signed_distance(KINDS[o["kind"]], row(o["params"]), demo.tip[on])).max() < 1e-9, o["name"]
-            n[on] = normals(o["kind"], o["params"], demo.tip[on])
+            d = signed_distance(KINDS[o["kind"]], row(o["params"]), demo.truth.tip[on])
+            assert np.abs(d).max() < 1e-9, o["name"]
+            n[on] = normals(o["kind"], o["params"], demo.truth.tip[on])
     con = lab != "no_contact"
-    assert np.allclose(demo.p_true + c * R[:, :, 2], demo.tip, atol=1e-12)
-    F = np.einsum("tij,tj->ti", R, demo.wrench_true[:, :3])
-    M = np.einsum("tij,tj->ti", R, demo.wrench_true[:, 3:])
-    phi = demo.normal_force
+    assert np.allclose(demo.truth.p + c * R[:, :, 2], demo.truth.tip, atol=1e-12)
+    F = np.einsum("tij,tj->ti", R, demo.truth.wrench[:, :3])
+    M = np.einsum("tij,tj->ti", R, demo.truth.wrench[:, 3:])
+    phi = demo.truth.normal_force
     Fn = (F * n).sum(1)
-    assert np.all(phi[con] > 0) and np.all(phi[~con] == 0) and np.all(demo.wrench_true[~con] == 0)
+    assert np.all(phi[con] > 0) and np.all(phi[~con] == 0) and np.all(demo.truth.wrench[~con] == 0)
     assert np.abs(Fn - phi)[con].max() < 1e-9
     assert np.all(np.linalg.norm(F - Fn[:, None] * n, axis=1)[con] <= mu * phi[con] * (1 + 1e-9))
     assert np.abs(M - np.cross(c * R[:, :, 2], F)).max() < 1e-12
@@ -98,12 +100,12 @@ def test_every_kind_synthesizes_on_its_surface(kind):
     assert [k for k, _ in itertools.groupby(demo.labels)] == ["no_contact", "o"] * 2 + ["no_contact"]
     ang = check_physics(demo, 0.2, TILT)
     assert np.ptp(ang) > 0.8 * (TILT[1] - TILT[0])  # the rotating law sweeps the range
-    assert demo.truth["objects"] == [{"name": "o", "kind": kind, "params": {
+    assert list(demo.truth.objects) == [{"name": "o", "kind": kind, "params": {
         p: float(OBJECTS[kind].get(p, 0.0)) for p in KINDS[kind].params}}]
     (o,) = demo.prior.objects
     assert set(o.ranges) == set(KINDS[kind].params)
     for p, (lo, hi) in o.ranges.items():
-        v = demo.truth["objects"][0]["params"][p]
+        v = demo.truth.objects[0]["params"][p]
         if kind == "cone" and p == "c":
             assert lo == hi == v  # the cone's scale is held
         else:  # the default box: never centred on the truth
@@ -114,16 +116,17 @@ def test_deterministic_per_seed():
     scene = one_object("ellipsoid")
     a, b, c = synthesize(scene, 5), synthesize(scene, 5), synthesize(scene, 6)
     for f in FIELDS:
-        assert np.array_equal(getattr(a, f), getattr(b, f)), f
-    assert a.labels == c.labels and a.prior == c.prior and a.truth == c.truth
-    assert not np.allclose(a.tip, c.tip) and not np.allclose(a.wrench - a.wrench_true, c.wrench - c.wrench_true)
+        assert np.array_equal(attrgetter(f)(a), attrgetter(f)(b)), f
+    assert a.labels == c.labels and a.prior == c.prior and a.truth.objects == c.truth.objects
+    assert not np.allclose(a.truth.tip, c.truth.tip)
+    assert not np.allclose(a.wrench - a.truth.wrench, c.wrench - c.truth.wrench)
 
 
 def test_sensor_noise_levels():
     demo = synthesize(one_object("plane", sensor={"position": 1e-4, "rotation": 1e-3, "force": 0.5,
                                                   "torque": 0.03}), 1)
-    assert np.std(demo.p - demo.p_true) == pytest.approx(1e-4, rel=0.1)
-    e = demo.wrench - demo.wrench_true
+    assert np.std(demo.p - demo.truth.p) == pytest.approx(1e-4, rel=0.1)
+    e = demo.wrench - demo.truth.wrench
     assert np.std(e[:, :3]) == pytest.approx(0.5, rel=0.1) and np.std(e[:, 3:]) == pytest.approx(0.03, rel=0.1)
     assert demo.prior.noise.unloaded_force == 0.5 and demo.prior.noise.unloaded_torque == 0.03
 
@@ -135,18 +138,19 @@ def test_builtin_scene_is_make_demo(tmp_path):
     path.write_text(json.dumps(SCENE, indent=2))
     a, b = synthesize_scene(path, 7), make_demo(7)
     for f in FIELDS:
-        assert np.array_equal(getattr(a, f), getattr(b, f)), f
-    assert a.labels == b.labels and a.truth == b.truth and a.prior == b.prior == PRIOR
-    old = {("tip", 700): [0.1923474553435992, -0.01101645884916858, 0.138765240832995],
-           ("q_true", 1450): [0.16322853289064124, 0.9815200760591353, 0.05697858801269626, -0.08202576943447495],
-           ("wrench_true", 2100): [1.8631085802378669, -6.55325841325732, -9.10271687453365, 0.6717089873588755,
+        assert np.array_equal(attrgetter(f)(a), attrgetter(f)(b)), f
+    assert a.labels == b.labels and a.prior == b.prior == PRIOR
+    assert a.truth.objects == b.truth.objects and a.truth.probe_length == b.truth.probe_length
+    old = {("truth.tip", 700): [0.1923474553435992, -0.01101645884916858, 0.138765240832995],
+           ("truth.q", 1450): [0.16322853289064124, 0.9815200760591353, 0.05697858801269626, -0.08202576943447495],
+           ("truth.wrench", 2100): [1.8631085802378669, -6.55325841325732, -9.10271687453365, 0.6717089873588755,
                                    0.1909686294743814, 0.0],
            ("p", 1999): [0.06836930302131679, 0.0792861331866153, 0.216990612537054],
            ("wrench", 333): [-6.2306424560197495, 3.759246575025724, -10.352562763182169, -0.36770680967830077,
                              -0.6554470427464677, -0.008133880697003267]}
     assert len(b.t) == 2560
     for (f, i), v in old.items():
-        assert np.allclose(getattr(b, f)[i], v, rtol=1e-9, atol=1e-12), (f, i)
+        assert np.allclose(attrgetter(f)(b)[i], v, rtol=1e-9, atol=1e-12), (f, i)
 
 
 def test_schema_defaults_are_the_synthesisers():
@@ -250,7 +254,7 @@ def test_family_demos_are_the_scenes_synthesised(fam):
     k = 5
     again = synthesize(fam[k][1], k)
     for f in FIELDS:
-        assert np.array_equal(getattr(again, f), getattr(demos[k], f)), f
+        assert np.array_equal(attrgetter(f)(again), attrgetter(f)(demos[k])), f
     assert again.prior == demos[k].prior
     assert family_demos("paper")[0].prior.noise.force == 3.0 and family_demos("sensor")[0].prior.noise.force == 1.0
     with pytest.raises(ValueError, match="unknown setting"):

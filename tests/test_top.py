@@ -14,17 +14,16 @@ import numpy as np
 import pytest
 from amaranth.lib import stream, wiring
 from amaranth.lib.wiring import In, Out
-from cases import surface_batch
+from common import CONST, MODEL, NOISE, P_LAYOUT, assert_results_equal, batch, batch_and_meas, numpy_summary
 
-from golden.fixed.host import prepare_measurement, prepare_particles
+from golden.fixed.host import prepare_measurement
 from golden.fixed.lane import build_lane
 from golden.fixed.model import FixedModel
-from golden.model.kinds import KINDS
-from golden.model.likelihood import Constants, Measurement
+from golden.model.likelihood import Measurement
 from golden.model.prior import Noise
 from hdl.board import load_board
 from hdl.build import REPORT_KEYS
-from hdl.lane import Lanes, meas_layout, particle_layout
+from hdl.lane import Lanes, meas_layout
 from hdl.top import (
     DEFAULT_CAPACITY,
     DEFAULT_LANES,
@@ -41,11 +40,6 @@ from quadpf import protocol as p
 from quadpf.driver import Driver
 from sim.transport import SimTransport
 
-NOISE = Noise(distance=0.0005)
-CONST = Constants.from_noise(NOISE)
-CLOSED = list(KINDS.values())[:3]  # plane, sphere, cylinder
-MODEL = FixedModel(NOISE, general=False)
-P_LAYOUT = particle_layout(MODEL.graph)
 CAPACITY, MAXP, TIMEOUT = 64, 256, 64
 
 
@@ -55,50 +49,15 @@ def make_driver(lanes=1, freeze_idle=True, capacity=CAPACITY, max_payload=MAXP):
     return Driver(SimTransport(engine), noise=NOISE)
 
 
-def batch(seed, n):
-    """Particle registers of n near-surface particles (every seventh: no contact) and
-    the measurement's registers."""
-    regs, mregs, _ = batch_and_meas(seed, n)
-    return regs, mregs
-
-
-def batch_and_meas(seed, n):
-    rng = np.random.default_rng(seed)
-    code, *geo, meas = surface_batch(rng, n, CLOSED)
-    code = np.where(np.arange(n) % 7 == 3, -1, code)
-    return (prepare_particles(code, *geo, general=False), prepare_measurement(meas, CONST),
-            meas)
-
-
 def moved(meas, rng):
     """The measurement a little later: the tool moved by a millimetre, the force changed."""
     return Measurement(meas.R_m, meas.p_m + rng.normal(0, 0.001, 3),
                        meas.force * rng.uniform(0.8, 1.2), meas.torque)
 
 
-def numpy_summary(kind, ll, flags):
-    max_ll = np.full(N_KINDS, -(1 << 23), np.int64)
-    count = np.zeros(N_KINDS, np.int64)
-    flag_count = np.zeros((N_KINDS, 4), np.int64)
-    for k in range(N_KINDS):
-        sel = kind == k
-        count[k] = sel.sum()
-        if sel.any():
-            max_ll[k] = ll[sel].max()
-        for b in range(4):
-            flag_count[k, b] = ((flags[sel] >> b) & 1).sum()
-    return max_ll, count, flag_count
-
-
 def run_and_read(drv, n):
     drv.run(n)
     return drv.read_results(0, n)
-
-
-def assert_results_equal(got, want):
-    for name, a, b in zip(("ll", "r", "flags"), want, got):
-        bad = np.flatnonzero(a != b)
-        assert bad.size == 0, f"{name} differs at {bad[:5]}: model {a[bad[:5]]}, board {b[bad[:5]]}"
 
 
 def exchange(drv, raw, cmd=p.CMD_STATUS):
@@ -159,7 +118,9 @@ def test_board_top_report_fields(lanes):
     assert fields["latency_cycles"] == Lanes(MODEL.graph, digits=1, deep=True).latency
     assert fields["clock_hz"] == board.sync_hz
     assert fields["likelihood_evaluations_per_second"] == lanes * board.sync_hz  # II 1
-    assert fields["particles_at_100hz"] == min(DEFAULT_CAPACITY, int(lanes * board.sync_hz / 100))
+    assert fields["datapath_particles_at_100hz"] == min(DEFAULT_CAPACITY, int(lanes * board.sync_hz / 100))
+    # at 115,200 baud a step's frames without a particle (161 bytes) take 14 ms of the 10
+    assert fields["link_particles_at_100hz"] == fields["link_particles_at_100hz_stored"] == 0
     assert top.divisor == round(board.sync_hz / 115200)
     assert top.engine.general is False
     assert (fields["general"], fields["general_evaluations_per_second"], fields["bisection_steps"]) == \
@@ -469,3 +430,24 @@ def test_busy_falls_only_with_the_summary_final(monkeypatch):
     assert len(at_fall) == 1
     assert np.array_equal(rec["max_ll"], s.max_ll) and np.array_equal(rec["count"], s.count)
     assert np.array_equal(rec["flag_count"], s.flag_count)
+
+
+def test_a_steps_link_traffic_is_what_the_report_counts():
+    """hdl.wire.step_link_bytes (report.json's link figures) is the traffic of one
+    evaluation through the driver: the least, a STATUS poll more per busy poll."""
+    from hdl.wire import OVERHEAD, STATUS_BYTES, step_link_bytes
+    drv = make_driver()
+    n = 40
+    regs, mregs = batch(11, n)
+    t = drv.transport
+    before = t.sent + t.received
+    drv.evaluate_regs(regs, mregs)
+    used = t.sent + t.received - before
+    least = step_link_bytes(MODEL.graph, n, MAXP)
+    poll = 2 * OVERHEAD + 1 + STATUS_BYTES
+    assert least <= used and (used - least) % poll == 0, (used, least)
+    before = t.sent + t.received  # the same particles again: only the results travel
+    drv.evaluate_regs(regs, mregs)
+    again = t.sent + t.received - before
+    least = step_link_bytes(MODEL.graph, n, MAXP, send_particles=False)
+    assert least <= again and (again - least) % poll == 0, (again, least)

@@ -10,8 +10,7 @@ from amaranth.back import rtlil
 from amaranth.hdl import Module
 from amaranth.lib import stream
 from amaranth.lib.wiring import In, Out
-from amaranth.sim import Simulator
-from streams import run_bounded, stream_get, stream_put
+from streams import simulate, stream_get, stream_put
 
 from hdl.uart import UARTRx, UARTTx, uart_divisor
 
@@ -51,12 +50,8 @@ def rx_sim(divisor, drive, n_bytes, max_cycles):
         await drive(ctx, dut.rx)
         await ctx.tick().repeat(3 * divisor)  # let the last stop bit be sampled
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(driver)
-    sim.add_testbench(consumer)
-    sim.add_testbench(pulse_counter([dut.framing_error, dut.overrun], counts), background=True)
-    run_bounded(sim, max_cycles)
+    simulate(dut, driver, consumer, cycles=max_cycles,
+             background=[pulse_counter([dut.framing_error, dut.overrun], counts)])
     return got, counts
 
 
@@ -125,10 +120,7 @@ def test_tx_exact_waveform(divisor):
                 else:
                     ctx.set(dut.i.valid, 0)
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    run_bounded(sim, n_cycles + 5)
+    simulate(dut, tb, cycles=n_cycles + 5)
     period = 10 * divisor
     assert accepted == [k * period for k in range(len(data))]
     expected = [b for byte in data for b in frame_bits(byte) for _ in range(divisor)]
@@ -168,12 +160,8 @@ def test_loopback_random_gaps_and_stalls(divisor, seed):
                 await ctx.tick().repeat(stall)
             got.append(await stream_get(ctx, rx.o))
 
-    sim = Simulator(m)
-    sim.add_clock(1e-6)
-    sim.add_testbench(producer)
-    sim.add_testbench(consumer)
-    sim.add_testbench(pulse_counter([rx.framing_error, rx.overrun], counts), background=True)
-    run_bounded(sim, sum(gaps) + 10 * divisor * (len(data) + 2) + 8 * divisor)
+    simulate(m, producer, consumer, cycles=sum(gaps) + 10 * divisor * (len(data) + 2) + 8 * divisor,
+             background=[pulse_counter([rx.framing_error, rx.overrun], counts)])
     assert got == data
     assert counts == [0, 0]
 
@@ -200,10 +188,7 @@ def test_rx_latency():
                 await ctx.tick()
             assert ctx.get(dut.o.payload) == 0x96
 
-        sim = Simulator(dut)
-        sim.add_clock(1e-6)
-        sim.add_testbench(tb)
-        run_bounded(sim, 15 * divisor)
+        simulate(dut, tb, cycles=15 * divisor)
         assert measured == [9 * divisor + divisor // 2 + 3]
 
 
@@ -248,11 +233,7 @@ def test_rx_overrun_keeps_first_byte_drops_new():
         await drive_bits(ctx, dut.rx, frame_bits(0x44), [d] * 10)
         got.append(await stream_get(ctx, dut.o))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.add_testbench(pulse_counter([dut.framing_error, dut.overrun], counts), background=True)
-    run_bounded(sim, 60 * d)
+    simulate(dut, tb, cycles=60 * d, background=[pulse_counter([dut.framing_error, dut.overrun], counts)])
     assert got == [0x11, 0x44]
     assert counts == [0, 2]
 

@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from test_top import MODEL, NOISE, batch
+from common import MODEL, NOISE, batch
 
 import sim.verilator as V
 from hdl.top import ParticleEngine
@@ -34,7 +34,7 @@ def test_command_line_without_a_compiler(tmp_path):
     assert main(["demo", str(csv), "--prior-out", str(prior)]) == 0
     from quadpf.io import read_demo, write_demo
     d = read_demo(csv)
-    write_demo(csv, d.t[60:66], d.p[60:66], d.q[60:66], d.wrench[60:66], d.labels[60:66])
+    write_demo(csv, d[60:66])
     bare = tmp_path / "bin"
     bare.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "CXX"}

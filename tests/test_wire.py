@@ -11,16 +11,13 @@ import numpy as np
 import pytest
 from amaranth.lib.crc import catalog
 from cases import surface_batch
+from common import MODEL
 
 from golden.fixed.host import prepare_particles
-from golden.fixed.model import FixedModel
 from golden.model.kinds import KINDS
-from golden.model.prior import Noise
 from hdl import wire as W
 from hdl.wire import pack_record, pack_records, pack_words, unpack_record, unpack_records, unpack_words
 from quadpf import protocol as p
-
-MODEL = FixedModel(Noise(distance=0.0005), general=False)
 
 
 def test_codes():

@@ -3,6 +3,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.backend import BackendBase
 from ..model.likelihood import Measurement
 from ..model.prior import Noise
 from . import formats as FX
@@ -13,9 +14,9 @@ from .lane import CONE_TABLE, build_lane
 
 
 @dataclass
-class FixedModel:
-    """The bit-accurate model as a likelihood backend of the golden filter: the same
-    call as ``golden.model.likelihood.log_lik`` (floats in, floats and flags out)."""
+class FixedModel(BackendBase):
+    """The bit-accurate model as a likelihood backend of the golden filter
+    (``golden.model.backend.LikelihoodBackend``: floats in, floats and flags out)."""
     noise: Noise = Noise()
     steps: int = FX.BISECTION_STEPS
     general: bool = True
@@ -30,17 +31,17 @@ class FixedModel:
         out, ovf = evaluate(self.graph, particle, meas_regs, tables=self.tables)
         return out["ll"], out["r"], flags_of(out, ovf)
 
-    def log_lik(self, kind, R_e, p_e, l, delta, c, meas, const):
+    def log_lik(self, geometry, meas, const):
         """``golden.model.likelihood.log_lik`` through the datapath: (log L, flags)."""
-        ll, _, flags = self.evaluate_regs(*prepare(kind, R_e, p_e, l, delta, c, meas, const,
-                                                   self.general))
+        ll, _, flags = self.evaluate_regs(*prepare(*geometry, meas, const, self.general))
         return F["ll"].real(ll), flags
 
-    def log_lik_sum(self, kind, R_e, p_e, l, delta, c, batch, const):
+    def log_lik_sum(self, geometry, batch, const):
         """``golden.model.likelihood.log_lik_sum`` (the resample-move's batch) with this model's
         numbers. Always the NumPy model: in the ``rtl`` backend too, the move's history
         re-evaluations are the host's (bit-equal to the datapath, by test), so the
         simulated RTL computes every measurement update and the run fits its time."""
+        kind, R_e, p_e, l, delta, c = geometry
         n, H = kind.shape[0], batch.weight.shape[0]
         regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
         metas = [prepare_measurement(Measurement(batch.R_m[h], batch.p_m[h], batch.force[h],

@@ -46,9 +46,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .backend import FloatModel, Geometry, check_backend
 from .births import Births, Space
-from .kinds import KINDS, geometry, params_row
-from .likelihood import Batch, Constants, Measurement, log_lik, log_lik_sum
+from .estimate import ObjectEstimate, ProbeEstimate, RunResult
+from .kinds import KINDS, geometry
+from .likelihood import Batch, Constants, Measurement
 from .memory import KEPT, THINNED, Episode, ObjectMemory
 from .moves import LiuWest, RandomWalk
 from .prior import NO_CONTACT, Prior
@@ -56,7 +58,6 @@ from .resample import RESAMPLERS
 
 NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
 TOUCHED = 0.9  # an episode's class this probable updates its object's memory
-EXPLAIN_SLACK = 10.0  # log-likelihood a refined object may lose to the online one on its own samples
 
 
 class ConfigError(ValueError):
@@ -100,10 +101,10 @@ class ParticleFilter:
 
     def __init__(self, prior: Prior, config: FilterConfig = FilterConfig(), seed: int = 0,
                  backend=None):
-        """``backend``: the likelihood (an object with ``log_lik`` and ``log_lik_sum``
-        of ``golden.model.likelihood``'s signatures, e.g. ``golden.fixed.model.FixedModel``);
-        None is the float model."""
-        self.prior, self.config, self.backend = prior, config, backend
+        """``backend``: the likelihood (a ``golden.model.backend.LikelihoodBackend``, e.g.
+        ``golden.fixed.model.FixedModel``); None is the float model."""
+        self.prior, self.config = prior, config
+        self.backend = FloatModel() if backend is None else check_backend(backend)
         self.rng = np.random.default_rng(seed)
         self.const = Constants.from_noise(prior.noise)
         self.names = prior.names
@@ -211,8 +212,8 @@ class ParticleFilter:
         return prob, log_pred
 
     def _log_lik(self, meas):
-        f = log_lik if self.backend is None else self.backend.log_lik
-        return f(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c, meas, self.const)
+        return self.backend.log_lik(Geometry(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c),
+                                    meas, self.const)
 
     def _track_episode(self, prob, ll):
         """Start, extend or end the current object's episode; keep ep_ll current."""
@@ -309,9 +310,8 @@ class ParticleFilter:
         scratch geometry (the particles are set once the move is done)."""
         th = np.tile(self.lo[j], (x.shape[0], 1))  # the held columns (lo = hi)
         th[:, self.cols[j]] = x[:, :-1]
-        f = log_lik_sum if self.backend is None else self.backend.log_lik_sum
-        return f(*geometry(np.full(x.shape[0], self.kind_of[j]), th), np.ascontiguousarray(x[:, -1]),
-                 batch, self.const)
+        geo = Geometry(*geometry(np.full(x.shape[0], self.kind_of[j]), th), np.ascontiguousarray(x[:, -1]))
+        return self.backend.log_lik_sum(geo, batch, self.const)
 
     def _move(self, j, sel, cov, ep):
         """Resample-move on the episode posterior P_init(x) prod_h L(z_h | x)."""
@@ -333,8 +333,8 @@ class ParticleFilter:
         self.ep_ll[sel], self.ep_ok[sel] = cur_ll, True
     # -- the environment model --------------------------------------------------------
     def environment(self):
-        """Every touched object with its estimate and standard deviations, and the probe
-        length: the ``objects`` and ``probe_length`` of the result file."""
+        """Every touched object's estimate (``ObjectEstimate``, in the prior's order) and
+        the probe length's (``ProbeEstimate``): the filter's online environment model."""
         memory, c_memory = list(self.memory), self.c_memory
         ep = self.episode
         if ep is not None and ep.snapshot is not None:  # the object touched at the end
@@ -348,144 +348,34 @@ class ParticleFilter:
             est = dict(zip(self.cols[j], zip(mem.mean[:-1], np.sqrt(np.diag(mem.cov))[:-1])))
             kind = KINDS[o.kind]
             vals = [est.get(col, (self.lo[j, col], 0.0)) for col in kind.columns]  # held ones
-            objects.append({"name": o.name, "kind": o.kind,
-                            "params": {p: float(v) for p, (v, _) in zip(kind.params, vals)},
-                            "std": {p: float(s) for p, (_, s) in zip(kind.params, vals)}})
+            objects.append(ObjectEstimate(o.name, o.kind, {p: float(v) for p, (v, _) in zip(kind.params, vals)},
+                                          {p: float(s) for p, (_, s) in zip(kind.params, vals)}))
         if c_memory is not None:
             c_mean, c_std = c_memory[0], np.sqrt(c_memory[1])
         else:  # no object touched: the probe length's prior, as the particles hold it
             w = np.exp(self.logw)
             c_mean = float(w @ self.c)
             c_std = float(np.sqrt(w @ (self.c - c_mean) ** 2))
-        return objects, {"mean": float(c_mean), "std": float(c_std)}
+        return tuple(objects), ProbeEstimate(float(c_mean), float(c_std))
 
 
-UNEXPLAINED_MAX = 0.5  # beyond this share of its samples unexplained, the online estimate is off, not they
-
-
-def _unimodal_std(laplace, mode, mean):
-    """The reported std of a refined parameter: the Laplace std, but at least |mean -
-    mode| / sqrt(3), the least std a unimodal density with that mean and mode can have
-    (Johnson and Rogers 1951). The refinement gives the mode; the particles' mean (the
-    online estimate) the mean. Where they part, the posterior is skewed or a curved
-    ridge (a cone's patch trades its apex height against its opening), which the
-    curvature at the mode cannot see."""
-    return float(max(laplace, abs(mean - mode) / np.sqrt(3.0)))
-
-
-def _one_particle(kind, params):
-    """log_lik's particle arguments (less c) of one object with named ``params``."""
-    return geometry(np.array([KINDS[kind].code]), params_row(params)[None])
-
-
-def _samples_excess(prior, const, measurements, steps, obj, c):
-    """-2 log L of each of ``steps`` for object ``obj`` (its name and params) with probe
-    length c, beyond an ideal contact's (the reset's and the refinement's yardstick)."""
-    args = _one_particle(obj["kind"], obj["params"])
-    ll = np.array([log_lik(*args, np.array([c]), measurements[k], const)[0][0] for k in steps])
-    return -2.0 * (ll - const.log_ideal_contact)
-
-
-def _explains(prior, const, measurements, owned, objects, probe, ref):
-    """Whether every refined object explains all its attributed samples about as well as
-    the online estimate does (the refinement maximises their joint likelihood; one
-    object may give a little, EXPLAIN_SLACK, to the shared probe length). Both under the
-    refinement's likelihood, with the refined friction."""
-    from .refine import samples_log_lik
-    if not ref["probe_length"]["refined"]:
-        return True
-    vel = ref.get("velocities")
-    c_ref = ref["probe_length"]["mean"]
-    for e in ref["objects"].values():
-        o = next((o for o in objects if o["name"] == e["name"]), None)
-        if o is None or not e["refined"]:
-            continue
-        steps = owned[prior.names.index(e["name"])]
-        if not steps.size:
-            continue
-        mu = e["friction"]["mean"]
-        if (samples_log_lik(prior, const, measurements, steps, e["name"], e["params"], c_ref, mu, vel)
-                < samples_log_lik(prior, const, measurements, steps, o["name"], o["params"], probe["mean"], mu, vel)
-                - EXPLAIN_SLACK):
-            return False
-    return True
-
-
-def refine_environment(prior, const, measurements, prob, objects, probe, t=None):
-    """The batch refinement (refine.py) of the online environment model: the result's
-    ``objects`` and ``probe_length`` hold the refined estimate, each with the filter's
-    own under ``online``; and a summary of the fit (``widened``: the parameters whose
-    std the online mean widened, ``_unimodal_std``)."""
-    from .refine import RefineConfig, attribute, refine, start_from_environment
-    listed = {o["name"] for o in objects}
-    prob = np.where([n in listed for n in prior.names], prob, 0.0)  # the objects the filter reports
-    start = start_from_environment(prior, objects, probe)
-    owned = attribute(prob, prior.names)
-    for o in objects:  # the samples the online estimate cannot explain are not the object's ...
-        j = prior.names.index(o["name"])
-        bad = owned[j][_samples_excess(prior, const, measurements, owned[j], o, probe["mean"])
-                       > RefineConfig.outlier_chi2]
-        if bad.size <= UNEXPLAINED_MAX * owned[j].size:  # ... unless it is the estimate that is off
-            prob[bad, j] = 0.0
-    owned = attribute(prob, prior.names)
-    ref = refine(prior, const, measurements, prob, *start, t=t)
-    if not _explains(prior, const, measurements, owned, objects, probe, ref):
-        # Dropping outliers can drop a stretch the online estimate explains, and the fit
-        # then slides off: fit every attributed sample, and keep it only if it explains them.
-        ref = refine(prior, const, measurements, prob, *start, RefineConfig(outlier_rounds=0), t=t)
-        if not _explains(prior, const, measurements, owned, objects, probe, ref):
-            ref = {**ref, "objects": {}, "probe_length": {**ref["probe_length"], "refined": False}}
-    by_name = {e["name"]: e for e in ref["objects"].values()}
-    out, widened = [], {}
-    for o in objects:
-        e = by_name.get(o["name"])
-        online = {"params": o["params"], "std": o["std"]}
-        if e is None or not e["refined"]:
-            out.append({**o, "online": online})
-            continue
-        std = {p: _unimodal_std(s, e["params"][p], o["params"][p]) for p, s in e["std"].items()}
-        if any(std[p] > e["std"][p] for p in std):
-            widened[o["name"]] = [p for p in std if std[p] > e["std"][p]]
-        out.append({"name": o["name"], "kind": o["kind"], "params": e["params"], "std": std,
-                    "friction": {k: e["friction"][k] for k in ("mean", "std")}, "online": online})
-    pl = ref["probe_length"]
-    if pl["refined"]:
-        probe_out = {"mean": pl["mean"], "std": _unimodal_std(pl["std"], pl["mean"], probe["mean"]),
-                     "online": dict(probe)}
-        if probe_out["std"] > pl["std"]:
-            widened["probe_length"] = ["c"]
-    else:
-        probe_out = {**probe, "online": dict(probe)}
-    summary = {"iterations": ref["iterations"], "converged": ref["converged"], "widened": widened,
-               "samples": {e["name"]: e["n_samples"] for e in ref["objects"].values()},
-               "dropped": {e["name"]: e["n_dropped"] for e in ref["objects"].values()},
-               "at_edge": {e["name"]: list(e["at_edge"]) for e in ref["objects"].values() if e["at_edge"]},
-               "friction": {e["name"]: {k: e["friction"][k] for k in ("mean", "std", "at_edge")}
-                            for e in ref["objects"].values() if e["friction"]["fitted"]},
-               "friction_model": ref.get("friction_model", "cone"),
-               "spread": {k: v for k, v in ref.get("spread", {"method": "none"}).items()
-                          if k != "seconds"}}  # (the file stays reproducible)
-    if pl["at_edge"]:
-        summary["at_edge"]["probe_length"] = ["c"]
-    return out, probe_out, summary, ref["seconds"]
-
-
-def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, backend=None, refine=True,
+def run(prior, demo, config=FilterConfig(), seed=0, progress=None, backend=None, refine=True,
         timings=None):
-    """Filter a whole demonstration; returns the result dict of INTERFACES.md (plus
-    ``stats`` and, with ``refine``, the batch refinement's ``refinement`` summary).
-    ``progress(k, T)`` is called now and then on long runs; ``backend`` as for
-    ``ParticleFilter``. With ``refine`` the environment model is the batch refinement
-    of the online one (refine.py, over the float likelihood: a host computation).
-    ``timings``, a dict, receives the wall seconds of the filter and of the refinement
-    (not in the result, which the same seed reproduces byte for byte)."""
+    """Filter a whole ``Demonstration`` (its labels unread) under ``prior``; returns the
+    ``RunResult``. ``progress(k, T)`` is called now and then on long runs; ``backend`` as
+    for ``ParticleFilter``. With ``refine`` the environment model is the batch
+    refinement of the online one (``refine.refine_environment``, over the float
+    likelihood: a host computation). ``timings``, a dict, receives the wall seconds of
+    the filter and of the refinement (not in the result, which the same seed
+    reproduces exactly)."""
+    from .refine import refine_environment
     t0 = time.perf_counter()
     pf = ParticleFilter(prior, config, seed, backend)
-    T = len(t)
+    T = len(demo)
     prob = np.empty((T, len(pf.names)))
     measurements = []
     for k in range(T):
-        measurements.append(Measurement.from_sample(p[k], q[k], wrench[k]))
+        measurements.append(demo.measurement(k))
         prob[k], _ = pf.step(measurements[-1])
         if progress is not None and (k % 100 == 0 or k == T - 1):
             progress(k + 1, T)
@@ -494,25 +384,12 @@ def run(prior, t, p, q, wrench, config=FilterConfig(), seed=0, progress=None, ba
     filter_s = time.perf_counter() - t0
     if refine and objects:
         objects, probe, summary, refine_s = refine_environment(prior, pf.const, measurements, prob, objects,
-                                                               probe, t)
+                                                               probe, demo.t)
     if timings is not None:
         timings.update(filter_s=filter_s, refine_s=refine_s)
-    names = pf.names
-    result = {
-        "names": names,
-        "t": [float(x) for x in t],
-        "prob": [[float(x) for x in row] for row in prob],
-        "map": [names[i] for i in np.argmax(prob, axis=1)],
-        "objects": objects,
-        "probe_length": probe,
-        "backend": "float" if backend is None else backend.name,
-        "particles": config.particles,
-        "seed": seed,
-        "stats": dict(pf.stats),
-    }
-    if summary is not None:
-        result["refinement"] = summary
-    return result
+    return RunResult(names=tuple(pf.names), t=demo.t, prob=prob, objects=tuple(objects), probe_length=probe,
+                     backend=pf.backend.name, particles=config.particles, seed=seed, stats=dict(pf.stats),
+                     refinement=summary)
 
 
-__all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "run", "refine_environment", "NO_CONTACT"]
+__all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "run", "NO_CONTACT"]

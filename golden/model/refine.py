@@ -43,6 +43,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .estimate import Estimate, ObjectEstimate, ProbeEstimate
 from .kinds import COL, KINDS, PARAMS, geometry, params_row
 from .likelihood import (
     Batch,
@@ -114,16 +115,16 @@ def attribute(prob, names, min_prob=RefineConfig.min_prob):
 
 def start_from_environment(prior: Prior, objects, probe_length):
     """``refine``'s (start_objects, start_c) from ``ParticleFilter.environment()``'s
-    (objects, probe_length), or from a result file's entries of those names."""
+    (``ObjectEstimate``s, ``ProbeEstimate``)."""
     index = {name: j for j, name in enumerate(prior.names)}
     start = {}
     for o in objects:
         theta, std = np.zeros(len(PARAMS)), np.zeros(len(PARAMS))
-        for p, v in o["params"].items():
+        for p, v in o.params.items():
             col = COL["a" if p == "r" else p]
-            theta[col], std[col] = v, o["std"][p]
-        start[index[o["name"]]] = (theta, std)
-    return start, (float(probe_length["mean"]), float(probe_length["std"]))
+            theta[col], std[col] = v, o.std[p]
+        start[index[o.name]] = (theta, std)
+    return start, (float(probe_length.mean), float(probe_length.std))
 
 
 @dataclass
@@ -510,3 +511,108 @@ def _drop_outliers(objs, x, info, const, cfg):
             d["dropped"] = np.sort(np.append(d["dropped"], o.steps[bad]))
             o.drop(bad, const)
     return True
+
+
+# -- the refinement of a run's environment model (filter.run's last step) ----------------
+UNEXPLAINED_MAX = 0.5  # beyond this share of its samples unexplained, the online estimate is off, not they
+EXPLAIN_SLACK = 10.0  # log-likelihood a refined object may lose to the online one on its own samples
+
+
+def _unimodal_std(laplace, mode, mean):
+    """The reported std of a refined parameter: the Laplace std, but at least |mean -
+    mode| / sqrt(3), the least std a unimodal density with that mean and mode can have
+    (Johnson and Rogers 1951). The refinement gives the mode; the particles' mean (the
+    online estimate) the mean. Where they part, the posterior is skewed or a curved
+    ridge (a cone's patch trades its apex height against its opening), which the
+    curvature at the mode cannot see."""
+    return float(max(laplace, abs(mean - mode) / np.sqrt(3.0)))
+
+
+def _samples_excess(const, measurements, steps, obj, c):
+    """-2 log L of each of ``steps`` for the object estimate ``obj`` with probe length
+    c, beyond an ideal contact's (the reset's and the refinement's yardstick)."""
+    args = geometry(np.array([KINDS[obj.kind].code]), params_row(obj.params)[None])
+    ll = np.array([log_lik(*args, np.array([c]), measurements[k], const)[0][0] for k in steps])
+    return -2.0 * (ll - const.log_ideal_contact)
+
+
+def _explains(prior, const, measurements, owned, objects, probe, ref):
+    """Whether every refined object explains all its attributed samples about as well as
+    the online estimate does (the refinement maximises their joint likelihood; one
+    object may give a little, EXPLAIN_SLACK, to the shared probe length). Both under the
+    refinement's likelihood, with the refined friction."""
+    if not ref["probe_length"]["refined"]:
+        return True
+    vel = ref.get("velocities")
+    c_ref = ref["probe_length"]["mean"]
+    for e in ref["objects"].values():
+        o = next((o for o in objects if o.name == e["name"]), None)
+        if o is None or not e["refined"]:
+            continue
+        steps = owned[prior.names.index(e["name"])]
+        if not steps.size:
+            continue
+        mu = e["friction"]["mean"]
+        if (samples_log_lik(prior, const, measurements, steps, e["name"], e["params"], c_ref, mu, vel)
+                < samples_log_lik(prior, const, measurements, steps, o.name, o.params, probe.mean, mu, vel)
+                - EXPLAIN_SLACK):
+            return False
+    return True
+
+
+def refine_environment(prior, const, measurements, prob, objects, probe, t=None):
+    """The batch refinement of the filter's online environment model (``objects``, the
+    ``ObjectEstimate``s, and ``probe``): ``(objects, probe, summary, seconds)``, the
+    refined estimates, each with the filter's own under ``online``, and a summary of the
+    fit (``widened``: the parameters whose std the online mean widened,
+    ``_unimodal_std``)."""
+    listed = {o.name for o in objects}
+    prob = np.where([n in listed for n in prior.names], prob, 0.0)  # the objects the filter reports
+    start = start_from_environment(prior, objects, probe)
+    owned = attribute(prob, prior.names)
+    for o in objects:  # the samples the online estimate cannot explain are not the object's ...
+        j = prior.names.index(o.name)
+        bad = owned[j][_samples_excess(const, measurements, owned[j], o, probe.mean) > RefineConfig.outlier_chi2]
+        if bad.size <= UNEXPLAINED_MAX * owned[j].size:  # ... unless it is the estimate that is off
+            prob[bad, j] = 0.0
+    owned = attribute(prob, prior.names)
+    ref = refine(prior, const, measurements, prob, *start, t=t)
+    if not _explains(prior, const, measurements, owned, objects, probe, ref):
+        # Dropping outliers can drop a stretch the online estimate explains, and the fit
+        # then slides off: fit every attributed sample, and keep it only if it explains them.
+        ref = refine(prior, const, measurements, prob, *start, RefineConfig(outlier_rounds=0), t=t)
+        if not _explains(prior, const, measurements, owned, objects, probe, ref):
+            ref = {**ref, "objects": {}, "probe_length": {**ref["probe_length"], "refined": False}}
+    by_name = {e["name"]: e for e in ref["objects"].values()}
+    out, widened = [], {}
+    for o in objects:
+        e = by_name.get(o.name)
+        online = Estimate(o.params, o.std)
+        if e is None or not e["refined"]:
+            out.append(ObjectEstimate(o.name, o.kind, o.params, o.std, online=online))
+            continue
+        std = {p: _unimodal_std(s, e["params"][p], o.params[p]) for p, s in e["std"].items()}
+        if any(std[p] > e["std"][p] for p in std):
+            widened[o.name] = [p for p in std if std[p] > e["std"][p]]
+        out.append(ObjectEstimate(o.name, o.kind, e["params"], std, online=online,
+                                  friction={k: e["friction"][k] for k in ("mean", "std")}))
+    pl = ref["probe_length"]
+    online_c = ProbeEstimate(probe.mean, probe.std)
+    if pl["refined"]:
+        probe_out = ProbeEstimate(pl["mean"], _unimodal_std(pl["std"], pl["mean"], probe.mean), online_c)
+        if probe_out.std > pl["std"]:
+            widened["probe_length"] = ["c"]
+    else:
+        probe_out = ProbeEstimate(probe.mean, probe.std, online_c)
+    summary = {"iterations": ref["iterations"], "converged": ref["converged"], "widened": widened,
+               "samples": {e["name"]: e["n_samples"] for e in ref["objects"].values()},
+               "dropped": {e["name"]: e["n_dropped"] for e in ref["objects"].values()},
+               "at_edge": {e["name"]: list(e["at_edge"]) for e in ref["objects"].values() if e["at_edge"]},
+               "friction": {e["name"]: {k: e["friction"][k] for k in ("mean", "std", "at_edge")}
+                            for e in ref["objects"].values() if e["friction"]["fitted"]},
+               "friction_model": ref.get("friction_model", "cone"),
+               "spread": {k: v for k, v in ref.get("spread", {"method": "none"}).items()
+                          if k != "seconds"}}  # (the file stays reproducible)
+    if pl["at_edge"]:
+        summary["at_edge"]["probe_length"] = ["c"]
+    return tuple(out), probe_out, summary, ref["seconds"]

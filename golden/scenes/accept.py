@@ -8,6 +8,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import asdict
 
 from golden.model.filter import FilterConfig, run
 from golden.scenes.demo import make_demo
@@ -19,10 +20,10 @@ def accept(seeds, particles, progress=True):
     for s in seeds:
         demo = make_demo(s)
         t0 = time.perf_counter()
-        res = run(demo.prior, demo.t, demo.p, demo.q, demo.wrench, FilterConfig(particles=particles), s)
+        res = run(demo.prior, demo, FilterConfig(particles=particles), s)
         m = score(demo, res)
-        m.update(seed=s, seconds=time.perf_counter() - t0, stats=res["stats"],
-                 estimate={o["name"]: o for o in res["objects"]}, probe_length=res["probe_length"])
+        m.update(seed=s, seconds=time.perf_counter() - t0, stats=res.stats,
+                 estimate={o.name: asdict(o) for o in res.objects}, probe_length=asdict(res.probe_length))
         rows.append(m)
         if progress:
             failed = [k for k, v in m["ok"].items() if not v]

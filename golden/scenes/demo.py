@@ -15,11 +15,12 @@ and draws the noise.
 """
 import numpy as np
 
+from ..model.demonstration import Demonstration
 from ..model.frames import euler_to_R
 from ..model.prior import Noise, ObjectPrior, Prior
-from .synth import Demo, synthesize
+from .synth import synthesize
 
-__all__ = ["Demo", "SCENE", "PRIOR", "TRUTH", "make_demo", "object_frame"]
+__all__ = ["SCENE", "PRIOR", "TRUTH", "make_demo", "object_frame"]
 
 RATE = 100.0  # Hz
 C_TRUE = 0.1025  # m, the true probe length c
@@ -110,6 +111,6 @@ def object_frame(name):
     return R, np.array([g.get("px", 0.0), g.get("py", 0.0), g.get("pz", 0.0)])
 
 
-def make_demo(seed: int = 0) -> Demo:
+def make_demo(seed: int = 0) -> Demonstration:
     """The demonstration for ``seed`` (same seed, same arrays): ``SCENE`` synthesised."""
     return synthesize(SCENE, seed)

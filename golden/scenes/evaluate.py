@@ -13,6 +13,7 @@ import os
 import sys
 import time
 
+from golden.model.estimate import Estimate
 from golden.model.filter import FilterConfig, run
 from golden.scenes.family import family, family_demos
 from golden.scenes.score import score
@@ -34,11 +35,11 @@ def online_check(result, prior):
     over the parameters whose Laplace std is under a quarter of their prior width."""
     widths = _widths(prior)
     z, ratios = 0.0, []
-    entries = [(o["params"], o["std"], o.get("online"), widths[o["name"]]) for o in result["objects"]]
-    pl = result["probe_length"]
-    entries.append(({"c": pl["mean"]}, {"c": pl["std"]},
-                    {"params": {"c": pl["online"]["mean"]}, "std": {"c": pl["online"]["std"]}}
-                    if "online" in pl else None, {"c": prior.probe_length[1] - prior.probe_length[0]}))
+    entries = [(o.params, o.std, o.online, widths[o.name]) for o in result.objects]
+    pl = result.probe_length
+    entries.append(({"c": pl.mean}, {"c": pl.std},
+                    Estimate({"c": pl.online.mean}, {"c": pl.online.std}) if pl.online is not None else None,
+                    {"c": prior.probe_length[1] - prior.probe_length[0]}))
     for params, std, online, width in entries:
         if online is None:
             continue
@@ -46,24 +47,23 @@ def online_check(result, prior):
             w = width.get(p, 0.0)
             if not w or std[p] >= QUARTER * w or std[p] <= 0:
                 continue
-            s_on = max(online["std"][p], 1e-12)
-            z = max(z, abs(online["params"][p] - v) / s_on)
+            s_on = max(online.std[p], 1e-12)
+            z = max(z, abs(online.params[p] - v) / s_on)
             ratios.append(s_on / std[p])
     return z, (min(ratios) if ratios else None, max(ratios) if ratios else None)
 
 
 def seed_agreement(a, b):
     """Largest |a - b| / (the larger reported std) over the parameters both results hold."""
-    worst = abs(a["probe_length"]["mean"] - b["probe_length"]["mean"]) / max(
-        a["probe_length"]["std"], b["probe_length"]["std"], 1e-12)
-    for oa in a["objects"]:
-        ob = next((o for o in b["objects"] if o["name"] == oa["name"]), None)
+    worst = abs(a.probe_length.mean - b.probe_length.mean) / max(a.probe_length.std, b.probe_length.std, 1e-12)
+    for oa in a.objects:
+        ob = b.object(oa.name)
         if ob is None:
             return float("inf")
-        for p, v in oa["params"].items():
-            s = max(oa["std"][p], ob["std"][p], 1e-12)
-            if oa["std"][p] > 0 or ob["std"][p] > 0:
-                worst = max(worst, abs(v - ob["params"][p]) / s)
+        for p, v in oa.params.items():
+            s = max(oa.std[p], ob.std[p], 1e-12)
+            if oa.std[p] > 0 or ob.std[p] > 0:
+                worst = max(worst, abs(v - ob.params[p]) / s)
     return worst
 
 
@@ -75,8 +75,7 @@ def evaluate(setting, particles, seeds=(0, 1), limit=None, progress=True):
         map_min, c_max = LOW_COUNT
     for i, (name, demo) in enumerate(demos):
         t0 = time.perf_counter()
-        results = [run(demo.prior, demo.t, demo.p, demo.q, demo.wrench, FilterConfig(particles=particles), s)
-                   for s in seeds]
+        results = [run(demo.prior, demo, FilterConfig(particles=particles), s) for s in seeds]
         m = score(demo, results[0])
         res = results[0]
         z_on, ratio = online_check(res, demo.prior)
@@ -86,7 +85,7 @@ def evaluate(setting, particles, seeds=(0, 1), limit=None, progress=True):
                "contact_rms": {n: o["contact_rms"] for n, o in m["objects"].items()},
                "online_z": z_on, "online_std_ratio": ratio,
                "seed_agreement": seed_agreement(results[0], results[1]) if len(results) > 1 else None,
-               "stats": res["stats"]}
+               "stats": res.stats}
         ok = {"map": m["map_accuracy"] >= map_min and not m["missing_objects"]}
         if c_max is not None:
             ok["probe_length"] = abs(m["probe_length_error"]) <= c_max

@@ -213,8 +213,8 @@ def _draw(rng, i):
 
 @functools.lru_cache(maxsize=None)
 def _members():
-    """(name, scene without noise, its Demo for seed = index), the first draw of each
-    scene that synthesises; arrays read-only."""
+    """(name, scene without noise, its Demonstration for seed = index), the first draw of each
+    scene that synthesises."""
     out = []
     for i in range(FAMILY_SIZE):
         for attempt in range(100):
@@ -226,10 +226,6 @@ def _members():
             break
         else:  # pragma: no cover - the generator's ranges make this unreachable
             raise RuntimeError(f"family scene {i}: no draw synthesises")
-        for f in dataclasses.fields(demo):
-            v = getattr(demo, f.name)
-            if isinstance(v, np.ndarray):
-                v.setflags(write=False)
         out.append((name, scene, demo))
     return tuple(out)
 

@@ -26,26 +26,26 @@ def score(demo, result):
     change = np.flatnonzero(labels[1:] != labels[:-1]) + 0.5
     tc = np.interp(change, np.arange(t.size), t) if change.size else np.array([])
     far = np.ones(t.size, bool) if not tc.size else np.min(np.abs(t[:, None] - tc[None]), axis=1) > EDGE_S
-    map_ = np.array(result["map"])
+    map_ = np.array(result.map)
     acc = float(np.mean(map_[far] == labels[far]))
-    est = {o["name"]: o for o in result["objects"]}
+    est = {o.name: o for o in result.objects}
     touched = sorted(set(labels) - {NO_CONTACT})
     out = {"map_accuracy": acc, "missing_objects": [n for n in touched if n not in est], "objects": {}}
     worst_sigma = 0.0
-    kinds = {o["name"]: KINDS[o["kind"]] for o in demo.truth["objects"]}
-    for o in demo.truth["objects"]:
+    kinds = {o["name"]: KINDS[o["kind"]] for o in demo.truth.objects}
+    for o in demo.truth.objects:
         name, kind = o["name"], kinds[o["name"]]
         if name not in est:
             continue
         e = est[name]
-        tips = demo.tip[labels == name]
-        rms = float(np.sqrt(np.mean(signed_distance(kind, params_row(e["params"]), tips) ** 2)))
-        err = {p: e["params"][p] - v for p, v in o["params"].items()}
-        z = {p: abs(err[p]) / max(e["std"][p], 1e-12) for p in err}
+        tips = demo.truth.tip[labels == name]
+        rms = float(np.sqrt(np.mean(signed_distance(kind, params_row(e.params), tips) ** 2)))
+        err = {p: e.params[p] - v for p, v in o["params"].items()}
+        z = {p: abs(err[p]) / max(e.std[p], 1e-12) for p in err}
         worst_sigma = max([worst_sigma] + list(z.values()))
         out["objects"][name] = {"contact_rms": rms, "error": err, "sigmas": z}
-    c_err = result["probe_length"]["mean"] - demo.truth["probe_length"]
-    c_z = abs(c_err) / max(result["probe_length"]["std"], 1e-12)
+    c_err = result.probe_length.mean - demo.truth.probe_length
+    c_z = abs(c_err) / max(result.probe_length.std, 1e-12)
     out["probe_length_error"], out["probe_length_sigmas"] = c_err, c_z
     worst_sigma = max(worst_sigma, c_z)
     # The second table visit: the last segment labelled with the first contact's name.
@@ -79,12 +79,12 @@ def param_differences(a, b):
     """Largest |a - b| between two results' estimates over the objects both hold:
     (mm, mrad); infinite when ``b`` lacks an object of ``a``."""
     mm = mrad = 0.0
-    for oa in a["objects"]:
-        ob = next((o for o in b["objects"] if o["name"] == oa["name"]), None)
+    for oa in a.objects:
+        ob = b.object(oa.name)
         if ob is None:
             return float("inf"), float("inf")
-        for k, v in oa["params"].items():
-            d = abs(v - ob["params"][k]) * 1e3
+        for k, v in oa.params.items():
+            d = abs(v - ob.params[k]) * 1e3
             if k in ANGLES:
                 mrad = max(mrad, d)
             else:

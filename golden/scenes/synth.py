@@ -3,8 +3,9 @@
 A scene is a plain dict (the JSON of ``quadpf synth``): objects of any kind with their
 true pose, shape, physical extent and prior, the strokes of the probe over their
 surfaces, the tool's tilt and roll, friction, the sensor's noise and the prior's noise
-model. :func:`synthesize` turns it into a :class:`Demo`, pure NumPy and deterministic per
-seed; the built-in demonstration (``demo.py``) is one such scene.
+model. :func:`synthesize` turns it into a ``Demonstration`` with its prior and its ground
+truth (``golden.model.demonstration``), pure NumPy and deterministic per seed; the
+built-in demonstration (``demo.py``) is one such scene.
 
 Geometry. Each object's surface is f = sum_i l_i x_i^2 + delta = 0 in its frame {e}
 (kinds.py), free space f > 0; the physical body is the solid f <= 0 cut to the box
@@ -35,11 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.contact import closest_point
+from ..model.demonstration import Demonstration, Truth
 from ..model.frames import R_to_quat, euler_to_R, rotvec_to_R
 from ..model.kinds import COL, KINDS, MIN_SEMI_AXIS, PARAMS, shape_terms
 from ..model.prior import NO_CONTACT, Noise, ObjectPrior, Prior
 
-__all__ = ["Demo", "SceneError", "DEFAULTS", "check_scene", "synthesize"]
+__all__ = ["SceneError", "DEFAULTS", "check_scene", "synthesize"]
 
 CLEARANCE = 0.005  # m, the least distance of the probe to an object it does not touch
 APEX_CLEARANCE = 0.01  # m, the least distance of a cone stroke's tip to the apex
@@ -82,23 +84,6 @@ PATCH = {
     "elliptic_cylinder": ("lissajous", [0.0, 0.0], [0.8, 0.05]),
     "hyperbolic_cylinder": ("lissajous", [-0.6, 0.0], [0.4, 0.05]),
 }
-
-
-@dataclass(frozen=True)
-class Demo:
-    """A demonstration: measured pose and wrench of {t}, plus the ground truth."""
-    t: np.ndarray  # (T,) s
-    p: np.ndarray  # (T,3) measured position of {t} in the world
-    q: np.ndarray  # (T,4) measured orientation of {t}, (qw,qx,qy,qz), qw >= 0
-    wrench: np.ndarray  # (T,6) measured fx fy fz mx my mz on the probe, in {t}, about its origin
-    labels: tuple  # (T,) the touched object's name or "no_contact"
-    tip: np.ndarray  # (T,3) true probe tip in the world
-    normal_force: np.ndarray  # (T,) true phi, N (0 out of contact)
-    truth: dict  # {"probe_length", "objects": [{"name", "kind", "params"}]}
-    prior: Prior
-    p_true: np.ndarray = None  # (T,3) true position of {t}
-    q_true: np.ndarray = None  # (T,4) true orientation of {t}
-    wrench_true: np.ndarray = None  # (T,6) noise-free wrench, in {t}
 
 
 class SceneError(ValueError):
@@ -525,7 +510,7 @@ def _check_clearance(plan, t, tip, z_t, segments):
 
 # --------------------------------------------------------------------------- synthesis
 
-def synthesize(scene: dict, seed: int = 0) -> Demo:
+def synthesize(scene: dict, seed: int = 0) -> Demonstration:
     """The demonstration of ``scene`` (a schema-valid dict; README, "Scene format") for
     ``seed``: the same seed gives the same arrays. Raises :class:`SceneError`."""
     plan = check_scene(scene)
@@ -603,11 +588,11 @@ def synthesize(scene: dict, seed: int = 0) -> Demo:
     R_meas = R @ rotvec_to_R(rng.normal(0.0, sn["rotation"], (T, 3)))
     wrench = wrench_true + rng.normal(0.0, 1.0, (T, 6)) * np.r_[[sn["force"]] * 3, [sn["torque"]] * 3]
 
-    truth = {"probe_length": c,
-             "objects": [{"name": b.name, "kind": b.kind.name, "params": dict(b.params)} for b in plan.bodies]}
+    truth = Truth(probe_length=c,
+                  objects=tuple({"name": b.name, "kind": b.kind.name, "params": dict(b.params)} for b in plan.bodies),
+                  tip=tip, normal_force=phi, p=p_true, q=R_to_quat(R), wrench=wrench_true)
     prior = Prior(probe_length=plan.c_range,
                   objects=tuple(ObjectPrior(b.name, b.kind.name, dict(b.ranges)) for b in plan.bodies),
                   noise=plan.noise)
-    return Demo(t=t, p=p_meas, q=R_to_quat(R_meas), wrench=wrench, labels=tuple(labels), tip=tip,
-                normal_force=phi, truth=truth, prior=prior, p_true=p_true, q_true=R_to_quat(R),
-                wrench_true=wrench_true)
+    return Demonstration(t=t, p=p_meas, q=R_to_quat(R_meas), wrench=wrench, labels=tuple(labels),
+                         prior=prior, truth=truth)

@@ -1,0 +1,62 @@
+"""The filter's product, typed: the environment model (every touched object's estimate
+and the probe length's) and a run's result. ``quadpf.io.result`` maps a
+:class:`RunResult` to the result file."""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Estimate", "ObjectEstimate", "ProbeEstimate", "RunResult"]
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Parameters by the prior file's names and their standard deviations."""
+    params: dict
+    std: dict
+
+
+@dataclass(frozen=True)
+class ObjectEstimate:
+    """One touched object: its estimate (the refined one where the batch refinement
+    ran) and, then, the filter's own under ``online`` and the fitted ``friction``
+    (mean, std)."""
+    name: str
+    kind: str
+    params: dict
+    std: dict
+    online: Estimate | None = None
+    friction: dict | None = None
+
+
+@dataclass(frozen=True)
+class ProbeEstimate:
+    """The probe length c: mean and std, m; the filter's own under ``online``."""
+    mean: float
+    std: float
+    online: "ProbeEstimate | None" = None
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """A run over a demonstration: per step ``t`` and ``prob`` (T, len(names)),
+    P(O_k = name | z_1..k); the environment model at the end; the run's settings and
+    counters; the refinement's summary (None without it)."""
+    names: tuple
+    t: np.ndarray
+    prob: np.ndarray
+    objects: tuple
+    probe_length: ProbeEstimate
+    backend: str
+    particles: int
+    seed: int
+    stats: dict = field(default_factory=dict)
+    refinement: dict | None = None
+
+    @property
+    def map(self):
+        """The most probable name at each step."""
+        return [self.names[i] for i in np.argmax(self.prob, axis=1)]
+
+    def object(self, name):
+        """The estimate of object ``name``, or None if it is not in the model."""
+        return next((o for o in self.objects if o.name == name), None)
