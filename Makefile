@@ -22,7 +22,7 @@ LANE    ?= closed
 CHAIN   ?=
 II      ?=
 
-.PHONY: venv test test-fast lint sim demo bench accept scenes clean bitstream lane-size
+.PHONY: venv test test-fast lint sim demo bench accept scenes results clean bitstream lane-size
 
 venv: $(STAMP)
 $(STAMP): pyproject.toml
@@ -64,18 +64,24 @@ accept: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/python -m golden.scenes.accept --particles 20000 --seeds 0 1 2 3 4 --out $(BUILD)/accept.json
 
-# Issue 10's criteria on the seeded family of scenes (golden/scenes/family.py): the three
-# noise settings at 20,000 particles with two filter seeds, then the sensors' at 4,096.
+# The seeded family of scenes (golden/scenes/family.py) judged by golden/scenes/evaluate.py's
+# criteria: the three noise settings at 20,000 particles with two filter seeds, then the
+# sensors' at 4,096.
 scenes: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/python -m golden.scenes.evaluate --setting sensor paper mixed --particles 20000 --seeds 0 1 \
 	    --out $(BUILD)/scenes.json
 	$(BIN)/python -m golden.scenes.evaluate --setting sensor --particles 4096 --seeds 0 --out $(BUILD)/scenes_4096.json
 
+# docs/results.md from the JSON the targets above wrote under build/ (each table names
+# the command, the commit and the machine that measured it).
+results: $(STAMP)
+	$(BIN)/python -m quadpf.results --build $(BUILD) --out docs/results.md
+
 # Bitstream for BOARD (constraints/$(BOARD).toml) with the YoWASP tools of the venv:
 # $(BUILD)/$(BOARD)/top.bit (ECP5) or top.bin (iCE40) and report.json.
 bitstream: $(STAMP)
-	$(if $(filter-out closed,$(LANE)),$(error LANE=$(LANE): only the closed-form lane (LANE=closed) has a board configuration yet: the bisection lane with the engine does not fit the ECP5-85F at an initiation interval up to 8 (chain 2, ii 2: 215 MULT18X18D of 156, 96,431 LUT4 and 98,855 flip-flops of 83,640; ii 4: 78,150 and 78,204; ii 8: 68,171 and 69,957; the engine adds ~15,000 LUT4 and ~6,000 flip-flops; make lane-size LANE=general CHAIN=2 II=4, README 'Toward the bisection lane on the board')))
+	$(if $(filter-out closed,$(LANE)),$(error LANE=$(LANE): only the closed-form lane (LANE=closed) has a board configuration yet: the bisection lane with the engine does not fit the ECP5-85F at an initiation interval up to 8 (chain 2, ii 2: 215 MULT18X18D of 156, 96,431 LUT4 and 98,855 flip-flops of 83,640; ii 4: 78,150 and 78,204; ii 8: 68,171 and 69,957; the engine adds ~15,000 LUT4 and ~6,000 flip-flops; make lane-size LANE=general CHAIN=2 II=4; docs/design/bisection-lane.md)))
 	$(BIN)/python -m quadpf.bitstream --board $(BOARD) --top $(TOP) --out $(BUILD)/$(BOARD) $(if $(PRIOR),--prior $(PRIOR)) $(if $(LANES),--lanes $(LANES))
 
 # The board's datapath alone through yosys, no place and route (minutes, where a

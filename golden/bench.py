@@ -7,22 +7,11 @@ real samples of it, so the mix of kinds, distances and hard cases is the filter'
 import argparse
 import json
 import os
-import platform
 import time
 
 import numpy as np
 
-
-def cpu_name():
-    """The processor's model name (for the figures' JSON)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+from golden.provenance import provenance
 
 
 def best_rate(fn, count, repeat=5):
@@ -114,8 +103,7 @@ def main(argv=None):
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     lik = bench_likelihood()
     step = bench_step(args.particles)
-    report = {"machine": {"cpu": cpu_name(),
-                          "python": platform.python_version(), "cores_used": 1},
+    report = {"provenance": provenance(), "cores_used": 1,
               "float_likelihood_evals_per_s": lik, "float_filter_step": step}
     for k, v in lik.items():
         print(f"float contact model, {k:22s}: {v / 1e6:6.2f} M likelihood evaluations/s")

@@ -30,6 +30,8 @@ from pathlib import Path
 
 from amaranth.hdl import ClockDomain, Module
 
+from golden.provenance import provenance
+
 from .board import Board, BuildConfigError, BuildError, import_object, load_board
 from .nextpnr import parse_nextpnr_report, timing_message
 from .tools import PROGRAMMERS, ToolEnv, progress, run_tool, tool_versions
@@ -46,7 +48,7 @@ REPORT_HOOK = "report_fields"
 REPORT_KEYS = ("board", "board_file", "device", "top", "pll", "target_mhz", "sync_mhz",
                "fmax_mhz", "timing_passed", "sync_clock_net", "critical_path", "clocks",
                "utilisation",
-               "seed", "bitstream", "tool_versions", "step_seconds", "build_seconds")
+               "seed", "bitstream", "tool_versions", "step_seconds", "build_seconds", "provenance")
 
 
 class TimingError(BuildError):
@@ -193,6 +195,7 @@ def build(top_factory, board, build_dir, target_mhz=None, *, seed=None, check_ti
         "tool_versions": versions,
         "step_seconds": steps,
         "build_seconds": round(time.monotonic() - start, 2),
+        "provenance": provenance(),
         **extra,
     }
     return write_report(build_dir, report, check_timing=check_timing)

@@ -14,6 +14,7 @@ from pathlib import Path
 from amaranth.back import rtlil
 
 from golden.fixed.lane import build_lane
+from golden.provenance import provenance
 
 from .board import BuildError
 from .lane import Lanes
@@ -48,7 +49,7 @@ def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1):
     out["lut4_equivalent"] = out["lut4"] + 2 * out["ccu2c"]
     out.update(general=bool(general), lanes=lanes, chain=chain, ii=ii, nodes=len(graph.nodes),
                latency_cycles=dp.latency, yosys_seconds=round(seconds, 1),
-               tool_versions=tool_versions(["yosys"]))
+               tool_versions=tool_versions(["yosys"]), provenance=provenance())
     (build_dir / "lane_size.json").write_text(json.dumps(out, indent=1) + "\n")
     return out
 

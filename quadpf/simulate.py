@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from golden.model.filter import FilterConfig, run
+from golden.provenance import provenance
 from golden.scenes.demo import make_demo
 from golden.scenes.score import param_differences
 from sim.harness import SIMULATORS, HarnessError
@@ -114,7 +115,7 @@ def compare_backends(particles=20000, seed=0, steps=None, simulator="verilator",
         "cycles_per_second": sim_rtl["cycles"] / max(sim_s, 1e-9),
         "cycles_per_second_of_run": sim_rtl["cycles"] / seconds["rtl"],
         "simulator_s": sim_s,
-        "wall_s": seconds, "jobs": jobs,
+        "wall_s": seconds, "jobs": jobs, "provenance": provenance(),
     }
     return demo, results, summary
 

@@ -12,8 +12,9 @@ import time
 
 import numpy as np
 
-from golden.bench import best_rate, cpu_name
+from golden.bench import best_rate
 from golden.model.backend import Geometry
+from golden.provenance import provenance
 
 
 def _sets(n, seed):
@@ -106,7 +107,7 @@ def main(argv=None):
         print(f"rtl {k:40s}: latency {v['latency_cycles']} cycles, II {v['initiation_interval']}, "
               f"{v['lanes']} lane(s); simulated {v['simulated_cycles_per_s']:.0f} cycles/s "
               f"({v['simulated_evaluations_per_s']:.0f} evaluations/s)")
-    report = {"machine": {"cpu": cpu_name(), "cores_used": 1},
+    report = {"provenance": provenance(), "cores_used": 1,
               "fixed_model_evals_per_s": model, "rtl": rtl}
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:

@@ -11,6 +11,7 @@ import time
 from dataclasses import asdict
 
 from golden.model.filter import FilterConfig, run
+from golden.provenance import provenance
 from golden.scenes.demo import make_demo
 from golden.scenes.score import score
 
@@ -44,7 +45,7 @@ def main(argv=None):
     rows = accept(args.seeds, args.particles)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
-        json.dump({"particles": args.particles, "runs": rows}, f, indent=1)
+        json.dump({"provenance": provenance(), "particles": args.particles, "runs": rows}, f, indent=1)
     ok = all(r["pass"] for r in rows)
     print(f"{'PASS' if ok else 'FAIL'}: {sum(r['pass'] for r in rows)}/{len(rows)} seeds; wrote {args.out}")
     return 0 if ok else 1

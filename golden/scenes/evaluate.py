@@ -15,6 +15,7 @@ import time
 
 from golden.model.estimate import Estimate
 from golden.model.filter import FilterConfig, run
+from golden.provenance import provenance
 from golden.scenes.family import family, family_demos
 from golden.scenes.score import score
 
@@ -121,7 +122,7 @@ def main(argv=None):
             for r in evaluate(s, n, tuple(args.seeds), args.limit)]
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
-        json.dump({"runs": rows}, f, indent=1, default=float)
+        json.dump({"provenance": provenance(), "runs": rows}, f, indent=1, default=float)
     passed = sum(all(r["ok"].values()) for r in rows)
     agree = [r["seed_agreement"] for r in rows if r["seed_agreement"] is not None]
     print(f"{'PASS' if passed == len(rows) else 'FAIL'}: {passed}/{len(rows)} scene runs; seeds agree within "

@@ -1,0 +1,42 @@
+"""quadpf/results.py (make results): docs/results.md rendered from the targets' JSON,
+each table with its provenance, a missing target named with its command."""
+import json
+
+from golden.provenance import provenance
+from quadpf.results import main, render
+
+SIM = {"simulator": "verilator", "particles": 200, "steps": 70, "rtl_identical_to_fixed": True,
+       "map_agreement_rtl_fixed": 1.0, "map_agreement_fixed_float": 0.99,
+       "map_accuracy": {"float": 0.97, "fixed": 0.96, "rtl": 0.96},
+       "param_difference_fixed_float_mm": 0.03, "param_difference_fixed_float_mrad": 0.02,
+       "latency_cycles": 170, "initiation_interval": 1, "cycles": 14000, "cycles_per_particle": 1.01,
+       "cycles_per_second": 2.5e5, "cycles_per_second_of_run": 2e5, "jobs": 2,
+       "wall_s": {"rtl_build": 30, "float": 2, "fixed": 3, "rtl": 5, "total": 40}}
+ACCEPT = {"particles": 20000, "runs": [
+    {"seed": 0, "map_accuracy": 0.99, "revisit_same_object": 0.98, "probe_length_error": 1e-4,
+     "objects": {"ball": {"contact_rms": 2e-4}}, "worst_sigma": 1.2, "seconds": 30, "pass": True,
+     "ok": {"map_accuracy>=0.97": True}}]}
+
+
+def test_every_table_names_its_command_commit_and_machine(tmp_path):
+    (tmp_path / "sim").mkdir()
+    (tmp_path / "sim" / "sim.json").write_text(json.dumps({**SIM, "provenance": provenance("make sim")}))
+    (tmp_path / "accept.json").write_text(json.dumps({**ACCEPT, "provenance": provenance("make accept")}))
+    text = render(tmp_path)
+    commit = provenance()["commit"]
+    assert text.count(f"at commit {commit}") == 2
+    assert "Measured by `make sim`" in text and "Measured by `make accept`" in text
+    assert "| MAP agreement rtl/fixed, fixed/float | 100.00%, 99.00% |" in text
+    assert "| 0 | 99.00% | 98.00% | +0.10 | ball 0.20 | 1.20 | 30 | pass |" in text
+    assert "Not measured yet: run `make bench`." in text and "Not measured yet: run `make scenes`." in text
+
+
+def test_main_writes_the_page_and_the_figure(tmp_path):
+    (tmp_path / "build" / "sim").mkdir(parents=True)
+    (tmp_path / "build" / "sim" / "sim.json").write_text(json.dumps(SIM))
+    (tmp_path / "build" / "sim" / "fig7_rtl.png").write_bytes(b"\x89PNG fake")
+    out = tmp_path / "docs" / "results.md"
+    assert main(["--build", str(tmp_path / "build"), "--out", str(out)]) == 0
+    assert out.read_text().startswith("# Measured results")
+    assert "no provenance" in out.read_text()  # an older run's JSON is still rendered, and said so
+    assert (out.parent / "images" / "fig7_rtl.png").read_bytes() == b"\x89PNG fake"
