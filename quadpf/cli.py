@@ -82,7 +82,7 @@ def parser():
     ap = argparse.ArgumentParser(prog="quadpf", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run the filter over a demonstration file")
-    r.add_argument("demo", help="demonstration CSV (INTERFACES.md)")
+    r.add_argument("demo", help="demonstration CSV (docs/interfaces.md)")
     r.add_argument("--prior", required=True, help="prior JSON")
     r.add_argument("--out", required=True, help="result JSON to write")
     r.add_argument("--particles", type=int, default=20000)
@@ -109,8 +109,8 @@ def parser():
     d.add_argument("--prior-out", required=True, help="prior JSON to write")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_demo)
-    s = sub.add_parser("synth", help="write the labelled demonstration of a scene file (README, 'Scene format') "
-                                     "and its prior")
+    s = sub.add_parser("synth", help="write the labelled demonstration of a scene file "
+                                     "(docs/interfaces.md, 'Scene file') and its prior")
     s.add_argument("scene", help="scene JSON to read")
     s.add_argument("out", help="demonstration CSV to write")
     s.add_argument("--prior-out", required=True, help="prior JSON to write")

@@ -1,7 +1,7 @@
 """Independent high-precision oracle for the distance from a point to a central quadric.
 
 The surface is f(x) = sum_i l_i x_i^2 + delta = 0 (free space f > 0). This module shares
-no code with ``golden.model.contact``: it does not use the bracketed root of MODEL_NOTES but
+no code with ``golden.model.contact``: it does not use the bracketed root of ``docs/model.md`` but
 enumerates *every* stationary point of ||x - q||^2 on f(x) = 0 in mpmath at 50 digits and
 keeps the nearest one.
 

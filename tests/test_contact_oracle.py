@@ -6,7 +6,7 @@ nearly equal), on random points (inside and outside, within 1 mm of the surface,
 planes, the one-sheet hyperboloid's split closest points, the cone's apex and axis).
 The oracle itself is checked against a second method (dense sampling + Newton), against
 closed forms (sphere, circular cone, one-sheet hyperboloid) and against the reference
-values of Geometric Tools' DistPointHyperellipsoid tests (MODEL_NOTES).
+values of Geometric Tools' DistPointHyperellipsoid tests (``docs/model.md``).
 """
 import functools
 import math

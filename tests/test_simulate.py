@@ -1,5 +1,5 @@
 """``make sim`` (quadpf.simulate, sim.demo) on a short stretch: the rtl result equals the
-fixed one in either simulator, and sim.json carries the figures INTERFACES.md lists."""
+fixed one in either simulator, and sim.json carries the figures docs/interfaces.md lists."""
 import json
 
 import pytest

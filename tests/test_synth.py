@@ -1,6 +1,6 @@
 """The scene synthesiser (golden/scenes/synth.py), its family, the scene file and quadpf synth.
 
-Surfaces, normals and the contact model are recomputed here from INTERFACES.md's
+Surfaces, normals and the contact model are recomputed here from docs/interfaces.md's
 conventions, independently of the synthesiser's parametrisations.
 """
 import collections

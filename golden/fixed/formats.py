@@ -2,7 +2,7 @@
 (``golden/fixed/lane.py``) and the HDL (``hdl/lane.py``, through the same graph) read.
 
 ``Fmt(width, frac)`` is a signed two's-complement number, value = int * 2**-frac.
-Why each width (README, "Fixed-point error analysis", has the measured errors):
+Why each width (``docs/datapath.md``, "Error analysis", has the measured errors):
 
 - Geometry (pos, local, rot): the log-likelihood target (0.05 where log L > -50) lets
   the geometry chain add only about 2.5 um at the largest distances that matter (dll/dr

@@ -23,11 +23,11 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
      n = w;
      general quadric: q' = q / S, a_i = l'_i q'_i^2, the side sigma = sign f(q'),
      division-free bisection on the sign of P(u) = (1-u)^2 sum_i a_i prod_{j!=i} T_j^2
-     + delta prod_j T_j^2 with T_j = 1 + u (2 sigma l'_j - 1) (MODEL_NOTES' degree-6
-     polynomial times (1-u)^6 > 0, lam = sigma u / (1-u) / (2 l_max)), a fixed number
-     of steps, P in Bernstein form on the bracket (``_bernstein``) and each step de
-     Casteljau at 1/2 (``_bisect_step``: additions only), then a chord step on the
-     last bracket (``_chord``: regula falsi); p'_i = q'_i (1-u) / T_i,
+     + delta prod_j T_j^2 with T_j = 1 + u (2 sigma l'_j - 1) (the paper's degree-6
+     polynomial times (1-u)^6 > 0, lam = sigma S^2 u / (1-u), l_max = 1 / S^2), a fixed number
+     of steps, P in Bernstein form on the bracket (``bisection._bernstein``) and each
+     step de Casteljau at 1/2 (``bisection.bisect_step``: additions only), then a chord step on the
+     last bracket (``bisection._chord``: regula falsi); p'_i = q'_i (1-u) / T_i,
      or from the surface where T_k ~ 0 (the hard case); r = sigma S |q' - p'|,
      n_e = l' p';
   3. n = R_e n_e (the closed forms: d less the cylinder's axis part, or R_e e_z),

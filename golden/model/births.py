@@ -17,7 +17,7 @@ x = (theta_active, c); pos the object's active position coordinates (px, py, pz)
 rest (orientation and shape). The measurement's component draws u and c from P_init and
 places the object so that its surface passes through the measured tip X = p_m + c z
 with its normal along the measured force (``surface_point``: the point of the surface
-whose normal is n_e = R_e^T f / |f|, MODEL_NOTES' p = s Lambda^-1 n_e); Sigma is s_d
+whose normal is n_e = R_e^T f / |f|, the point p = s Lambda^-1 n_e); Sigma is s_d
 along the normal and the friction cone's angle times the surface's size across it. The
 weight P_init / q depends only on the position block:
 P(pos | u, c) / (alpha P(pos | u, c) + (1 - alpha) N(pos; pos*, Sigma)) <= 1 / alpha.

@@ -1,4 +1,4 @@
-"""Contact models: point-to-surface distance, closest point and normal (MODEL_NOTES.md).
+"""Contact models: point-to-surface distance, closest point and normal (``docs/model.md``).
 
 One implementation, shared by every backend: the float filter calls it, the fixed-point
 model and the datapath are checked against it. Scalar kernels compiled with Numba, so a
@@ -8,7 +8,7 @@ A quadric in its frame {e} is f(x) = sum_i l_i x_i^2 + delta (kinds.py), free sp
 f > 0. Its closest point is p_cl = (I + 2 lam Lambda)^-1 q, lam the root of
 g(lam) = sum_i l_i q_i^2 / (1 + 2 lam l_i)^2 + delta on the interval where every
 1 + 2 lam l_i > 0. g is strictly decreasing there with g(0) = f(q), so the root is
-bracketed on one side of 0 (finite brackets of MODEL_NOTES) and a Newton step that
+bracketed on one side of 0 (finite brackets of ``docs/model.md``) and a Newton step that
 leaves the bracket is replaced by bisection: no stationary point that is not the
 closest one can be returned.
 """
@@ -27,7 +27,7 @@ MAX_ITER = 200
 
 @njit(cache=True, error_model="numpy")
 def _g(lam, q0, q1, q2, l0, l1, l2, delta):
-    """g(lam), g'(lam) (the constraint of MODEL_NOTES step 4) and the sum of |terms|,
+    """g(lam), g'(lam) (the closest point's constraint, ``docs/model.md``) and the sum of |terms|,
     the scale of g's rounding error."""
     g = delta
     dg = 0.0
@@ -67,7 +67,7 @@ def quadric_closest(q0, q1, q2, l0, l1, l2, delta):
         qk = abs(q1)
     else:
         qk = abs(q2)
-    # Finite bracket [a, b] (MODEL_NOTES "Finite brackets").
+    # Finite bracket [a, b] (``docs/model.md``, the finite brackets).
     if outside:
         a = 0.0
         if has_pole:

@@ -1,4 +1,4 @@
-"""Rotation conventions of INTERFACES.md, vectorised over leading axes."""
+"""Rotation conventions of ``docs/interfaces.md``, vectorised over leading axes."""
 import numpy as np
 
 

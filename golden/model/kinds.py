@@ -1,4 +1,4 @@
-"""The object kinds of INTERFACES.md: one table, shared by every backend.
+"""The object kinds of ``docs/interfaces.md``: one table, shared by every backend.
 
 Every object's parameters live in one row of 9 columns, ``PARAMS``; a sphere's or a
 cylinder's radius ``r`` is stored in column ``a``. A quadric's surface in its own frame

@@ -14,7 +14,7 @@ the box only the likelihood moves). The friction is fitted because the filter's 
 mu (the noise model's) biases the surface where the true one is smaller: the soft cone's
 normaliser favours normals that put the force at the model cone's edge, so with the
 paper's wide s_d a one-sheet hyperboloid tilts 0.1 rad (9.8 std) off; fitting mu takes
-it to 0.1 std (README, the scene family).
+it to 0.1 std (``docs/model.md``, the batch refinement).
 
 Method: Levenberg-Marquardt (damped Newton) with projected steps inside the box. Objects
 are independent given c, so the Hessian is an arrow: each object's block over

@@ -2,7 +2,7 @@
 
 A pin of length c is slid over a plane table, a cylinder ("drum"), a sphere ("ball") and
 the table again, with free-space gaps between the contacts. It is one scene of the scene
-synthesiser (``synth.py``; README, "Scene format"): ``SCENE`` below, which
+synthesiser (``synth.py``; ``docs/interfaces.md``, "Scene file"): ``SCENE`` below, which
 ``quadpf synth`` reads as well when written out as JSON. The true tool pose, the true
 contact point (probe tip) and the true wrench are generated noise-free; the measurements
 add the sensor noise of a camera and a force/torque sensor.

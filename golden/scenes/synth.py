@@ -1,4 +1,5 @@
-"""Synthetic demonstrations of a scene the user describes (README, "Scene format").
+"""Synthetic demonstrations of a scene the user describes (``docs/interfaces.md``,
+"Scene file").
 
 A scene is a plain dict (the JSON of ``quadpf synth``): objects of any kind with their
 true pose, shape, physical extent and prior, the strokes of the probe over their
@@ -511,7 +512,7 @@ def _check_clearance(plan, t, tip, z_t, segments):
 # --------------------------------------------------------------------------- synthesis
 
 def synthesize(scene: dict, seed: int = 0) -> Demonstration:
-    """The demonstration of ``scene`` (a schema-valid dict; README, "Scene format") for
+    """The demonstration of ``scene`` (a schema-valid dict; ``docs/interfaces.md``, "Scene file") for
     ``seed``: the same seed gives the same arrays. Raises :class:`SceneError`."""
     plan = check_scene(scene)
     rng = np.random.default_rng(seed)

@@ -185,7 +185,7 @@ def parse_prior(text, path):
 
 
 def read_prior(path):
-    """Read and check a prior JSON file (INTERFACES.md; its JSON Schema is
+    """Read and check a prior JSON file (``docs/interfaces.md``; its JSON Schema is
     :func:`prior_schema`). Returns a :class:`golden.model.prior.Prior` whose ranges are
     (low, high) float tuples in the kind's parameter order; pose parameters that are not
     listed are held at 0.

@@ -102,7 +102,7 @@ def _parse_scene(text, path):
 
 
 def read_scene(path):
-    """Read and check a scene JSON file (README, "Scene format"; its JSON Schema is
+    """Read and check a scene JSON file (``docs/interfaces.md``, "Scene file"; its JSON Schema is
     :func:`scene_schema`). Returns the scene as plain dicts and lists, as written
     (:func:`golden.scenes.synth.synthesize` fills in the defaults).
 
