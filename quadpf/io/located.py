@@ -3,18 +3,32 @@ its repeated keys and non-finite numbers kept in place, checked against a JSON S
 (``jsonschema``) and by checks beyond it, every fault reported at its line and column
 (``json-source-map``), the first in file order, a value's own fault before its
 contents'."""
+import functools
 import json
 import math
+from importlib import resources
 
 from json_source_map import calculate as calculate_source_map
 from json_source_map.errors import BaseError as SourceMapError
+from jsonschema import Draft202012Validator
 
 from golden.model.prior import NO_CONTACT
 
 from .files import InputError
 
-__all__ = ["decode", "Positions", "what", "valid_name", "object_label", "document_order", "parse",
-           "common_fault"]
+__all__ = ["schema", "validator", "decode", "Positions", "what", "valid_name", "object_label", "document_order",
+           "parse", "common_fault"]
+
+
+def schema(name):
+    """The JSON Schema ``quadpf/<name>`` shipped in the package, a fresh dict."""
+    return json.loads(resources.files("quadpf").joinpath(name).read_text(encoding="utf-8"))
+
+
+@functools.lru_cache(maxsize=None)
+def validator(name):
+    """A draft 2020-12 validator of the schema ``quadpf/<name>``."""
+    return Draft202012Validator(schema(name))
 
 
 class _BadNumber:

@@ -1,16 +1,12 @@
 """The prior file (JSON): read, checked against its published JSON Schema
 (``quadpf/schemas/prior.schema.json``) and beyond it, and written."""
-import functools
 import json
-from importlib import resources
-
-from jsonschema import Draft202012Validator
 
 from golden.model.kinds import KINDS, PARAMS
 from golden.model.prior import Noise, ObjectPrior, Prior
 
 from .files import InputError, atomic_write, read_text
-from .located import common_fault, document_order, object_label, parse, valid_name, what
+from .located import common_fault, document_order, object_label, parse, schema, valid_name, validator, what
 
 __all__ = ["PRIOR_SCHEMA", "prior_schema", "read_prior", "parse_prior", "write_prior"]
 
@@ -25,13 +21,7 @@ def prior_schema():
     """The prior file's JSON Schema (draft 2020-12) as shipped in the package
     (``quadpf/schemas/prior.schema.json``), a fresh dict. Beyond it, :func:`read_prior`
     checks what a schema cannot say (see the schema's description)."""
-    text = resources.files("quadpf").joinpath(PRIOR_SCHEMA).read_text(encoding="utf-8")
-    return json.loads(text)
-
-
-@functools.lru_cache(maxsize=None)
-def _prior_validator():
-    return Draft202012Validator(prior_schema())
+    return schema(PRIOR_SCHEMA)
 
 
 def _is_range(where):
@@ -170,7 +160,7 @@ def _beyond_schema(doc, at):
 
 def parse_prior(text, path):
     """The :class:`Prior` of a prior file's text (``path`` names it in the errors)."""
-    doc, _ = parse(text, path, _prior_validator(), _schema_fault, _label, _beyond_schema)
+    doc, _ = parse(text, path, validator(PRIOR_SCHEMA), _schema_fault, _label, _beyond_schema)
 
     def pair(v):
         return float(v[0]), float(v[1])

@@ -1,17 +1,13 @@
 """The scene file of ``quadpf synth`` (JSON, ``docs/interfaces.md``, "Scene file"): read,
 checked against ``quadpf/schemas/scene.schema.json`` and by the synthesiser's checks,
 every fault located; and synthesised."""
-import functools
-import json
-from importlib import resources
 
-from jsonschema import Draft202012Validator
 
 from golden.model.kinds import KINDS
 from golden.scenes.synth import SceneError, check_scene, synthesize
 
 from .files import read_text
-from .located import common_fault, object_label, parse, what
+from .located import common_fault, object_label, parse, schema, validator, what
 
 __all__ = ["SCENE_SCHEMA", "scene_schema", "read_scene", "synthesize_scene"]
 
@@ -24,13 +20,7 @@ _BOUNDS = {"minimum": ">=", "exclusiveMinimum": ">", "maximum": "<=", "exclusive
 def scene_schema():
     """The scene file's JSON Schema (draft 2020-12) as shipped in the package
     (``quadpf/schemas/scene.schema.json``), a fresh dict."""
-    text = resources.files("quadpf").joinpath(SCENE_SCHEMA).read_text(encoding="utf-8")
-    return json.loads(text)
-
-
-@functools.lru_cache(maxsize=None)
-def _scene_validator():
-    return Draft202012Validator(scene_schema())
+    return schema(SCENE_SCHEMA)
 
 
 def _dotted(where):
@@ -92,7 +82,7 @@ def _plain_json(v):
 def _parse_scene(text, path):
     """(the scene, its positions): checked for syntax, repeated keys and non-finite
     numbers, against the schema, then by the synthesiser's static checks."""
-    doc, at = parse(text, path, _scene_validator(), _scene_fault, _scene_label)
+    doc, at = parse(text, path, validator(SCENE_SCHEMA), _scene_fault, _scene_label)
     doc = _plain_json(doc)
     try:
         check_scene(doc)
