@@ -67,7 +67,6 @@ def import_object(path, what):
     return obj
 
 
-
 @dataclass(frozen=True)
 class Board:
     """A board as ``constraints/<name>.toml`` describes it (see constraints/README.md).

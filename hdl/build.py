@@ -59,7 +59,6 @@ class TimingError(BuildError):
         super().__init__(message)
 
 
-
 def _report_fields(top):
     """The top's report hook, checked: a dict of JSON values under new keys."""
     hook = getattr(top, REPORT_HOOK, None)

@@ -22,7 +22,6 @@ _CELLS = {
               "pll": ("SB_PLL40_*", "ICESTORM_PLL")},
 }
 _ICE40_LC = "ICESTORM_LC"
-# Tools a platform lists for programming a board, which a build never runs.
 
 
 def _count_netlist_cells(netlist, pattern):

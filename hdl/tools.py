@@ -26,11 +26,8 @@ class ToolError(BuildError):
                          + (f"\n--- last lines of {log} ---\n{tail}" if tail else ""))
 
 
-
 def progress(message):
     print(f"[hdl.build] {message}", file=sys.stderr, flush=True)
-
-
 
 
 def _bin_dir():

@@ -64,7 +64,8 @@ from .wire import (
 # re-exported here
 __all__ = ["VERSION", "DEFAULT_CAPACITY", "N_KINDS", "N_FLAGS", "STATUS_BYTES", "SUMMARY_BYTES",
            "SUMMARY_KIND_BYTES", "record_bytes", "graph_id", "ParticleEngine",
-           "SerialEngine", "board_engine", "BoardTop", "make_top"]
+           "SerialEngine", "BOARD_LANE", "board_engine", "BoardTop", "make_top"]
+
 
 class ParticleEngine(wiring.Component):
     """The accelerator behind a byte stream: commands in, responses out (``hdl.wire``).
@@ -249,18 +250,18 @@ DEFAULT_MAX_PAYLOAD = 2044  # 4 + 85 records of 24 bytes; one 2k x 9 DP16KD
 DEFAULT_BAUD = 115200
 DEFAULT_LANES = 2         # make_top's (make bitstream's): 120 M evaluations/s at 60 MHz
 DEFAULT_TIMEOUT_S = 0.02  # inter-byte timeout inside a frame (USB adapters pause)
+BOARD_LANE = {"digits": 1, "deep": True}  # for timing: a result bit a divider or root stage, deep
 
 
 def board_engine(board, graph=None, lanes=1, capacity=DEFAULT_CAPACITY, max_payload=DEFAULT_MAX_PAYLOAD,
                  baud=DEFAULT_BAUD, timeout_s=DEFAULT_TIMEOUT_S, chain=0, ii=1):
     """The ``ParticleEngine`` a ``BoardTop`` on ``board`` holds, and its UART's divisor
     at ``baud``: what a simulation of the board runs, without the pins around it. The
-    lane is ``graph`` (default the closed forms), one result bit a divider or root stage
-    and the deep pipeline, for timing."""
+    lane is ``graph`` (default the closed forms) in ``BOARD_LANE``'s configuration."""
     graph = graph if graph is not None else build_lane(general=False)
     clock_hz = float(board.sync_hz)
     engine = ParticleEngine(graph, lanes, capacity, max_payload, timeout=max(1, round(timeout_s * clock_hz)),
-                            digits=1, deep=True, chain=chain, ii=ii)
+                            chain=chain, ii=ii, **BOARD_LANE)
     return engine, uart_divisor(clock_hz, baud)
 
 
@@ -301,9 +302,10 @@ class BoardTop(wiring.Component):
             # the datapath's rate alone; through the UART, every step's records and
             # results (or, the particles kept on the board, the results alone) bound it
             "datapath_particles_at_100hz": int(min(e.capacity, per_s / 100)),
-            "link_particles_at_100hz": link_particles_per_step(e.graph, self.baud, 100.0, e.max_payload),
+            "link_particles_at_100hz": link_particles_per_step(e.graph, self.baud, 100.0, e.max_payload,
+                                                               e.capacity),
             "link_particles_at_100hz_stored": link_particles_per_step(e.graph, self.baud, 100.0, e.max_payload,
-                                                                      send_particles=False),
+                                                                      e.capacity, send_particles=False),
             "general_quadrics": e.general,
             "general": e.general,
             "general_evaluations_per_second": per_s if e.general else 0.0,

@@ -32,8 +32,8 @@ integer of ``ceil(size / 8)`` bytes (:func:`record_bytes`), the pad bits at the 
 (ignored on input).  Particles, the measurement and results are the lane graph's
 layouts (:func:`particle_layout`, :func:`meas_layout`, :func:`result_layout` of
 ``hdl.lane``): 24, 78 and 8 bytes on the closed-form lane, 74, 78 and 8 on the
-bisection lane (``P``, ``M``, ``R`` below; ``docs/interfaces.md`` lists them, and a test
-holds the two to each other).
+bisection lane (``P``, ``M``, ``R`` below; ``docs/interfaces.md``'s "Record sizes", which
+a test holds to these layouts).
 
 Commands
 --------
@@ -217,12 +217,13 @@ def step_link_bytes(graph, particles, max_payload, send_particles=True):
     return total
 
 
-def link_particles_per_step(graph, baud, rate_hz, max_payload, send_particles=True):
-    """The most particles a step at ``rate_hz`` can carry over a UART at ``baud`` (8N1:
-    10 bits a byte), ``step_link_bytes``' traffic; 0 when not even one fits."""
+def link_particles_per_step(graph, baud, rate_hz, max_payload, capacity, send_particles=True):
+    """The most particles (at most ``capacity``) a step at ``rate_hz`` can carry over a
+    UART at ``baud`` (8N1: 10 bits a byte), ``step_link_bytes``' traffic; 0 when not even
+    one fits."""
     budget = baud / 10.0 / rate_hz
     n = 0
-    while step_link_bytes(graph, n + 1, max_payload, send_particles) <= budget:
+    while n < capacity and step_link_bytes(graph, n + 1, max_payload, send_particles) <= budget:
         n += 1
     return n
 

@@ -1,24 +1,16 @@
 """The likelihood backends by name: the one factory the command line, ``make sim`` and
 the Python API build them with (``golden.model.backend.LikelihoodBackend``)."""
 from golden.fixed.host import DatapathInputError, check_noise
-from golden.fixed.lane import GENERAL_CODES
-from golden.model.backend import FloatModel, check_backend
-from golden.model.kinds import KINDS
+from golden.fixed.lane import general_objects
+from golden.model.backend import FloatModel
 
-__all__ = ["BACKENDS", "UsageError", "make_backend", "needs_general"]
+__all__ = ["BACKENDS", "UsageError", "make_backend"]
 
 BACKENDS = ("float", "fixed", "rtl", "board")
-BOARD_LANE = {"digits": 1, "deep": True}  # hdl.top.BoardTop's lane: what make sim simulates
 
 
 class UsageError(ValueError):
     """A request the command line cannot serve (named in the message)."""
-
-
-def needs_general(prior):
-    """Whether ``prior`` has a general quadric (the closed forms carry plane, sphere and
-    cylinder)."""
-    return any(KINDS[o.kind].code in GENERAL_CODES for o in prior.objects)
 
 
 def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulator=None, stall=0.0,
@@ -27,7 +19,7 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
     model, the bit-accurate model (``fixed``), the simulated datapath (``rtl``: the
     bisection lane only if the prior has a general quadric; ``simulator`` verilator, the
     default, or amaranth; ``lane`` the lane's ``digits`` and ``deep``, default
-    ``RtlModel``'s, ``BOARD_LANE`` the board's; ``stall``, a share of cycles with the
+    ``RtlModel``'s, ``hdl.top.BOARD_LANE`` the board's; ``stall``, a share of cycles with the
     output not ready), or a board (``hdl.top``; its lane must be the one the host builds)
     on a serial port or, with ``simulator``, the board's whole engine simulated behind
     its UART at ``baud``. Raises :class:`UsageError` for what the user can change."""
@@ -48,7 +40,7 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
         raise UsageError("--vcd needs --simulator amaranth (the Verilator build writes no waveforms)")
     if name == "float":
         return FloatModel()
-    general = needs_general(prior)
+    general = bool(general_objects(prior))
     try:
         check_noise(prior.noise)
     except DatapathInputError as e:
@@ -65,8 +57,8 @@ def make_backend(name, prior, lanes=1, vcd=None, port=None, baud=115200, simulat
         if name == "board":
             return _simulated_board(prior, simulator, baud)
         from sim.harness import RtlModel
-        return check_backend(RtlModel(prior.noise, general=general, lanes=lanes, vcd=vcd, stall=stall,
-                                      simulator=simulator or "verilator", **(lane or {})))
+        return RtlModel(prior.noise, general=general, lanes=lanes, vcd=vcd, stall=stall,
+                        simulator=simulator or "verilator", **(lane or {}))
     except (ToolMissing, HarnessError) as e:  # the user's to fix (a failed build is not)
         raise UsageError(str(e)) from None
 

@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from golden.model.backend import BackendBase
 from hdl import wire as W
 from hdl.wire import pack_record, pack_records, unpack_record, unpack_records
 
@@ -144,7 +145,7 @@ class SerialTransport:
 
 
 # -- the driver -------------------------------------------------------------------------------
-class Driver:
+class Driver(BackendBase):
     """The board's commands and a likelihood backend on top of them.
 
     Parameters
@@ -223,11 +224,10 @@ class Driver:
     def check_kinds(self, prior):
         """A LinkError naming the objects of ``prior`` whose kinds this board's lane does
         not carry (a general quadric on the closed-form configuration)."""
-        from golden.fixed.lane import GENERAL_CODES
-        from golden.model.kinds import KINDS
+        from golden.fixed.lane import general_objects
         if self.general:
             return
-        bad = [f"{o.name} ({o.kind})" for o in prior.objects if KINDS[o.kind].code in GENERAL_CODES]
+        bad = [f"{o.name} ({o.kind})" for o in general_objects(prior)]
         if bad:
             raise LinkError(f"{transport_name(self.transport)}: the board's lane is the closed-form "
                             f"one (plane, sphere, cylinder) and cannot evaluate {', '.join(bad)}: "
@@ -412,12 +412,6 @@ class Driver:
 
     def close(self):
         self.transport.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def transport_name(transport):

@@ -24,18 +24,20 @@ from golden.model.filter import FilterConfig, run
 from golden.provenance import provenance
 from golden.scenes.demo import make_demo
 from golden.scenes.score import param_differences
+from hdl.top import BOARD_LANE
 from sim.harness import SIMULATORS, HarnessError
 from sim.verilator import ToolMissing
 
-from .backends import BOARD_LANE, UsageError, make_backend
+from .backends import UsageError, make_backend
 from .cli import progress
 from .io import atomic_write, result_document, write_result
 from .plot import plot_probabilities
 
-BACKENDS = ("float", "fixed", "rtl")
+COMPARED = ("float", "fixed", "rtl")
 
-def _strip(result):
-    return {k: v for k, v in result_document(result).items() if k != "backend"}
+
+def _strip(doc):
+    return {k: v for k, v in doc.items() if k != "backend"}
 
 
 def _run_golden(name, demo, data, progress=None):
@@ -62,8 +64,9 @@ def compare_backends(particles=20000, seed=0, steps=None, simulator="verilator",
     """Run the demonstration (its first ``steps`` steps; all by default) through the three
     backends; ``progress(backend, k, steps)`` is called now and then (``run``'s).
 
-    Returns ``(demo, results, summary)``: the demonstration, the result dict of each
-    backend, and the figures (agreement, accuracy, cycles, wall time)."""
+    Returns ``(demo, docs, summary)``: the demonstration, the result document of each
+    backend (``quadpf.io.result_document``), and the figures (agreement, accuracy,
+    cycles, wall time)."""
     t_all = time.perf_counter()
     demo = make_demo(seed)
     data = _data(demo, particles, seed, steps)
@@ -87,6 +90,7 @@ def compare_backends(particles=20000, seed=0, steps=None, simulator="verilator",
             results["rtl"] = run(*data, backend=rtl, progress=None if progress is None
                                  else lambda k, n: progress("rtl", k, n))
             seconds["rtl"] = time.perf_counter() - t0
+            sim_rtl = rtl.counters()
         if pool is not None:
             for name, (result, sec) in golden.result().items():
                 results[name], seconds[name] = result, sec
@@ -96,19 +100,19 @@ def compare_backends(particles=20000, seed=0, steps=None, simulator="verilator",
     seconds["total"] = time.perf_counter() - t_all
 
     labels = np.array(demo.labels[:K])
-    maps = {k: np.array(results[k].map) for k in BACKENDS}
-    sim_rtl = rtl.counters()
+    maps = {k: np.array(results[k].map) for k in COMPARED}
+    docs = {k: result_document(r) for k, r in results.items()}
     mm, mrad = param_differences(results["fixed"], results["float"])
     sim_s = sim_rtl["seconds"]
     summary = {
         "simulator": simulator, "particles": particles, "steps": K, "seed": seed, "lanes": lanes,
         "lane": {"digits": lane["digits"], "deep": lane["deep"]}, "stall": stall,
-        "rtl_identical_to_fixed": _strip(results["rtl"]) == _strip(results["fixed"]),
+        "rtl_identical_to_fixed": _strip(docs["rtl"]) == _strip(docs["fixed"]),
         "map_agreement_rtl_fixed": float(np.mean(maps["rtl"] == maps["fixed"])),
         "map_agreement_fixed_float": float(np.mean(maps["fixed"] == maps["float"])),
         "map_accuracy": {k: float(np.mean(m == labels)) for k, m in maps.items()},
         "param_difference_fixed_float_mm": mm, "param_difference_fixed_float_mrad": mrad,
-        "latency_cycles": sim_rtl["latency"], "initiation_interval": 1,
+        "latency_cycles": sim_rtl["latency"], "initiation_interval": sim_rtl["initiation_interval"],
         "rtl_evaluations": sim_rtl["evaluations"], "cycles": sim_rtl["cycles"],
         "cycles_per_particle": sim_rtl["cycles"] / max(sim_rtl["evaluations"], 1),
         # the simulator's own time (the clock loop), and over the rtl run's wall time
@@ -117,7 +121,7 @@ def compare_backends(particles=20000, seed=0, steps=None, simulator="verilator",
         "simulator_s": sim_s,
         "wall_s": seconds, "jobs": jobs, "provenance": provenance(),
     }
-    return demo, results, summary
+    return demo, docs, summary
 
 
 AMARANTH_STEPS = 1940  # the Python simulator's stretch: table, drum and ball, once each
@@ -172,7 +176,7 @@ def main(argv=None):
     K = s["steps"]
     for name, result in results.items():
         write_result(out / f"result_{name}.json", result)
-    fig = plot_probabilities(result_document(results["rtl"]), out / "fig7_rtl.png", labels=list(demo.labels[:K]),
+    fig = plot_probabilities(results["rtl"], out / "fig7_rtl.png", labels=list(demo.labels[:K]),
                              title=f"rtl backend ({args.simulator}), {args.particles} "
                                    f"particles, steps 0-{K - 1}")
     atomic_write(out / "sim.json", json.dumps(s, indent=2) + "\n")

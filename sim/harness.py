@@ -358,8 +358,8 @@ class RtlModel(FixedModel):
     def counters(self):
         """The simulation's figures so far: the datapath's latency, the clock cycles and
         the evaluations simulated, and the wall seconds in its batches."""
-        return {"latency": self.rtl.latency, "cycles": self.rtl.cycles, "evaluations": self.rtl.evaluations,
-                "seconds": self.rtl.seconds}
+        return {"latency": self.rtl.latency, "initiation_interval": self.rtl.dut.ii, "cycles": self.rtl.cycles,
+                "evaluations": self.rtl.evaluations, "seconds": self.rtl.seconds}
 
     def close(self):
         """End the simulation (and write out its VCD)."""

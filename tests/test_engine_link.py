@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 from common import MODEL, NOISE, P_LAYOUT, assert_results_equal, batch, numpy_summary
 
-from hdl.top import DEFAULT_CAPACITY, DEFAULT_MAX_PAYLOAD, ParticleEngine
+from hdl.top import BOARD_LANE, DEFAULT_CAPACITY, DEFAULT_MAX_PAYLOAD, ParticleEngine
 from hdl.wire import (
     OVERHEAD,
     SYNC,
@@ -55,16 +55,15 @@ PB = record_bytes(P_LAYOUT)
 SMALL_CAPACITY, SMALL_MAXP = 256, 256
 
 
-def board_engine(capacity, max_payload, freeze_idle):
-    """The board's datapath configuration (``hdl.top.BoardTop``: one result bit per
-    divider/root stage, the deep pipeline) with a short inter-byte timeout."""
-    return ParticleEngine(MODEL.graph, 1, capacity, max_payload, TIMEOUT, digits=1, deep=True,
-                          freeze_idle=freeze_idle)
+def board_like_engine(capacity, max_payload, freeze_idle):
+    """The board's datapath configuration (``hdl.top.BOARD_LANE``) with a short
+    inter-byte timeout."""
+    return ParticleEngine(MODEL.graph, 1, capacity, max_payload, TIMEOUT, freeze_idle=freeze_idle, **BOARD_LANE)
 
 
 def small_engine():
     """The engine of the comparison and the fuzz (one Verilator build for both)."""
-    return board_engine(SMALL_CAPACITY, SMALL_MAXP, freeze_idle=True)
+    return board_like_engine(SMALL_CAPACITY, SMALL_MAXP, freeze_idle=True)
 
 
 # -- frames -------------------------------------------------------------------------------------
@@ -239,7 +238,7 @@ def test_board_engine_8192_particles_end_to_end():
     itself is taken afterwards."""
     cap = DEFAULT_CAPACITY
     assert cap == 8192
-    t = SimTransport(board_engine(cap, DEFAULT_MAX_PAYLOAD, freeze_idle=False),
+    t = SimTransport(board_like_engine(cap, DEFAULT_MAX_PAYLOAD, freeze_idle=False),
                      simulator="verilator")
     drv = Driver(t, noise=NOISE, cache=False)
     st = drv.status()

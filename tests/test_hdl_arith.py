@@ -36,6 +36,7 @@ from hdl.arith import (
 
 # --- stream helpers ------------------------------------------------------------------
 
+
 def _fields(payload, names):
     return {n: int(payload[n]) for n in names}
 

@@ -113,6 +113,7 @@ def test_demo_extra_columns_warn(tmp_path):
     (f"{HEADER}\n{ROW0}\n0.01,0,0,0,1,0.1,0,0,0,0,0,0,0,0\n", 3, 5, "norm 1.00499"),
     (f"{HEADER}\n0,0,0,0,0,0,0,0,0,0,0,0,0,0\n", 2, 5, "norm 0"),
     (f"{HEADER},label\n{ROW0},table\n{ROW1}, \n", 3, 15, "column 'label': empty label"),
+    (f'{HEADER},label\n{ROW0},table\n{ROW1},"ta\nble"\n', 4, 15, "column 'label': 'ta.nble' holds a line break"),
     ('t,"px\n', 1, 1, "unreadable CSV row .unexpected end of data"),
     (f'{HEADER},label\n{ROW0},"a"b\n', 2, 1, "unreadable CSV row"),
     (f'{HEADER},label\n{ROW0},a\n{ROW1},"b\n\n', 3, 1, "unexpected end of data"),

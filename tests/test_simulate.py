@@ -1,4 +1,4 @@
-"""``make sim`` (quadpf.simulate, sim.demo) on a short stretch: the rtl result equals the
+"""``make sim`` (quadpf.simulate) on a short stretch: the rtl result equals the
 fixed one in either simulator, and sim.json carries the figures docs/interfaces.md lists."""
 import json
 

@@ -16,6 +16,7 @@ from hdl.uart import UARTRx, UARTTx, uart_divisor
 
 # --- helpers ---------------------------------------------------------------------------
 
+
 def frame_bits(byte, stop=1):
     """The 10 line levels of one 8N1 character."""
     return [0] + [(byte >> k) & 1 for k in range(8)] + [stop]

@@ -117,7 +117,6 @@ def test_packing_rejects_bad_columns():
         pack_record(W.SummaryKindLayout, {"max_ll": 0, "count": 0, "flag_count": [1, 2, 3]})
 
 
-
 def test_one_record_and_array_fields():
     rec = {"max_ll": -(1 << 23), "count": 7, "flag_count": [1, 0, 3, 2**32 - 1]}
     data = pack_record(W.SummaryKindLayout, rec)

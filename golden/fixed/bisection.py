@@ -1,15 +1,9 @@
 """The bisection lane's root finder: the closest point of a central quadric in
 normalised form by a fixed number of division-free bisection steps on P's Bernstein
 coefficients and a chord step on the last bracket (``docs/datapath.md``)."""
-from functools import reduce
-
 from . import formats as FX
 from .dataflow import Fmt
 from .formats import FORMATS as F
-
-
-def _all(g, xs):
-    return reduce(g.and_, xs)
 
 
 def closest_point_general(g, gi, q, steps, is_gen):
@@ -154,7 +148,7 @@ def _scale_if_small(g, xs, shift, top, fmt):
     """xs times 2**shift where all of them fit (|x| < top / 2**shift), else as they are."""
     lim = top * 2.0**-shift
     hi, lo = g.const(lim, fmt), g.const(-lim, fmt)
-    small = _all(g, [g.and_(g.lt(x, hi), g.not_(g.lt(x, lo))) for x in xs])
+    small = g.all_([g.and_(g.lt(x, hi), g.not_(g.lt(x, lo))) for x in xs])
     with g.guard(small):  # where they are small, the doubling fits: no clamp
         up = [g.scale(x, shift, fmt, fits=True) for x in xs]
     return [g.mux(small, u, x) for u, x in zip(up, xs)]

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .dataflow import INT64_BITS, _shift_bits, root_bits, scaled_fmt
-from .ops import SATURATING, Op
+from .ops import Op
 
 _KERNELS = {}
 
@@ -141,7 +141,7 @@ def _source(graph):
         else:
             raise _TooWide  # an operation this compiler does not know: NumPy's path
         gate = "" if n.guard is None else f" and v{n.guard.index} != 0"
-        if n.saturates and op in SATURATING:
+        if n.saturates:
             body.append(f"if c{k}{gate}:")
             body.append("    ovf = True")
         if n.attrs.get("fits"):  # the builder's claim (dataflow's ``scale``), checked here too

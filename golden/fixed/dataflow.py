@@ -48,6 +48,7 @@ guard holds (its value is never used elsewhere).
 """
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import reduce
 
 import numpy as np
 
@@ -152,6 +153,8 @@ class Graph:
 
     # -- construction ------------------------------------------------------------
     def _add(self, op, args, fmt, name="", saturates=False, **attrs):
+        if len(args) != op.info.arity:
+            raise ValueError(f"{op.value} {name}: {len(args)} operands, not {op.info.arity}")
         guard = self._guards[-1] if self._guards else None
         node = Node(op, tuple(args), fmt, attrs, guard, name, len(self.nodes), saturates)
         self.nodes.append(node)
@@ -251,6 +254,14 @@ class Graph:
 
     def not_(self, a, name=""):
         return self._add(Op.NOT, (a,), BOOL, name)
+
+    def any_(self, xs):
+        """The or of the 1-bit nodes ``xs``, a chain of ``or_``."""
+        return reduce(self.or_, xs)
+
+    def all_(self, xs):
+        """The and of the 1-bit nodes ``xs``, a chain of ``and_``."""
+        return reduce(self.and_, xs)
 
     def lut(self, a, table, fmt, lo, step_log2, name="", loadable=False):
         """``table[clamp(round((a - lo) / 2**step_log2), 0, len - 1)]``; ``table`` holds
@@ -421,6 +432,10 @@ def _eval_add(n, a, f, tables):
     return cast_int(x + y if n.op is Op.ADD else x - y, fmt, n.fmt)
 
 
+def _eval_scaled(n, a, f, tables):  # a scale is a cast of the integer read k bits coarser; a wire too
+    return cast_int(a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt)
+
+
 def _eval_lt(n, a, f, tables):
     x, y, _ = _aligned_pair(a, f, 0)
     return np.asarray(x < y).astype(np.int64), None
@@ -442,8 +457,8 @@ _EVAL = {
     Op.MUL: lambda n, a, f, t: mul_int(a[0], f[0], a[1], f[1], n.fmt),
     Op.CAST: lambda n, a, f, t: cast_int(a[0], f[0], n.fmt),
     Op.SHR: lambda n, a, f, t: (a[0] >> n.attrs["k"], None),
-    Op.SCALE: lambda n, a, f, t: cast_int(a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt),
-    Op.WIRE: lambda n, a, f, t: cast_int(a[0], scaled_fmt(f[0], n.attrs["k"]), n.fmt),
+    Op.SCALE: _eval_scaled,
+    Op.WIRE: _eval_scaled,
     Op.SHL: lambda n, a, f, t: (np.left_shift(_int(np.asarray(a[0]), n.fmt.width), np.asarray(a[1])), None),
     Op.DIV: lambda n, a, f, t: div_int(a[0], f[0], a[1], f[1], n.fmt),
     Op.SQRT: lambda n, a, f, t: sqrt_int(a[0], f[0], n.fmt),

@@ -112,7 +112,6 @@ FORMATS = {
 }
 
 
-
 #: The noise constants' formats (measurement registers). Each 1/sigma that scales a
 #: residue is m 2**(k + e0): an 18-bit mantissa m in [1, 2) and a 4-bit exponent k
 #: (NOISE_SCALES' e0 per constant), so the residue is shifted by k (``Graph.shl``) and

@@ -39,7 +39,7 @@ Split of the work (the golden filter's ``_particle_log_lik``, stage by stage):
   The no-contact kind returns the measurement's no-contact value.
 """
 import math
-from functools import lru_cache, reduce
+from functools import lru_cache
 
 import numpy as np
 
@@ -53,6 +53,14 @@ from .formats import FORMATS as F
 KIND_NONE = 15  # the datapath's code for "no contact"
 SPHERE, CYLINDER = KINDS["sphere"].code, KINDS["cylinder"].code
 GENERAL_CODES = tuple(k.code for k in KINDS.values() if k.code > CYLINDER)
+
+
+def general_objects(prior):
+    """The objects of ``prior`` only the bisection lane carries (the general quadrics:
+    the closed forms are plane, sphere and cylinder)."""
+    return [o for o in prior.objects if KINDS[o.kind].code in GENERAL_CODES]
+
+
 _SHARED_INPUTS = ["pe0", "pe1", "pe2", "c", "rad"]
 PARTICLE_INPUTS = ["kind"] + [f"R{i}{j}" for i in range(3) for j in range(3)] + _SHARED_INPUTS
 FAST_PARTICLE_INPUTS = ["kind", "ax0", "ax1", "ax2"] + _SHARED_INPUTS  # (general=False)
@@ -216,7 +224,7 @@ def _build_lane(steps, general):
                     loadable=True)
         ll_c = g.sub(g.sub(m["log_norm"], g.cast(half_sq, ll), ll), lut, ll, "ll_contact")
         floor = g.const(FX.LL_FLOOR, ll)
-        far = _any(g, fars + [g.lt(ll_c, floor)])
+        far = g.any_(fars + [g.lt(ll_c, floor)])
         if general:
             unsup = g.and_(is_gen, gi["unsup"])
             far = g.or_(far, unsup)
@@ -232,14 +240,6 @@ def _build_lane(steps, general):
     for bit, node in flags:
         g.output(f"flag_{bit}", node)
     return g
-
-
-def _any(g, xs):
-    return reduce(g.or_, xs)
-
-
-def _all(g, xs):
-    return reduce(g.and_, xs)
 
 
 def _clamp(g, x, bound, fmt, name):

@@ -14,7 +14,7 @@ Rules every backend keeps (``docs/interfaces.md``, "Likelihood backends"):
    backend is not called again. Every backend is a context manager that closes itself.
 4. ``name`` is the result file's ``backend``.
 """
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -35,7 +35,6 @@ class Geometry(NamedTuple):
     c: np.ndarray
 
 
-@runtime_checkable
 class LikelihoodBackend(Protocol):
     """What the filter calls to weigh its particles (the module's rules)."""
     name: str

@@ -14,6 +14,9 @@ class Estimate:
     params: dict
     std: dict
 
+    def to_json(self):
+        return {"params": dict(self.params), "std": dict(self.std)}
+
 
 @dataclass(frozen=True)
 class ObjectEstimate:
@@ -27,6 +30,15 @@ class ObjectEstimate:
     online: Estimate | None = None
     friction: dict | None = None
 
+    def to_json(self):
+        """The result file's entry (``docs/interfaces.md``, "Result: objects[i]")."""
+        d = {"name": self.name, "kind": self.kind, "params": dict(self.params), "std": dict(self.std)}
+        if self.friction is not None:
+            d["friction"] = dict(self.friction)
+        if self.online is not None:
+            d["online"] = self.online.to_json()
+        return d
+
 
 @dataclass(frozen=True)
 class ProbeEstimate:
@@ -34,6 +46,13 @@ class ProbeEstimate:
     mean: float
     std: float
     online: "ProbeEstimate | None" = None
+
+    def to_json(self):
+        """The result file's ``probe_length``."""
+        d = {"mean": self.mean, "std": self.std}
+        if self.online is not None:
+            d["online"] = self.online.to_json()
+        return d
 
 
 @dataclass(frozen=True, eq=False)

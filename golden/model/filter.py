@@ -54,6 +54,7 @@ from .likelihood import Batch, Constants, Measurement
 from .memory import KEPT, THINNED, Episode, ObjectMemory
 from .moves import LiuWest, RandomWalk
 from .prior import NO_CONTACT, Prior
+from .refine import refine_environment
 from .resample import RESAMPLERS
 
 NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
@@ -331,6 +332,7 @@ class ParticleFilter:
         self._set_class_x(sel, j, x)
         self._geometry(sel)
         self.ep_ll[sel], self.ep_ok[sel] = cur_ll, True
+
     # -- the environment model --------------------------------------------------------
     def environment(self):
         """Every touched object's estimate (``ObjectEstimate``, in the prior's order) and
@@ -368,7 +370,6 @@ def run(prior, demo, config=FilterConfig(), seed=0, progress=None, backend=None,
     likelihood: a host computation). ``timings``, a dict, receives the wall seconds of
     the filter and of the refinement (not in the result, which the same seed
     reproduces exactly)."""
-    from .refine import refine_environment
     t0 = time.perf_counter()
     pf = ParticleFilter(prior, config, seed, backend)
     T = len(demo)

@@ -91,6 +91,11 @@ def velocities(measurements, t, half=RefineConfig.velocity_half_window):
     return (P[b] - P[a]) / dt, (Z[b] - Z[a]) / dt
 
 
+def _one_particle(kind, params):
+    """The host geometry (less c) of one object of ``kind`` with named ``params``."""
+    return geometry(np.array([KINDS[kind].code]), params_row(params)[None])
+
+
 def samples_log_lik(prior, const, measurements, steps, name, params, c, mu=None, vel=None):
     """Summed log-likelihood of object ``name`` with ``params``, probe length c and
     friction mu (default the noise model's) over the measurements of ``steps`` (thinned
@@ -99,7 +104,7 @@ def samples_log_lik(prior, const, measurements, steps, name, params, c, mu=None,
     j = prior.names.index(name)
     steps = steps[np.round(np.linspace(0, steps.size - 1, min(steps.size, 1500))).astype(int)]
     batch = Batch.stack([measurements[k] for k in steps], np.ones(steps.size), const)
-    args = geometry(np.array([KINDS[prior.objects[j - 1].kind].code]), params_row(params)[None]) + (np.array([c]),)
+    args = _one_particle(prior.objects[j - 1].kind, params) + (np.array([c]),)
     mu = const.mu if mu is None else mu
     if vel is not None:
         return float(sliding_log_lik_sum(*args, batch, vel[0][steps], vel[1][steps], const, np.array([mu]))[0])
@@ -531,7 +536,7 @@ def _unimodal_std(laplace, mode, mean):
 def _samples_excess(const, measurements, steps, obj, c):
     """-2 log L of each of ``steps`` for the object estimate ``obj`` with probe length
     c, beyond an ideal contact's (the reset's and the refinement's yardstick)."""
-    args = geometry(np.array([KINDS[obj.kind].code]), params_row(obj.params)[None])
+    args = _one_particle(obj.kind, obj.params)
     ll = np.array([log_lik(*args, np.array([c]), measurements[k], const)[0][0] for k in steps])
     return -2.0 * (ll - const.log_ideal_contact)
 

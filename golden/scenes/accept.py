@@ -8,7 +8,6 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict
 
 from golden.model.filter import FilterConfig, run
 from golden.provenance import provenance
@@ -24,7 +23,7 @@ def accept(seeds, particles, progress=True):
         res = run(demo.prior, demo, FilterConfig(particles=particles), s)
         m = score(demo, res)
         m.update(seed=s, seconds=time.perf_counter() - t0, stats=res.stats,
-                 estimate={o.name: asdict(o) for o in res.objects}, probe_length=asdict(res.probe_length))
+                 estimate={o.name: o.to_json() for o in res.objects}, probe_length=res.probe_length.to_json())
         rows.append(m)
         if progress:
             failed = [k for k, v in m["ok"].items() if not v]

@@ -97,6 +97,8 @@ def read_demo(path):
         if lab is not None:
             if not fields[lab]:
                 raise InputError(path, line, lab + 1, f"column {LABEL!r}: empty label")
+            if "\n" in fields[lab] or "\r" in fields[lab]:
+                raise InputError(path, line, lab + 1, f"column {LABEL!r}: {fields[lab]!r} holds a line break")
             labels.append(fields[lab])
     finite = np.isfinite(values)  # e.g. 1e999 overflows to inf
     if not finite.all():

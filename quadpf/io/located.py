@@ -17,7 +17,7 @@ from golden.model.prior import NO_CONTACT
 from .files import InputError
 
 __all__ = ["schema", "validator", "decode", "Positions", "what", "valid_name", "object_label", "document_order",
-           "parse", "common_fault"]
+           "parse", "expected_types", "unknown_key", "common_fault"]
 
 
 def schema(name):
@@ -167,6 +167,21 @@ def check_decoded(doc, at, label):
         else:
             continue
         stack.extend((where + (k,), c) for k, c in reversed(children))
+
+
+TYPE_WORDS = {"object": "an object", "array": "a list", "number": "a number", "string": "a string",
+              "integer": "an integer", "boolean": "a boolean", "null": "null"}
+
+
+def expected_types(err):
+    """A "type" error's expected types in words: ``a number or a string``."""
+    kinds = err.validator_value if isinstance(err.validator_value, list) else [err.validator_value]
+    return " or ".join(TYPE_WORDS[k] for k in kinds)
+
+
+def unknown_key(err):
+    """An "additionalProperties" error's first key the schema does not list."""
+    return next(k for k in err.instance if k not in err.schema.get("properties", {}))
 
 
 def common_fault(err, doc, where, name):

@@ -6,7 +6,18 @@ from golden.model.kinds import KINDS, PARAMS
 from golden.model.prior import Noise, ObjectPrior, Prior
 
 from .files import InputError, atomic_write, read_text
-from .located import common_fault, document_order, object_label, parse, schema, valid_name, validator, what
+from .located import (
+    common_fault,
+    document_order,
+    expected_types,
+    object_label,
+    parse,
+    schema,
+    unknown_key,
+    valid_name,
+    validator,
+    what,
+)
 
 __all__ = ["PRIOR_SCHEMA", "prior_schema", "read_prior", "parse_prior", "write_prior"]
 
@@ -62,10 +73,7 @@ def _schema_fault(err, doc):
             return where, False, f"object {where[1] + 1}: name must be a string, got {what(v)}"
         if obj and where[2] == "kind":
             return where, False, f"{_label(doc, where[:2])}: kind must be a string, got {what(v)}"
-        kinds = err.validator_value if isinstance(err.validator_value, list) else [err.validator_value]
-        expected = " or ".join({"object": "an object", "array": "a list"}.get(t, f"a {t}")
-                               for t in kinds)
-        return where, False, f"{name} must be {expected}, got {what(v)}"
+        return where, False, f"{name} must be {expected_types(err)}, got {what(v)}"
     if kw in ("minItems", "maxItems") and _is_range(where):
         return where, False, (f"{name} must be a list [low, high] of 2 numbers, got {len(v)} "
                               f"element{'s' * (len(v) != 1)}")
@@ -84,7 +92,7 @@ def _schema_fault(err, doc):
         if key == "kind":
             return where, False, f'{name} has no "kind"; known kinds: {", ".join(KINDS)}'
     if kw == "additionalProperties":
-        key = next(k for k in v if k not in err.schema.get("properties", {}))
+        key = unknown_key(err)
         at = where + (key,)
         if not where:
             return at, True, f"unknown key {key!r}; the prior holds {', '.join(_TOP_KEYS)}"

@@ -13,27 +13,11 @@ from .files import atomic_write
 __all__ = ["result_document", "write_result"]
 
 
-def _estimate(o):
-    d = {"name": o.name, "kind": o.kind, "params": dict(o.params), "std": dict(o.std)}
-    if o.friction is not None:
-        d["friction"] = dict(o.friction)
-    if o.online is not None:
-        d["online"] = {"params": dict(o.online.params), "std": dict(o.online.std)}
-    return d
-
-
-def _probe(c):
-    d = {"mean": c.mean, "std": c.std}
-    if c.online is not None:
-        d["online"] = _probe(c.online)
-    return d
-
-
 def result_document(r: RunResult):
     """The result file's content of a run: every field of ``docs/interfaces.md``'s list,
     in its order."""
     doc = {"names": list(r.names), "t": [float(x) for x in r.t], "prob": [[float(x) for x in row] for row in r.prob],
-           "map": r.map, "objects": [_estimate(o) for o in r.objects], "probe_length": _probe(r.probe_length),
+           "map": r.map, "objects": [o.to_json() for o in r.objects], "probe_length": r.probe_length.to_json(),
            "backend": r.backend, "particles": r.particles, "seed": r.seed, "stats": dict(r.stats)}
     if r.refinement is not None:
         doc["refinement"] = r.refinement

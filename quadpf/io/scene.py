@@ -7,13 +7,11 @@ from golden.model.kinds import KINDS
 from golden.scenes.synth import SceneError, check_scene, synthesize
 
 from .files import read_text
-from .located import common_fault, object_label, parse, schema, validator, what
+from .located import common_fault, expected_types, object_label, parse, schema, unknown_key, validator, what
 
 __all__ = ["SCENE_SCHEMA", "scene_schema", "read_scene", "synthesize_scene"]
 
 SCENE_SCHEMA = "schemas/scene.schema.json"  # in the package: quadpf/schemas/scene.schema.json
-_TYPE_WORDS = {"object": "an object", "array": "a list", "number": "a number", "string": "a string",
-               "integer": "an integer", "boolean": "a boolean", "null": "null"}
 _BOUNDS = {"minimum": ">=", "exclusiveMinimum": ">", "maximum": "<=", "exclusiveMaximum": "<"}
 
 
@@ -47,8 +45,7 @@ def _scene_fault(err, doc):
     if kw == "type":
         if not where:
             return where, False, f"the scene must be a JSON object, got {what(v)}"
-        kinds = err.validator_value if isinstance(err.validator_value, list) else [err.validator_value]
-        return where, False, f"{name} must be {' or '.join(_TYPE_WORDS[k] for k in kinds)}, got {what(v)}"
+        return where, False, f"{name} must be {expected_types(err)}, got {what(v)}"
     if kw in ("minItems", "maxItems"):
         if err.schema.get("minItems") == err.schema.get("maxItems"):
             n = err.schema["minItems"]
@@ -57,7 +54,7 @@ def _scene_fault(err, doc):
     if kw in _BOUNDS:
         return where, False, f"{name} must be {_BOUNDS[kw]} {err.validator_value!r}, got {v!r}"
     if kw == "additionalProperties":
-        key = next(k for k in v if k not in err.schema.get("properties", {}))
+        key = unknown_key(err)
         allowed = ", ".join(err.schema.get("properties", {}))
         return where + (key,), True, f"{name}: unknown key {key!r}; allowed: {allowed}"
     if kw == "enum":
