@@ -6,6 +6,7 @@ conventions, independently of the synthesiser's parametrisations.
 import collections
 import itertools
 import json
+import re
 from operator import attrgetter
 from pathlib import Path
 
@@ -18,11 +19,12 @@ from golden.model.frames import euler_to_R, quat_to_R
 from golden.model.kinds import COL, KINDS, shape_terms
 from golden.scenes.demo import PRIOR, SCENE, make_demo
 from golden.scenes.family import FAMILY_SIZE, SETTINGS, family, family_demos
-from golden.scenes.synth import DEFAULTS, SceneError, synthesize
+from golden.scenes.synth import DEFAULTS, V_SAT, SceneError, synthesize
 from quadpf.cli import main
 from quadpf.io import InputError, read_demo, read_prior, read_scene, scene_schema, synthesize_scene
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "scene.json"
+INTERFACES = Path(__file__).resolve().parents[1] / "docs" / "interfaces.md"
 FIELDS = ("t", "p", "q", "wrench", "truth.tip", "truth.normal_force", "truth.p", "truth.q", "truth.wrench")
 
 # One object of each kind, upright, with the default path (two strokes each).
@@ -163,9 +165,15 @@ def test_schema_defaults_are_the_synthesisers():
         assert {k: v["default"] for k, v in top[group]["properties"].items()} == DEFAULTS[group]
     assert {k: v["default"] for k, v in defs["force"]["properties"].items()} == DEFAULTS["force"]
     assert {k: v["default"] for k, v in defs["tilt"]["then"]["properties"].items() if k != "law"} == DEFAULTS["lean"]
-    for shape in ("lissajous", "rosette"):
+    for shape in ("lissajous", "rosette", "wander", "zigzag"):
         got = {k: v["default"] for k, v in defs[shape]["properties"].items() if isinstance(v, dict) and "default" in v}
         assert got == DEFAULTS[shape], shape
+    drift = defs["tilt"]["else"]["else"]["then"]["properties"]
+    assert {k: v["default"] for k, v in drift.items() if isinstance(v, dict) and "default" in v} == DEFAULTS["drift"]
+    law = {"law": defs["friction_law"]["properties"]["law"]["default"]}
+    for branch, extra in (("kinetic_friction", {}), ("stick_slip", DEFAULTS["stick_slip"])):
+        got = {k: v["default"] for k, v in defs[branch]["properties"].items() if isinstance(v, dict) and "default" in v}
+        assert {**law, **got} == {**DEFAULTS["friction_law"], **extra}, branch
     st = defs["stroke"]["properties"]
     assert (st["duration"]["default"], st["gap"]["default"]) == (DEFAULTS["stroke"]["duration"],
                                                                  DEFAULTS["stroke"]["gap"])
@@ -185,6 +193,27 @@ def test_schema_defaults_are_the_synthesisers():
     (lambda s: s["strokes"][0].update(force={"dips": [4.9]}), ("strokes", 0, "force", "dips", 0), "a dip at"),
     (lambda s: s["strokes"][0].update(tilt={"law": "lean", "lean": -1.0}), ("strokes", 0, "tilt"), "tilt spans"),
     (lambda s: s["strokes"][1].update(gap=0.001), ("strokes", 1, "gap"), "holds no sample"),
+    (lambda s: s.update(friction={"law": "stick_slip", "mu": 0.3, "mu_static": 0.2}), ("friction", "mu_static"),
+     "mu_static 0.2 is below the kinetic mu 0.3"),
+    (lambda s: s["objects"][0].update(friction={"law": "sticky"}), ("objects", 0, "friction", "law"),
+     "unknown friction law 'sticky'"),
+    (lambda s: s["objects"][0].update(friction={"law": "stick_slip", "mu": 0.1}), ("objects", 0, "friction"),
+     "lacks its static coefficient 'mu_static'"),
+    (lambda s: s["objects"][0].update(friction={"mu": 0.3}) or s["strokes"][0].update(
+        friction={"law": "stick_slip", "mu_static": 0.25}), ("strokes", 0, "friction", "mu_static"),
+     "below the kinetic mu 0.3"),  # the stroke's mu defaults to its object's
+    (lambda s: s["strokes"][0].update(friction={"law": "coulomb", "variation": 1.5}),
+     ("strokes", 0, "friction", "variation"), "variation must lie in [0, 1]"),
+    (lambda s: s["strokes"][1].update(friction={"law": "stick_slip", "mu_static": 0.5, "stick": 0.7}),
+     ("strokes", 1, "friction", "stick"), "must lie in [0, period)"),
+    (lambda s: s.update(friction={"law": "stick_slip", "mu_static": 0.5, "stick": 4.0, "period": 9.0}),
+     ("friction", "stick"), "stroke 2: a stick of 4.0 s does not fit in its 3.0 s"),
+    (lambda s: s.update(friction={"law": "coulomb", "mu_static": 0.5}), ("friction", "mu_static"),
+     "not a key of the coulomb law"),
+    (lambda s: s["strokes"][0].update(tilt={"law": "drift", "tilt_deg": [5.0, 20.0]}),
+     ("strokes", 0, "tilt", "tilt_deg"), "leaves the tool's tilt_deg"),
+    (lambda s: s["strokes"][0].update(path={"shape": "spiral"}), ("strokes", 0, "path", "shape"),
+     "unknown path shape 'spiral'"),
 ])
 def test_scene_errors_name_their_path(change, where, words):
     scene = one_object("cylinder")
@@ -206,6 +235,206 @@ def test_cone_scale_is_held_and_clearance_is_checked():
     with pytest.raises(SceneError, match="'near'") as e:
         synthesize(scene, 0)
     assert e.value.where[0] == "strokes"
+
+
+# --------------------------------------------------------------------- friction laws, paths, tilt laws
+
+VALIDATOR = Draft202012Validator(scene_schema())
+
+
+def synth_valid(scene, seed):
+    """The scene is schema-valid (the new forms are published) and synthesises."""
+    assert not list(VALIDATOR.iter_errors(scene))
+    return synthesize(scene, seed)
+
+
+def tangential(demo):
+    """Per sample: contact?, phi, the tangential force F_t (world, noise-free), the tip's
+    tangential velocity v_t (recomputed from the truth's tip) and the normal n."""
+    lab = np.array(demo.labels)
+    n = np.zeros_like(demo.truth.tip)
+    for o in demo.truth.objects:
+        on = lab == o["name"]
+        n[on] = normals(o["kind"], o["params"], demo.truth.tip[on])
+    F = np.einsum("tij,tj->ti", quat_to_R(demo.truth.q), demo.truth.wrench[:, :3])
+    v = np.gradient(demo.truth.tip, demo.t[1] - demo.t[0], axis=0)
+    v_t = v - (v * n).sum(1)[:, None] * n
+    return lab != "no_contact", demo.truth.normal_force, F - (F * n).sum(1)[:, None] * n, v_t, n
+
+
+def contacts(demo):
+    """The index ranges of the contacts, in order."""
+    lab = np.array(demo.labels) != "no_contact"
+    edges = np.flatnonzero(np.diff(np.r_[0, lab.astype(int), 0]))
+    return [np.arange(a, b) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def plane_coordinates(demo, params):
+    """(w1, w2) of the truth's tip on the plane object ``params`` (its frame's x, y)."""
+    g = row(params)
+    q = (demo.truth.tip - g[:3]) @ euler_to_R(*g[3:6])
+    return q[:, 0], q[:, 1]
+
+
+@pytest.mark.parametrize("kind", ["plane", "sphere", "hyperboloid1"])
+def test_coulomb_friction_is_full_strength_against_the_motion(kind):
+    scene = one_object(kind, friction={"law": "coulomb", "mu": 0.3})
+    demo = synth_valid(scene, 3)
+    con, phi, Ft, v_t, _ = tangential(demo)
+    speed = np.linalg.norm(v_t, axis=1)
+    want = -0.3 * phi[:, None] * v_t / np.where(speed > 0, speed, 1.0)[:, None]
+    assert np.all(speed[con] > 0)
+    assert np.max(np.linalg.norm(Ft - want, axis=1)[con] / phi[con]) < 1e-7
+    slow = con & (speed < 0.1 * V_SAT)  # where the smooth law's friction has faded
+    assert slow.sum() >= 2  # at least each touch-down
+    smooth = synthesize(one_object(kind, friction=0.3), 3)  # the same motion, the paper's law
+    assert np.array_equal(smooth.truth.tip, demo.truth.tip)
+    ratio_smooth = np.linalg.norm(tangential(smooth)[2], axis=1)[slow] / phi[slow]
+    assert np.all(ratio_smooth < 0.1 * 0.3)
+    check_physics(demo, 0.3, TILT)
+
+
+def test_stick_slip_sticks_builds_to_the_static_cone_and_keeps_the_stroke():
+    mu, mu_s, stick, period = 0.2, 0.35, 0.15, 0.6
+    scene = one_object("plane", friction={"law": "stick_slip", "mu": mu, "mu_static": mu_s})
+    demo = synth_valid(scene, 1)
+    ref = synthesize(one_object("plane", friction={"law": "coulomb", "mu": mu}), 1)  # no sticking
+    dt = demo.t[1] - demo.t[0]
+    # the stroke's duration, start and end are unchanged: the free-space motion is the same
+    free = np.array(demo.labels) == "no_contact"
+    assert demo.labels == ref.labels
+    assert np.array_equal(demo.truth.tip[free], ref.truth.tip[free])
+    assert np.array_equal(demo.truth.q[free], ref.truth.q[free])
+    con, phi, Ft, v_t, _ = tangential(demo)
+    ratio = np.linalg.norm(Ft, axis=1) / np.where(phi > 0, phi, 1.0)
+    speed = np.linalg.norm(v_t, axis=1)
+    assert speed[con].max() < 3 * np.linalg.norm(tangential(ref)[3], axis=1)[con].max()  # a finite catch-up
+    for idx, duration in zip(contacts(demo), (5.0, 3.0)):
+        tip, q = demo.truth.tip[idx], demo.truth.q[idx]
+        still = np.all(tip[1:] == tip[:-1], axis=1)
+        held = np.r_[still, False] | np.r_[False, still]  # the samples of a stationary run
+        edges = np.flatnonzero(np.diff(np.r_[0, held.astype(int), 0]))
+        runs = [np.arange(a, b) for a, b in zip(edges[::2], edges[1::2])]
+        assert len(runs) == int(duration / period + 1e-9)  # once a period (the last takes the rest)
+        for m, run in enumerate(runs):
+            assert abs(len(run) * dt - stick) <= 1.01 * dt
+            assert abs(run[0] * dt - m * period) <= 1.01 * dt
+            assert np.all(q[run] == q[run[0]])  # the tool is frozen with the tip
+            stuck, after = idx[run], idx[run[-1] + 1]
+            assert np.all(ratio[stuck] <= mu_s * (1 + 1e-9)) and np.all(ratio[stuck] >= mu * (1 - 1e-9))
+            assert ratio[stuck[-1]] > mu + 0.9 * (mu_s - mu)  # it breaks away near mu_static phi
+            assert np.all(np.diff(ratio[stuck]) > 0)  # the load builds while stuck
+            ahead = v_t[after] / np.linalg.norm(v_t[after])
+            cos = Ft[stuck] @ ahead / np.linalg.norm(Ft[stuck], axis=1)
+            assert np.all(cos < -1 + 1e-9)  # against where the tip is about to go
+        slip = idx[~held]
+        assert np.allclose(ratio[slip], mu, rtol=1e-9)  # kinetic Coulomb while slipping
+        cos = (Ft[slip] * v_t[slip]).sum(1) / (np.linalg.norm(Ft[slip], axis=1) * speed[slip])
+        assert np.all(cos < -1 + 1e-9)
+    check_physics(demo, mu_s, TILT)
+
+
+def test_friction_variation_follows_mu_along_the_path():
+    c, a = [0.01, -0.02], [0.04, 0.05]
+    zig = {"shape": "zigzag", "centre": c, "amplitude": a}
+    laws = [{"law": "coulomb", "mu": 0.3, "variation": 0.5, "cycles": 2.0},
+            {"law": "coulomb", "mu": 0.2, "variation": 1.0, "cycles": 1.5}]
+    scene = one_object("plane", strokes=[{"object": "o", "path": zig, "friction": laws[0]},
+                                         {"object": "o", "path": zig, "friction": laws[1], "duration": 3.0}])
+    demo = synth_valid(scene, 4)
+    _, phi, Ft, _, _ = tangential(demo)
+    _, w2 = plane_coordinates(demo, OBJECTS["plane"])
+    for idx, law in zip(contacts(demo), laws):
+        s = (w2[idx] - c[1]) / (2 * a[1]) + 0.5  # a zigzag's w2 advances with the progress
+        ratio = np.linalg.norm(Ft[idx], axis=1) / phi[idx]
+        x = 2 * np.pi * law["cycles"] * s
+        basis = np.stack([np.ones_like(s), np.sin(x), np.cos(x)], 1)
+        coef = np.linalg.lstsq(basis, ratio, rcond=None)[0]
+        fit = basis @ coef
+        assert coef[0] == pytest.approx(law["mu"], rel=1e-3)
+        assert np.hypot(*coef[1:]) == pytest.approx(law["mu"] * law["variation"], rel=1e-2)
+        assert np.all(np.abs(ratio - fit) <= 0.01 * law["mu"])
+        assert np.all(ratio >= 0)
+    assert ratio.min() < 0.01 * 0.2  # a variation of 1 reaches mu = 0, never below
+
+
+def test_object_friction_overrides_the_scene_and_a_stroke_both():
+    scene = {"friction": 0.2, "tool": {"tilt_deg": list(TILT)},
+             "objects": [{"name": "table", "kind": "plane"},
+                         {"name": "ball", "kind": "sphere", "r": 0.04, "px": 0.25, "pz": 0.04,
+                          "friction": {"law": "coulomb", "mu": 0.4}}],
+             "strokes": [{"object": "table"}, {"object": "ball", "duration": 3.0},
+                         {"object": "ball", "duration": 3.0, "friction": 0.1},
+                         {"object": "table", "duration": 3.0, "friction": {"law": "coulomb"}}]}
+    demo = synth_valid(scene, 0)
+    _, phi, Ft, v_t, _ = tangential(demo)
+    speed = np.linalg.norm(v_t, axis=1)
+    ratio = np.linalg.norm(Ft, axis=1) / np.where(phi > 0, phi, 1.0)
+    runs = contacts(demo)
+    assert [demo.labels[r[0]] for r in runs] == ["table", "ball", "ball", "table"]
+    smooth = speed / np.sqrt(speed ** 2 + V_SAT ** 2)
+    for idx, want in zip(runs, (0.2 * smooth,  # the scene's, smooth
+                                np.full(len(speed), 0.4),  # the ball's, coulomb
+                                0.1 * smooth,  # the stroke's, smooth
+                                np.full(len(speed), 0.2))):  # the stroke's coulomb, mu the scene's
+        assert np.allclose(ratio[idx], want[idx], rtol=1e-7, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_wander_and_zigzag_run_on_every_kind(kind):
+    scene = one_object(kind)
+    scene["strokes"][0]["path"], scene["strokes"][1]["path"] = {"shape": "wander"}, {"shape": "zigzag"}
+    check_physics(synth_valid(scene, 1), 0.2, TILT)
+
+
+def test_wander_and_zigzag_stay_in_their_patch():
+    c, a = [0.01, -0.02], [0.03, 0.05]
+    scene = one_object("plane", strokes=[
+        {"object": "o", "path": {"shape": "wander", "centre": c, "amplitude": a}},
+        {"object": "o", "duration": 3.0, "path": {"shape": "zigzag", "centre": c, "amplitude": a, "cycles": 4}}])
+    demos = [synth_valid(scene, seed) for seed in (2, 2, 3)]
+    for f in FIELDS:
+        assert np.array_equal(attrgetter(f)(demos[0]), attrgetter(f)(demos[1])), f
+    paths = []
+    for demo in demos:
+        w = np.stack(plane_coordinates(demo, OBJECTS["plane"]), 1)
+        (wander, zigzag) = (w[idx] for idx in contacts(demo))
+        for path in (wander, zigzag):
+            assert np.all(np.abs(path - c) <= np.array(a) * (1 + 1e-12))
+        assert np.all(np.abs(wander - c).max(0) >= 0.99 * np.array(a))  # the wander reaches its bounds
+        sweep = np.sign(zigzag[:, 0] - c[0])
+        assert np.count_nonzero(np.diff(sweep[sweep != 0])) == 4  # it crosses its patch four times
+        assert np.all(np.diff(zigzag[:, 1]) > 0) and np.allclose(zigzag[[0, -1], 1], [c[1] - a[1], c[1] + a[1]],
+                                                                  atol=1e-3)
+        paths.append((wander, zigzag))
+    assert not np.allclose(paths[0][0], paths[2][0], atol=1e-3)  # another seed, another wander
+    assert np.allclose(paths[0][1], paths[2][1], atol=1e-12)  # a zigzag has no random part
+
+
+def test_drift_tilt_stays_in_its_range_and_follows_the_seed():
+    scene = one_object("sphere", tool={"tilt_deg": [0.0, 35.0]}, strokes=[
+        {"object": "o", "tilt": {"law": "drift", "tilt_deg": [0.0, 3.0]}},
+        {"object": "o", "duration": 3.0, "tilt": {"law": "drift", "tilt_deg": [10.0, 30.0], "wiggle_deg": 0}}])
+    angles = []
+    for seed in (0, 1):
+        demo = synth_valid(scene, seed)
+        ang = check_physics(demo, 0.2, (0.0, 35.0))
+        first, second = contacts(demo)
+        small, large = ang[:len(first)], ang[len(first):]
+        assert small.max() <= 3.0 + 1e-6 and np.ptp(small) > 1.5  # the nearly upright hand
+        assert large.min() >= 10.0 - 1e-6 and large.max() <= 30.0 + 1e-6 and np.ptp(large) > 10.0
+        angles.append(ang)
+    assert not np.allclose(angles[0], angles[1], atol=0.1)
+
+
+def test_docs_scene_examples_synthesise():
+    text = INTERFACES.read_text()
+    section = text[text.index("## Scene file (JSON)"):text.index("## Result file (JSON)")]
+    blocks = re.findall(r"```json\n(.*?)```", section, re.S)
+    assert len(blocks) >= 2
+    for block in blocks:
+        for seed in (0, 1):
+            synth_valid(json.loads(block), seed)
 
 
 # --------------------------------------------------------------------- the family
@@ -291,6 +520,12 @@ BAD = {  # the example with one fault: (old, new, the marker where the fault is 
     "repeated key": ('"friction": 0.2,', '"friction": 0.2, "friction": 0.3,', '"friction": 0.3'),
     "path off the extent": ('"centre": 0.3, "amplitude": 0.3', '"centre": 0.6, "amplitude": 0.6',
                             '{"shape": "rosette", "centre": 0.6'),
+    "mu_static below mu": ('"friction": 0.2,', '"friction": {"law": "stick_slip", "mu": 0.2, "mu_static": 0.1},',
+                           '0.1}'),
+    "unknown friction law": ('"friction": 0.2,', '"friction": {"law": "sticky", "mu": 0.2},', '"sticky"'),
+    "stroke's friction key of another law": ('"duration": 4, "lift": 0.12,\n     "path": {"shape": "lissajous"',
+                                             '"duration": 4, "lift": 0.12, "friction": {"law": "coulomb", '
+                                             '"stick": 0.1},\n     "path": {"shape": "lissajous"', '"stick"'),
 }
 
 

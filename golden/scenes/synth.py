@@ -22,15 +22,37 @@ touched kind:
 - cylinder, elliptic_cylinder, hyperbolic_cylinder (axis y): X = (a g(w1), w2, c h(w1)),
   (g, h) = (sin, cos) (w1 the angle from +z toward +x) or (cosh, sinh) (the sheet x > 0).
 
-The probe axis -z_t is the outward normal n tilted by |tau| toward tau1 u1 + tau2 u2
-(u1 the direction of increasing w1, u2 = n x u1) and rolled about itself by psi, the
-heading of x_t. Contact model as the paper's: F = phi n + Coulomb friction (mu) against
-the tangential tip velocity, smoothly saturated, M = (c z_t) x F, both in {t}.
+Paths over the progress s in [0, 1]: "lissajous" and "rosette" (sinusoidal sweeps),
+"wander" (a smooth random curve over the patch) and "zigzag" (a raster of sweeps across
+w1 while w2 advances). The probe axis -z_t is the outward normal n tilted by |tau|
+toward tau1 u1 + tau2 u2 (u1 the direction of increasing w1, u2 = n x u1) and rolled
+about itself by psi, the heading of x_t. Tilt laws: "rotating" (an oscillating angle
+whose direction turns), "lean" (back toward w1 = 0), "drift" (angle and direction as
+smooth random processes).
+
+Contact model: F = phi n + F_t, M = (c z_t) x F, both in {t}; F_t, the friction at the
+tip, follows the stroke's law (the stroke's own, else its object's, else the scene's):
+
+- "smooth", the paper's: Coulomb against the tangential tip velocity v_t, saturated
+  below V_SAT so that it fades where the tip hardly moves: F_t = -mu phi v_t /
+  sqrt(|v_t|^2 + V_SAT^2) (a viscous-like regularisation, as filters usually assume);
+- "coulomb": dry friction at full strength at any speed, F_t = -mu phi v_t / |v_t|; where
+  the tip does not move, the direction of the nearest moving sample of the stroke;
+- "stick_slip": a tip that sticks (static mu_static >= kinetic mu) and jerks free: once
+  every period it stays put for stick s (the tool with it) while the tangential load
+  builds from mu phi to mu_static phi against the direction it is about to move, then
+  slips, Coulomb at mu, catching up so that the stroke covers its path in its duration;
+- "variation" (with any law): a surface of uneven roughness, mu (and mu_static) scaled
+  by 1 + variation sin(2 pi cycles s + phase) along the path.
 
 Randomness. Each stroke draws 10 uniform numbers j in [-1, 1] (its jitter), in stroke
 order; the path takes them first (each non-zero amplitude or phase jitter one, in the
-order w1 then w2), the tilt the next two, the roll j[6], j[7], the force's phases j[8],
-j[9]. The measurement noise is drawn after all strokes.
+order w1 then w2; a wander or zigzag none), the tilt the next two, the roll j[6], j[7],
+the force's phases j[8], j[9]. The measurement noise is drawn after all strokes. What
+only the newer laws need (a wander's curve, a drift's processes, a variation's phase)
+comes from generators of its own, np.random.default_rng((seed, 1, stroke index, use))
+with use 0 (path), 1 (tilt), 2 (friction): they never shift the jitters or the noise
+(a scene without them draws exactly what it drew before), nor one another.
 """
 from dataclasses import dataclass
 
@@ -47,7 +69,11 @@ __all__ = ["SceneError", "DEFAULTS", "check_scene", "synthesize"]
 CLEARANCE = 0.005  # m, the least distance of the probe to an object it does not touch
 APEX_CLEARANCE = 0.01  # m, the least distance of a cone stroke's tip to the apex
 SHAFT = np.linspace(0.0, 1.0, 11)  # points of the probe checked, tip (0) to tool origin (1)
-V_SAT = 1e-3  # m/s, smooth saturation of the friction direction at tiny speeds
+V_SAT = 1e-3  # m/s, smooth saturation of the friction direction at tiny speeds ("smooth")
+V_STILL = 1e-9  # m/s, below it the tip does not move ("coulomb", "stick_slip": a borrowed direction)
+ZIGZAG_ROUND = 0.98  # a zigzag's triangle wave arcsin(k sin x) / arcsin(k): corners rounded by 1 - k
+WAVE_GRID = np.linspace(0.0, 1.0, 2001)  # where a random wave's peak is sought (then refined)
+FRICTION_LAWS = ("smooth", "coulomb", "stick_slip")
 EASE = 0.12  # fraction of a stroke over which its speed ramps up (and down)
 TILT_PHASE = 0.3  # rad, the phase jitter of the tilt and roll oscillations
 DIP_EDGE, DIP_SPAN = 0.05, 0.18  # s, a dip's ramps and its whole length (0.08 s held low)
@@ -68,6 +94,11 @@ DEFAULTS = {
     "lissajous": {"cycles": [1.0, 1.5], "phase": [np.pi / 2, 0.0],
                   "jitter": [0.03, 0.03], "phase_jitter": 0.15},
     "rosette": {"lobes": 3, "azimuth": 0.0, "turns": 1.0, "jitter": 0.03, "phase_jitter": 0.15},
+    "wander": {},
+    "zigzag": {"cycles": 3.0},
+    "drift": {"turns": 0.5, "wiggle_deg": 30.0},  # its tilt_deg: the tool's
+    "friction_law": {"law": "smooth", "variation": 0.0, "cycles": 1.0},  # its mu: the enclosing friction's
+    "stick_slip": {"stick": 0.15, "period": 0.6},  # and mu_static, required
     "extent": 0.15,  # m: the half-width of each axis of the box that cuts a body, plane excepted
     "prior_width": {"position": 0.16, "angle": 0.2, "shape": 0.08},
     "prior_offset": 0.2,  # of the width: a defaulted prior box is never centred on the truth
@@ -196,21 +227,75 @@ def _body(i, obj):
     return _Body(obj["name"], kind, params, euler_to_R(*pose[3:]), np.array(pose[:3]), lo, hi, ranges)
 
 
+def _friction(spec, mu, where, label):
+    """A friction law with its defaults, checked: ``spec`` a number (the smooth law with
+    that mu) or an object whose mu defaults to ``mu``, the enclosing level's. The law
+    keeps ``at``, where it is given, to locate the checks of the strokes it applies to."""
+    if not isinstance(spec, dict):
+        if not spec >= 0:
+            raise SceneError(where, f"{label}: mu must be >= 0, got {spec!r}")
+        return {**DEFAULTS["friction_law"], "mu": float(spec), "at": where}
+    law = spec.get("law", "smooth")
+    if law not in FRICTION_LAWS:
+        raise SceneError(where + ("law",), f"{label}: unknown friction law {law!r}; the laws are "
+                         f"{', '.join(FRICTION_LAWS)}")
+    keys = ["law", "mu", *DEFAULTS["friction_law"]] + (["mu_static", *DEFAULTS["stick_slip"]] if law == "stick_slip"
+                                                       else [])
+    for key in spec:
+        if key not in keys:
+            raise SceneError(where + (key,), f"{label}: {key!r} is not a key of the {law} law; its keys are "
+                             f"{', '.join(dict.fromkeys(keys))}", key=True)
+    f = {**DEFAULTS["friction_law"], "mu": mu, **(DEFAULTS["stick_slip"] if law == "stick_slip" else {}), **spec}
+    f = {k: v if k == "law" else float(v) for k, v in f.items()}
+
+    def at(key):
+        return where + (key,) if key in spec else where
+
+    if not f["mu"] >= 0:
+        raise SceneError(at("mu"), f"{label}: mu must be >= 0, got {f['mu']!r}")
+    if not 0 <= f["variation"] <= 1:
+        raise SceneError(at("variation"), f"{label}: variation must lie in [0, 1], got {f['variation']!r}")
+    if not f["cycles"] >= 0:
+        raise SceneError(at("cycles"), f"{label}: cycles must be >= 0, got {f['cycles']!r}")
+    if law == "stick_slip":
+        if "mu_static" not in spec:
+            raise SceneError(where, f"{label}: the stick_slip law lacks its static coefficient 'mu_static'")
+        if not f["mu_static"] >= f["mu"]:
+            raise SceneError(at("mu_static"), f"{label}: mu_static {f['mu_static']!r} is below the kinetic mu "
+                             f"{f['mu']!r}; a stuck tip holds at least what a sliding one does")
+        if not f["period"] > 0:
+            raise SceneError(at("period"), f"{label}: period must be > 0, got {f['period']!r}")
+        if not 0 <= f["stick"] < f["period"]:
+            raise SceneError(at("stick"), f"{label}: stick {f['stick']!r} s must lie in [0, period) = [0, "
+                             f"{f['period']!r}) s: the tip must slip in each period")
+    return {**f, "at": where}
+
+
+def _tilt_range(k, law, tool):
+    """Check a stroke's own tilt_deg: ordered and inside the tool's."""
+    lo, hi = law["tilt_deg"]
+    where = ("strokes", k, "tilt", "tilt_deg")
+    if lo > hi:
+        raise SceneError(where, f"stroke {k + 1}: tilt low {lo!r} is greater than high {hi!r}")
+    if lo < tool["tilt_deg"][0] or hi > tool["tilt_deg"][1]:
+        raise SceneError(where, f"stroke {k + 1}: tilt range [{lo!r}, {hi!r}] deg leaves the "
+                         f"tool's tilt_deg {list(tool['tilt_deg'])!r}")
+    return law
+
+
 def _tilt_law(k, stroke, tool):
     """The stroke's tilt law with its defaults: the tool's rotating law unless it says."""
     law = stroke.get("tilt")
-    where = ("strokes", k, "tilt")
-    if law is None or law.get("law", "rotating") == "rotating":
-        law = _merged({"law": "rotating", "tilt_deg": tool["tilt_deg"], "cycles": tool["tilt_cycles"],
-                       "turns": tool["tilt_turns"]}, law)
-        lo, hi = law["tilt_deg"]
-        if lo > hi:
-            raise SceneError(where + ("tilt_deg",), f"stroke {k + 1}: tilt low {lo!r} is greater than high {hi!r}")
-        if lo < tool["tilt_deg"][0] or hi > tool["tilt_deg"][1]:
-            raise SceneError(where + ("tilt_deg",), f"stroke {k + 1}: tilt range [{lo!r}, {hi!r}] deg leaves the "
-                             f"tool's tilt_deg {list(tool['tilt_deg'])!r}")
-        return law
-    return _merged({"law": "lean", **DEFAULTS["lean"]}, law)
+    name = (law or {}).get("law", "rotating")
+    if name == "rotating":
+        return _tilt_range(k, _merged({"law": "rotating", "tilt_deg": tool["tilt_deg"], "cycles": tool["tilt_cycles"],
+                                       "turns": tool["tilt_turns"]}, law), tool)
+    if name == "drift":
+        return _tilt_range(k, _merged({"law": "drift", "tilt_deg": tool["tilt_deg"], **DEFAULTS["drift"]}, law), tool)
+    if name == "lean":
+        return _merged({"law": "lean", **DEFAULTS["lean"]}, law)
+    raise SceneError(("strokes", k, "tilt", "law"), f"stroke {k + 1}: unknown tilt law {name!r}; the laws are "
+                     f"rotating, lean, drift")
 
 
 def _path(k, stroke, body):
@@ -219,12 +304,15 @@ def _path(k, stroke, body):
     given = stroke.get("path") or {}
     shape, centre, amplitude = PATCH[kind]
     shape = given.get("shape", shape)
+    if shape not in ("lissajous", "rosette", "wander", "zigzag"):
+        raise SceneError(("strokes", k, "path", "shape"), f"stroke {k + 1}: unknown path shape {shape!r}; the "
+                         f"shapes are lissajous, rosette, wander, zigzag")
     if shape == "rosette" and kind not in AZIMUTHAL:
         raise SceneError(("strokes", k, "path", "shape"), f"stroke {k + 1}: a rosette runs round an azimuth; "
                          f"a {kind} has none (use a lissajous)")
     if shape == "rosette":
         return {"shape": shape, "centre": centre[0], "amplitude": amplitude[0], **DEFAULTS["rosette"], **given}
-    return {"shape": shape, "centre": centre, "amplitude": amplitude, **DEFAULTS["lissajous"], **given}
+    return {"shape": shape, "centre": centre, "amplitude": amplitude, **DEFAULTS[shape], **given}
 
 
 def _force(k, stroke, duration, noise):
@@ -252,14 +340,14 @@ class _Plan:
     rate: float
     c: float
     c_range: tuple
-    mu: float
+    mu: float  # the scene's friction mu (every sample's but those of strokes with another)
     sensor: dict
     noise: Noise
     tool: dict
     approach: float
     end_gap: float
     bodies: tuple
-    strokes: tuple  # dicts: body (index), duration, gap, lift, path, tilt, force, given (the stroke's keys)
+    strokes: tuple  # dicts: body (index), duration, gap, lift, path, tilt, force, friction, given (its keys)
 
 
 def check_scene(scene):
@@ -279,14 +367,18 @@ def check_scene(scene):
     if tool["roll_sweep_deg"] > 0.5 * (tool["roll_deg"][1] - tool["roll_deg"][0]):
         raise SceneError(("tool", "roll_sweep_deg"), f"tool roll_sweep_deg {tool['roll_sweep_deg']!r} exceeds half "
                          f"the range of roll_deg {list(tool['roll_deg'])!r}")
+    friction = _friction(scene.get("friction", DEFAULTS["friction"]), DEFAULTS["friction"], ("friction",), "friction")
     names = {}
-    bodies = []
+    bodies, frictions = [], []
     for i, obj in enumerate(scene["objects"]):
         if obj["name"] in names:
             raise SceneError(("objects", i, "name"), f"duplicate name {obj['name']!r} (also object "
                              f"{names[obj['name']] + 1})")
         names[obj["name"]] = i
         bodies.append(_body(i, obj))
+        frictions.append(friction if "friction" not in obj else
+                         _friction(obj["friction"], friction["mu"], ("objects", i, "friction"),
+                                   f"object {obj['name']!r}: friction"))
     rate = float(scene.get("rate", DEFAULTS["rate"]))
     strokes = []
     for k, st in enumerate(scene["strokes"]):
@@ -301,11 +393,17 @@ def check_scene(scene):
                              f"{rate:g} Hz; strokes must be apart")
         if int(round(duration * rate)) < 3:
             raise SceneError(("strokes", k, "duration"), f"stroke {k + 1}: too short for {rate:g} Hz")
+        fr = frictions[b]
+        if "friction" in st:
+            fr = _friction(st["friction"], fr["mu"], ("strokes", k, "friction"), f"stroke {k + 1}: friction")
+        if fr["law"] == "stick_slip" and not fr["stick"] < int(round(duration * rate)) / rate:
+            raise SceneError(fr["at"] + ("stick",), f"stroke {k + 1}: a stick of {fr['stick']!r} s does not fit in "
+                             f"its {duration!r} s")
         strokes.append({"body": b, "duration": duration, "gap": gap,
                         "lift": float(st.get("lift", scene.get("lift", DEFAULTS["lift"]))),
                         "path": _path(k, st, bodies[b]), "tilt": _tilt_law(k, st, tool),
-                        "force": _force(k, st, duration, noise), "given": st})
-    return _Plan(rate=rate, c=c, c_range=c_range, mu=float(scene.get("friction", DEFAULTS["friction"])),
+                        "force": _force(k, st, duration, noise), "friction": fr, "given": st})
+    return _Plan(rate=rate, c=c, c_range=c_range, mu=friction["mu"],
                  sensor=sensor, noise=noise, tool=tool, approach=float(scene.get("approach", DEFAULTS["approach"])),
                  end_gap=float(scene.get("end_gap", DEFAULTS["end_gap"])), bodies=tuple(bodies),
                  strokes=tuple(strokes))
@@ -327,14 +425,66 @@ def _ease(u, e=EASE):
     return F / (1.0 - e)
 
 
+def _stick_slip(u, T, law):
+    """The time warp of a stick-slip stroke of T s at its samples' times u T (u in (0, 1)):
+    (the path's time as a fraction, stuck?, the fraction of the stick elapsed). Period m
+    starts at m period (the last period takes the rest of the stroke): stuck for stick s,
+    then it slips through the period's path in the rest of it along a smoothstep, so the
+    speed stays finite (at most 1.5 period / (period - stick) times the unwarped) and the
+    stroke still ends at its end."""
+    S, P = law["stick"], law["period"]
+    K = max(1, int(np.floor(T / P + 1e-9)))
+    tau = u * T
+    m = np.minimum(np.floor(tau / P), K - 1)  # each sample's period
+    a = m * P
+    L = np.where(m == K - 1, T - a, P)
+    x = a + L * _smoothstep((tau - a - S) / (L - S))
+    stuck = tau - a < S
+    return x / T, stuck, np.clip((tau - a) / S, 0.0, 1.0) if S > 0 else np.zeros_like(u)
+
+
 def _sin(f, s, ph):
     return np.sin(2 * np.pi * f * s + ph)
 
 
-def _coordinates(path, s, draw):
+def _wave(rng, counts, cycles):
+    """A random smooth wave g(s) on [0, 1]: the sum of counts[0]-counts[1] sinusoids of
+    frequencies uniform in ``cycles`` (per stroke) and uniform phases, scaled so that
+    max |g| over [0, 1] is 1 (the peak found on a grid, refined by Newton steps)."""
+    m = int(rng.integers(counts[0], counts[1] + 1))
+    w, ph = 2 * np.pi * rng.uniform(*cycles, m), rng.uniform(0.0, 2 * np.pi, m)
+
+    def g(s, d=0):  # the d-th derivative
+        return (w ** d * np.sin(np.multiply.outer(s, w) + ph + 0.5 * d * np.pi)).sum(-1)
+
+    G = np.abs(g(WAVE_GRID))
+    i = int(np.argmax(G))
+    lo, hi = WAVE_GRID[max(i - 1, 0)], WAVE_GRID[min(i + 1, len(WAVE_GRID) - 1)]
+    x = WAVE_GRID[i]
+    for _ in range(4):
+        g2 = g(x, 2)
+        if g2 != 0:
+            x = min(max(x - g(x, 1) / g2, lo), hi)
+    peak = max(G[i], abs(g(x)))
+    return lambda s: np.clip(g(s) / peak, -1.0, 1.0)
+
+
+def _coordinates(path, s, draw, gen):
     """Surface coordinates (w1, w2) along a path over the stroke's progress s in [0, 1]:
-    a Lissajous sweep w_i = centre_i + amplitude_i sin(2 pi cycles_i s + phase_i), or a
-    rosette w1 = centre - amplitude cos(2 pi lobes s), w2 = azimuth + 2 pi turns s."""
+    a Lissajous sweep w_i = centre_i + amplitude_i sin(2 pi cycles_i s + phase_i); a
+    rosette w1 = centre - amplitude cos(2 pi lobes s), w2 = azimuth + 2 pi turns s; a
+    wander w_i = centre_i + amplitude_i g_i(s), g_i a random wave of 3-5 sinusoids of
+    0.5-3 cycles (a hand exploring the patch at will); or a zigzag, a raster: w1 =
+    centre_1 + amplitude_1 tri(s), a triangle wave of ``cycles`` sweeps with rounded
+    corners, while w2 = centre_2 + amplitude_2 (2 s - 1) advances."""
+    if path["shape"] == "wander":
+        rng = gen(0)
+        return [c + a * _wave(rng, (3, 5), (0.5, 3.0))(s) for c, a in zip(path["centre"], path["amplitude"])]
+    if path["shape"] == "zigzag":
+        (c1, c2), (a1, a2) = path["centre"], path["amplitude"]
+        k = ZIGZAG_ROUND
+        tri = np.arcsin(k * np.sin(np.pi * path["cycles"] * s - 0.5 * np.pi)) / np.arcsin(k)
+        return c1 + a1 * tri, c2 + a2 * (2 * s - 1)
     if path["shape"] == "rosette":
         w1 = path["centre"] - path["amplitude"] * (1 + draw(path["jitter"])) * np.cos(2 * np.pi * path["lobes"] * s)
         return w1, path["azimuth"] + draw(path["phase_jitter"]) + 2 * np.pi * path["turns"] * s
@@ -389,10 +539,20 @@ def _surface(b, w1, w2):
     return p + Xe @ R.T, n @ R.T, u1 @ R.T, np.cross(n, u1) @ R.T
 
 
-def _tau(law, s, w1, j):
+def _tau(law, s, w1, j, gen):
     """The tilt (rad) as a vector in (u1, u2): "rotating", a magnitude oscillating over
     tilt_deg with a direction turning ``turns`` times; "lean", back toward w1 = 0 by
-    lean * w1 with a wobble along u1 and a sway along u2."""
+    lean * w1 with a wobble along u1 and a sway along u2; "drift", a hand whose tilt
+    wanders: the angle mid + half h(s) over tilt_deg and the direction beta0 + 2 pi
+    turns s + wiggle_deg w(s), h and w random waves of 2-3 sinusoids of 1-3 cycles."""
+    if law["law"] == "drift":
+        rng = gen(1)
+        lo, hi = np.deg2rad(law["tilt_deg"])
+        h = _wave(rng, (2, 3), (1.0, 3.0))(s)
+        beta = rng.uniform(0.0, 2 * np.pi) + 2 * np.pi * law["turns"] * s
+        beta = beta + np.deg2rad(law["wiggle_deg"]) * _wave(rng, (2, 3), (1.0, 3.0))(s)
+        A = np.clip(0.5 * (lo + hi) + 0.5 * (hi - lo) * h, lo, hi)
+        return A[:, None] * np.stack([np.cos(beta), np.sin(beta)], -1)
     if law["law"] == "rotating":
         lo, hi = law["tilt_deg"]
         A = np.deg2rad(0.5 * (lo + hi)) + np.deg2rad(0.5 * (hi - lo)) * _sin(law["cycles"], s, TILT_PHASE * j[0])
@@ -413,18 +573,19 @@ def _tool_frame(z, psi):
     return np.stack([x, np.cross(z, x), z], -1), norm
 
 
-def _contact(plan, st, s, j):
-    """Tip X, normal n, tool rotation R and the coordinates (w1, w2) along one stroke."""
+def _contact(plan, st, s, j, gen):
+    """Tip X, normal n, tool rotation R and the coordinates (w1, w2) along one stroke;
+    ``gen(use)`` the stroke's own generator for ``use`` (the module's "Randomness")."""
     cursor = iter(range(len(j)))
 
     def draw(scale):
         return scale * j[next(cursor)] if scale else 0.0
 
     b = plan.bodies[st["body"]]
-    w1, w2 = _coordinates(st["path"], s, draw)
+    w1, w2 = _coordinates(st["path"], s, draw, gen)
     X, n, u1, u2 = _surface(b, w1, w2)
     k = next(cursor)
-    tau = _tau(st["tilt"], s, w1, j[k:k + 2])
+    tau = _tau(st["tilt"], s, w1, j[k:k + 2], gen)
     A = np.linalg.norm(tau, axis=-1, keepdims=True)
     d = np.cos(A) * n + np.sinc(A / np.pi) * (tau[:, :1] * u1 + tau[:, 1:] * u2)
     lo, hi = plan.tool["roll_deg"]
@@ -440,6 +601,36 @@ def _log(R):
     q = R_to_quat(R)
     sv = np.linalg.norm(q[1:])
     return q[1:] * (2 * np.arctan2(sv, q[0]) / sv) if sv > 1e-12 else np.zeros(3)
+
+
+def _dry_friction(law, v_t, n, scale, stuck, r):
+    """mu v_t / |v_t| per sample of a stroke for the "coulomb" and "stick_slip" laws (mu
+    the law's times ``scale``, its variation): full strength at any speed. Where the tip does
+    not move, the direction of the nearest moving sample; where stuck, that of the next
+    one (where the tip is about to go) and mu grows to mu_static over the stick (r its
+    elapsed fraction); both made tangent at the sample. None moves: no friction."""
+    speed = np.linalg.norm(v_t, axis=-1)
+    moving = speed > V_STILL if stuck is None else (speed > V_STILL) & ~stuck
+    d = np.zeros_like(v_t)
+    if not moving.any():
+        return d
+    d[moving] = v_t[moving] / speed[moving, None]
+    idx = np.flatnonzero(moving)
+    i = np.arange(len(v_t))
+    pos = np.searchsorted(idx, i)
+    nxt, prv = idx[np.minimum(pos, len(idx) - 1)], idx[np.maximum(pos - 1, 0)]
+    src = np.where(np.abs(nxt - i) < np.abs(i - prv), nxt, prv)
+    if stuck is not None:
+        src = np.where(stuck, nxt, src)
+    still = ~moving
+    b = d[src[still]]
+    b = b - (b * n[still]).sum(-1, keepdims=True) * n[still]
+    norm = np.linalg.norm(b, axis=-1, keepdims=True)
+    d[still] = np.where(norm > 0, b / np.where(norm > 0, norm, 1.0), 0.0)
+    mu = np.broadcast_to(law["mu"] * scale, speed.shape)
+    if stuck is not None:  # the load builds while stuck until it breaks the static cone
+        mu = np.where(stuck, mu + (law["mu_static"] - law["mu"]) * scale * r, mu)
+    return mu[:, None] * d
 
 
 def _phi(f, tau, Tc, j):
@@ -529,7 +720,7 @@ def synthesize(scene: dict, seed: int = 0) -> Demonstration:
     t = np.arange(T) * dt
     tip, n, R = np.zeros((T, 3)), np.zeros((T, 3)), np.zeros((T, 3, 3))
     phi = np.zeros(T)
-    labels, ends = [], {}
+    labels, ends, contacts = [], {}, []
     starts = np.cumsum([0] + counts)
     for i, ((name, _, k, _), N) in enumerate(zip(segs, counts)):  # contacts first
         labels += [name] * N
@@ -537,13 +728,24 @@ def synthesize(scene: dict, seed: int = 0) -> Demonstration:
             continue
         st = plan.strokes[k]
         j = rng.uniform(-1, 1, 10)  # this stroke's jitter
+
+        def gen(use, k=k):  # the stroke's own generators (the module's "Randomness")
+            return np.random.default_rng((seed, 1, k, use))
+
         u = (np.arange(N) + 0.5) / N
-        Xk, nk, Rk, w, norm = _contact(plan, st, np.r_[0.0, _ease(u), 1.0], j)
+        stuck = r = None
+        if st["friction"]["law"] == "stick_slip":  # the path's time held while stuck
+            x, stuck, r = _stick_slip(u, N * dt, st["friction"])
+            s = _ease(x)
+        else:
+            s = _ease(u)
+        Xk, nk, Rk, w, norm = _contact(plan, st, np.r_[0.0, s, 1.0], j, gen)
         _check_region(plan, k, st, w, Xk, nk, Rk, norm)
         sl = slice(starts[i], starts[i + 1])
         tip[sl], n[sl], R[sl] = Xk[1:-1], nk[1:-1], Rk[1:-1]
         ends[i] = (Xk[0], nk[0], Rk[0]), (Xk[-1], nk[-1], Rk[-1])
         phi[sl] = _phi(st["force"], u * N * dt, N * dt, j)
+        contacts.append((sl, st["friction"], s, stuck, r, gen))
     checks = []  # (where, touched or joined bodies, slice, what)
     for i, ((_, _, k, where), N) in enumerate(zip(segs, counts)):
         sl = slice(starts[i], starts[i + 1])
@@ -575,10 +777,22 @@ def synthesize(scene: dict, seed: int = 0) -> Demonstration:
     _check_clearance(plan, t, tip, z_t, checks)
     p_true = tip - c * z_t
 
-    # Wrench: F = phi n + Coulomb friction against the tangential tip velocity.
+    # Wrench: F = phi n + friction against the tangential tip velocity, by each stroke's law.
     v = np.gradient(tip, dt, axis=0)
     v_t = v - (v * n).sum(-1, keepdims=True) * n
-    F = phi[:, None] * (n - plan.mu * v_t / np.sqrt((v_t ** 2).sum(-1, keepdims=True) + V_SAT ** 2))
+    mu, dry = np.full(T, plan.mu), []
+    for sl, law, s, stuck, r, gen in contacts:
+        scale = 1.0  # the variation of mu along the path
+        if law["variation"] > 0:
+            scale = np.maximum(1.0 + law["variation"] * _sin(law["cycles"], s, gen(2).uniform(0.0, 2 * np.pi)), 0.0)
+        if law["law"] == "smooth":
+            mu[sl] = law["mu"] * scale
+        else:
+            dry.append((sl, law, scale, stuck, r))
+    fric = mu[:, None] * v_t / np.sqrt((v_t ** 2).sum(-1, keepdims=True) + V_SAT ** 2)  # "smooth"
+    for sl, law, scale, stuck, r in dry:
+        fric[sl] = _dry_friction(law, v_t[sl], n[sl], scale, stuck, r)
+    F = phi[:, None] * (n - fric)
     M = np.cross(c * z_t, F)
     RT = np.swapaxes(R, 1, 2)
     wrench_true = np.concatenate([(RT @ F[..., None])[..., 0], (RT @ M[..., None])[..., 0]], -1)
