@@ -18,7 +18,7 @@ from golden.model.contact import signed_distance
 from golden.model.frames import euler_to_R, quat_to_R
 from golden.model.kinds import COL, KINDS, shape_terms
 from golden.scenes.demo import PRIOR, SCENE, make_demo
-from golden.scenes.family import FAMILY_SIZE, SETTINGS, family, family_demos
+from golden.scenes.family import FAMILY_SIZE, FIRST_GENERATOR, SETTINGS, family, family_demos
 from golden.scenes.synth import DEFAULTS, V_SAT, SceneError, synthesize
 from quadpf.cli import main
 from quadpf.io import InputError, read_demo, read_prior, read_scene, scene_schema, synthesize_scene
@@ -445,12 +445,14 @@ def fam():
 
 
 def test_family_composition(fam):
-    assert len(fam) == FAMILY_SIZE >= 20 and len({n for n, _ in fam}) == len(fam)
+    """The first generator's 24 scenes: grid-placed objects of every kind."""
+    assert len(fam) == FAMILY_SIZE == 48 and len({n for n, _ in fam}) == len(fam)
     assert family("mixed") == fam  # the same every time
-    per_kind = collections.Counter(k for _, s in fam for k in {o["kind"] for o in s["objects"]})
+    first = fam[:FIRST_GENERATOR]
+    per_kind = collections.Counter(k for _, s in first for k in {o["kind"] for o in s["objects"]})
     assert set(per_kind) == set(KINDS) and min(per_kind.values()) >= 2
-    assert {len(s["objects"]) for _, s in fam} == {1, 2, 3, 4}
-    tilts = [s["tool"]["tilt_deg"] for _, s in fam]
+    assert {len(s["objects"]) for _, s in first} == {1, 2, 3, 4}
+    tilts = [s["tool"]["tilt_deg"] for _, s in first]
     assert all(5 <= lo < hi <= 40 for lo, hi in tilts)
     assert min(lo for lo, _ in tilts) == 5 and max(hi for _, hi in tilts) == 40
     assert sum(hi <= 15 for _, hi in tilts) >= 3
@@ -458,9 +460,11 @@ def test_family_composition(fam):
     validator = Draft202012Validator(scene_schema())
     for _, s in fam:
         assert not list(validator.iter_errors(s))
-        assert 0.1 <= s["friction"] <= 0.3 and 0.08 <= s["probe_length"] <= 0.15
+        assert 0.08 <= s["probe_length"] <= 0.15
         assert s["probe_prior"]["width"] == 0.1 and s["probe_prior"]["offset"] != 0
         assert s["noise"] == {**SETTINGS["mixed"], "unloaded_force": 0.3, "unloaded_torque": 0.02}
+    for _, s in first:
+        assert 0.1 <= s["friction"] <= 0.3
         assert all(3 <= st["duration"] <= 6 for st in s["strokes"])
         total = sum(st["duration"] + st["gap"] for st in s["strokes"]) + DEFAULTS["end_gap"]
         assert 15 <= total <= 40
@@ -474,11 +478,47 @@ def test_family_composition(fam):
     assert revisits >= 5
 
 
+def test_the_second_generator_makes_what_the_first_does_not(fam):
+    """Scenes 24-47 (golden/scenes/tabletop.py): every kind; a table in every scene;
+    neighbours on a cylinder's axis line beyond its end; objects resting on the table;
+    small tilts; every friction law with mu 0-0.4; the second path and tilt laws;
+    sensor noise from half to twice the first generator's."""
+    second = fam[FIRST_GENERATOR:]
+    demos = family_demos("mixed")[FIRST_GENERATOR:]
+    per_kind = collections.Counter(k for _, s in second for k in {o["kind"] for o in s["objects"]})
+    assert set(per_kind) == set(KINDS) and min(per_kind.values()) >= 2
+    laws = collections.Counter(o["friction"]["law"] for _, s in second for o in s["objects"])
+    assert set(laws) == {"smooth", "coulomb", "stick_slip"} and min(laws.values()) >= 5
+    mus = [o["friction"]["mu"] for _, s in second for o in s["objects"]]
+    assert min(mus) < 0.05 and max(mus) > 0.35 and all(0 <= m <= 0.45 for m in mus)
+    assert sum("variation" in o["friction"] for _, s in second for o in s["objects"]) >= 5
+    paths = collections.Counter(st["path"]["shape"] for _, s in second for st in s["strokes"])
+    tilt_laws = collections.Counter(st["tilt"]["law"] for _, s in second for st in s["strokes"])
+    assert paths["wander"] >= 10 and paths["zigzag"] >= 10 and tilt_laws["drift"] >= 10
+    assert sum(s["tool"]["tilt_deg"][1] <= 5 for _, s in second) >= 3  # small tilts
+    force = [s["sensor"]["force"] / 0.3 for _, s in second]
+    assert min(force) == pytest.approx(0.5) and max(force) == pytest.approx(2.0)
+    for (name, s), demo in zip(second, demos):
+        assert s["objects"][0]["kind"] == "plane"
+        if "axis_neighbour" in name:  # the neighbour inside the cylinder's unbounded surface, beyond its end
+            pipe, knob = s["objects"][1], s["objects"][2]
+            R = euler_to_R(pipe["thx"], 0.0, pipe["thz"])
+            q = R.T @ (np.array([knob["px"], knob["py"], knob["pz"]]) - [pipe["px"], 0.0, pipe["pz"]])
+            assert np.hypot(q[0], q[2]) + knob.get("r", knob.get("c", 0)) < pipe["r"] + 0.01
+            assert q[1] > pipe["extent"]["y"][1] + 0.05
+        if "resting" in name:  # the ball's lowest point on the table
+            table, ball = s["objects"][0], s["objects"][1]
+            n = euler_to_R(table["thx"], table["thy"], 0.0)[:, 2]
+            height = n @ (np.array([ball["px"], ball["py"], ball["pz"]]) - [0, 0, table["pz"]])
+            assert height == pytest.approx(ball["r"], abs=2e-4)
+
+
 def test_family_demos_are_the_scenes_synthesised(fam):
     demos = family_demos("mixed")
     assert len(demos) == len(fam)
-    for (name, scene), demo in zip(fam, demos):
+    for (name, scene), demo in zip(fam[:FIRST_GENERATOR], demos):
         check_physics(demo, scene["friction"], scene["tool"]["tilt_deg"])
+    for demo in demos:
         assert demo.prior.noise.distance == SETTINGS["mixed"]["distance"]
     k = 5
     again = synthesize(fam[k][1], k)

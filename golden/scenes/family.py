@@ -20,11 +20,13 @@ import numpy as np
 from ..model.frames import euler_to_R
 from ..model.kinds import KINDS
 from ..model.prior import Noise
+from . import tabletop
 from .synth import SceneError, synthesize
 
-__all__ = ["FAMILY_SIZE", "SETTINGS", "family", "family_demos"]
+__all__ = ["FAMILY_SIZE", "FIRST_GENERATOR", "SETTINGS", "family", "family_demos"]
 
-FAMILY_SIZE = 24
+FIRST_GENERATOR = 24  # scenes 0-23 come from _draw, 24-47 from tabletop.draw
+FAMILY_SIZE = 48
 SEED = 2007  # scene i, attempt k draws from default_rng((SEED, i, k))
 # The prior's noise model per setting (the sensor: 90 um, 0.5 mrad, 0.3 N, 0.02 Nm).
 SETTINGS = {
@@ -218,7 +220,8 @@ def _members():
     out = []
     for i in range(FAMILY_SIZE):
         for attempt in range(100):
-            name, scene = _draw(np.random.default_rng((SEED, i, attempt)), i)
+            rng = np.random.default_rng((SEED, i, attempt))
+            name, scene = _draw(rng, i) if i < FIRST_GENERATOR else tabletop.draw(rng, i - FIRST_GENERATOR)
             try:
                 demo = synthesize(scene, i)
             except SceneError:
