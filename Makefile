@@ -64,14 +64,17 @@ accept: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/python -m golden.scenes.accept --particles 20000 --seeds 0 1 2 3 4 --out $(BUILD)/accept.json
 
-# The seeded family of scenes (golden/scenes/family.py) judged by golden/scenes/evaluate.py's
-# criteria: the three noise settings at 20,000 particles with two filter seeds, then the
-# sensors' at 4,096.
+# The seeded family of scenes (golden/scenes/family.py, 48 scenes of two generators) judged
+# by golden/scenes/evaluate.py's criteria: the three noise settings at 20,000 and 4,096
+# particles, filter seeds 0 and 1, and at 4,096 the fixed backend against float. Hours on
+# two cores; JOBS=n runs n scenes at a time (default: every core).
+JOBS    ?= $(shell nproc 2>/dev/null || echo 1)
 scenes: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/python -m golden.scenes.evaluate --setting sensor paper mixed --particles 20000 --seeds 0 1 \
-	    --out $(BUILD)/scenes.json
-	$(BIN)/python -m golden.scenes.evaluate --setting sensor --particles 4096 --seeds 0 --out $(BUILD)/scenes_4096.json
+	    --jobs $(JOBS) --out $(BUILD)/scenes.json
+	$(BIN)/python -m golden.scenes.evaluate --setting sensor paper mixed --particles 4096 --seeds 0 1 \
+	    --fixed --jobs $(JOBS) --out $(BUILD)/scenes_4096.json
 
 # docs/results.md from the JSON the targets above wrote under build/ (each table names
 # the command, the commit and the machine that measured it).

@@ -99,34 +99,50 @@ def _scenes(build):
     parts = [head]
     for f in files:
         d = _load(f)
-        runs = d["runs"]
         groups = {}
-        for r in runs:
+        for r in d["runs"]:
             groups.setdefault((r["setting"], r["particles"]), []).append(r)
         rows = []
         for (setting, n), rs in groups.items():
+            seeds = [x for r in rs for x in r["seeds"]]
+            rms = [v for x in seeds for v in x["contact_rms"].values()]
             agree = [r["seed_agreement"] for r in rs if r.get("seed_agreement") is not None]
-            rms = [v for r in rs for v in r["contact_rms"].values()]
+            fixed = [r["fixed"] for r in rs if r.get("fixed")]
             rows.append((setting, f"{n:,}", f"{sum(all(r['ok'].values()) for r in rs)}/{len(rs)}",
-                         _pct(min(r["map_accuracy"] for r in rs)),
-                         f"{1e3 * max(abs(r['probe_length_error']) for r in rs):.2f}",
+                         _pct(min(x["map_accuracy"] for x in seeds)),
+                         _pct(max(x["confidently_wrong"] for x in seeds)),
+                         f"{max(x['log_loss'] for x in seeds):.3f}",
+                         f"{1e3 * max(abs(x['probe_length_error']) for x in seeds):.2f}",
                          f"{1e3 * max(rms):.2f}" if rms else "-",
-                         f"{max(r['worst_sigma'] for r in rs):.2f}",
-                         f"{max(agree):.2f}" if agree else "-"))
-        detail = [(r["scene"], r["setting"], f"{r['particles']:,}", _pct(r["map_accuracy"]),
-                   f"{1e3 * r['probe_length_error']:+.2f}",
-                   f"{1e3 * max(r['contact_rms'].values()):.2f}" if r["contact_rms"] else "-",
-                   f"{r['worst_sigma']:.2f}", "-" if r.get("seed_agreement") is None else f"{r['seed_agreement']:.2f}",
-                   "pass" if all(r["ok"].values()) else "FAIL: " + ", ".join(k for k, v in r["ok"].items() if not v))
-                  for r in runs]
+                         f"{max(x['worst_sigma'] for x in seeds):.2f}",
+                         f"{max(agree):.2f}" if agree else "-",
+                         _pct(min(x["map_agreement_where_sure"] for x in fixed)) if fixed else "-",
+                         f"{sum(x['flagged'] for x in fixed):,}" if fixed else "-"))
+        detail = []
+        for r in d["runs"]:
+            s, fx = r["seeds"], r.get("fixed")
+            detail.append((r["scene"], r["setting"], f"{r['particles']:,}",
+                           " / ".join(_pct(x["map_accuracy"]) for x in s),
+                           " / ".join(_pct(x["confidently_wrong"]) for x in s),
+                           " / ".join(f"{1e3 * x['probe_length_error']:+.2f}" for x in s),
+                           " / ".join(f"{1e3 * max(x['contact_rms'].values(), default=0):.2f}" for x in s),
+                           " / ".join(f"{x['worst_sigma']:.2f}" for x in s),
+                           "-" if r.get("seed_agreement") is None else f"{r['seed_agreement']:.2f}",
+                           f"{_pct(fx['map_agreement_where_sure'])} ({fx['flagged']:,})" if fx else "-",
+                           ", ".join(sorted({n for x in s for n in x["unreliable"]})) or "-",
+                           "pass" if all(r["ok"].values()) else
+                           "FAIL: " + ", ".join(k for k, v in r["ok"].items() if not v)))
         parts.append(f"\n### `{f.name}`\n\n" + _measured(d, "make scenes") + "\n\n"
                      + _table(("setting", "particles", "scenes passed", "least MAP = label",
-                               "worst probe length error (mm)", "worst contact RMS (mm)",
-                               "worst error (std)", "seeds apart at worst (std)"), rows)
-                     + "\n\n<details><summary>Every scene</summary>\n\n"
-                     + _table(("scene", "setting", "particles", "MAP = label", "probe length error (mm)",
-                               "worst contact RMS (mm)", "worst error (std)", "seeds apart (std)", "criteria"),
-                              detail) + "\n\n</details>\n")
+                               "most confidently wrong", "worst mean log loss", "worst probe length error (mm)",
+                               "worst contact RMS (mm)", "worst error (std)", "seeds apart at worst (std)",
+                               "least fixed/float MAP agreement where float is sure", "evaluations flagged (fixed)"),
+                              rows)
+                     + "\n\n<details><summary>Every scene (per seed: a / b)</summary>\n\n"
+                     + _table(("scene", "setting", "particles", "MAP = label", "confidently wrong",
+                               "probe length error (mm)", "worst contact RMS (mm)", "worst error (std)",
+                               "seeds apart (std)", "fixed/float agreement (flagged)", "flagged unreliable",
+                               "criteria"), detail) + "\n\n</details>\n")
     return "".join(parts)
 
 

@@ -40,3 +40,18 @@ def test_main_writes_the_page_and_the_figure(tmp_path):
     assert out.read_text().startswith("# Measured results")
     assert "no provenance" in out.read_text()  # an older run's JSON is still rendered, and said so
     assert (out.parent / "images" / "fig7_rtl.png").read_bytes() == b"\x89PNG fake"
+
+
+def test_the_scene_family_table_has_calibration_and_fixed_agreement(tmp_path):
+    seed = {"seed": 0, "map_accuracy": 0.99, "confidently_wrong": 0.004, "log_loss": 0.05,
+            "probe_length_error": -3e-4, "contact_rms": {"table": 2e-4}, "worst_sigma": 1.5,
+            "unreliable": ["cone"]}
+    run = {"scene": "00-plane", "index": 0, "setting": "sensor", "particles": 4096,
+           "seeds": [seed, {**seed, "seed": 1, "map_accuracy": 0.98}], "seed_agreement": 0.4,
+           "fixed": {"map_agreement_where_sure": 0.998, "flagged": 12, "map_accuracy": 0.99},
+           "ok": {"seed 0: map": True, "fixed_agrees": False}}
+    (tmp_path / "scenes.json").write_text(json.dumps({"runs": [run], "provenance": provenance("make scenes")}))
+    text = render(tmp_path)
+    assert ("| sensor | 4,096 | 0/1 | 98.00% | 0.40% | 0.050 | 0.30 | 0.20 | 1.50 | 0.40 | 99.80% | 12 |"
+            in text)
+    assert "| 99.00% / 98.00% |" in text and "99.80% (12)" in text and "FAIL: fixed_agrees" in text

@@ -1,4 +1,6 @@
-"""Scoring a result against the built-in demonstration's ground truth (issue 2's checks)."""
+"""Scoring a result against a synthetic demonstration's ground truth: recognition (the
+most probable object against the label), calibration (how much probability the truth
+gets), and the environment model against the true objects."""
 import numpy as np
 
 from ..model.contact import signed_distance
@@ -7,6 +9,38 @@ from ..model.prior import NO_CONTACT
 
 EDGE_S = 0.2  # s: steps this close to a label change are not scored
 ANGLES = ("thx", "thy", "thz")
+CONFIDENT = 0.1  # P(truth) below this is confidently wrong
+P_FLOOR = 1e-6  # the log loss of a step counts P(truth) at least this (a step at 0 costs 13.8 nats)
+
+
+def scored_steps(t, labels):
+    """The steps more than EDGE_S from a label change (bool (T,))."""
+    t, labels = np.asarray(t), np.asarray(labels)
+    change = np.flatnonzero(labels[1:] != labels[:-1]) + 0.5
+    tc = np.interp(change, np.arange(t.size), t) if change.size else np.array([])
+    return np.ones(t.size, bool) if not tc.size else np.min(np.abs(t[:, None] - tc[None]), axis=1) > EDGE_S
+
+
+def calibration(demo, result):
+    """How honest the probabilities are, over the scored steps: the mean log loss
+    -log P(O_k = truth) (P floored at P_FLOOR), the share of steps where P(truth) <
+    CONFIDENT ("confidently wrong"), and those stretches (label, from, to in s, their
+    steps, the object given the mass, the largest P it got)."""
+    labels = np.array(demo.labels)
+    far = scored_steps(demo.t, labels)
+    names = list(result.names)
+    truth = np.array([names.index(lab) for lab in labels])
+    p_true = np.asarray(result.prob)[np.arange(labels.size), truth]
+    wrong = (p_true < CONFIDENT) & far
+    stretches = []
+    for flag, a, b in segments(wrong):
+        if flag:
+            rows = np.asarray(result.prob)[a:b]
+            j = int(np.argmax(rows.sum(axis=0)))
+            stretches.append({"label": str(labels[a]), "from_s": float(demo.t[a]), "to_s": float(demo.t[b - 1]),
+                              "steps": int(b - a), "given_to": names[j], "max_p": float(rows[:, j].max())})
+    return {"log_loss": float(np.mean(-np.log(np.maximum(p_true[far], P_FLOOR)))),
+            "confidently_wrong": float(np.mean(wrong[far])), "wrong_stretches": stretches}
 
 
 def segments(labels):
@@ -22,15 +56,14 @@ def segments(labels):
 
 def score(demo, result):
     """Metrics of one run: dict with the figures and ``ok`` per criterion."""
-    t, labels = np.asarray(demo.t), np.array(demo.labels)
-    change = np.flatnonzero(labels[1:] != labels[:-1]) + 0.5
-    tc = np.interp(change, np.arange(t.size), t) if change.size else np.array([])
-    far = np.ones(t.size, bool) if not tc.size else np.min(np.abs(t[:, None] - tc[None]), axis=1) > EDGE_S
+    labels = np.array(demo.labels)
+    far = scored_steps(demo.t, labels)
     map_ = np.array(result.map)
     acc = float(np.mean(map_[far] == labels[far]))
     est = {o.name: o for o in result.objects}
     touched = sorted(set(labels) - {NO_CONTACT})
-    out = {"map_accuracy": acc, "missing_objects": [n for n in touched if n not in est], "objects": {}}
+    out = {"map_accuracy": acc, "missing_objects": [n for n in touched if n not in est], "objects": {},
+           **calibration(demo, result)}
     worst_sigma = 0.0
     kinds = {o["name"]: KINDS[o["kind"]] for o in demo.truth.objects}
     for o in demo.truth.objects:
