@@ -117,7 +117,7 @@ def test_the_random_walk_leaves_its_target_invariant():
     x = rng.multivariate_normal([0, 0], cov, 20000)
     stats = {"moves": 0, "accepted": 0}
     walk = RandomWalk(steps=6, max_steps=6)
-    x2, _ = walk.move(x, target(x), target, cov, (np.full(2, -1.0), np.full(2, 1.0)), rng, stats)
+    x2, _, _ = walk.move(x, target(x), target, cov, (np.full(2, -1.0), np.full(2, 1.0)), rng, stats)
     assert 0.2 < stats["accepted"] / stats["moves"] < 0.8
     assert np.allclose(np.cov(x2, rowvar=False), cov, rtol=0.06, atol=1e-6)
     assert np.mean(np.any(x2 != x, axis=1)) > 0.8

@@ -157,3 +157,42 @@ def test_the_refinement_replaces_the_online_estimate_and_keeps_it_under_online()
         assert abs(table["params"][p] - v) < 3 * table["std"][p], p
     assert abs(ref["probe_length"]["mean"] - DEMO.truth.probe_length) < 3 * ref["probe_length"]["std"]
     assert table["params"] != online["params"]
+
+
+def _drum_filter(touched):
+    """60 particles, all the drum at its truth; its memory (if ``touched``) has seen
+    contacts within 5 cm of its frame's origin."""
+    from golden.model.kinds import params_row
+    from golden.model.memory import ObjectMemory
+    pf = ParticleFilter(DEMO.prior, FilterConfig(particles=60), seed=0)
+    row = params_row(DEMO.truth.objects[1]["params"])
+    pf.obj[:], pf.theta[:], pf.c[:] = 2, row, DEMO.truth.probe_length
+    pf._geometry(np.arange(pf.obj.size))
+    if touched:
+        x = np.append(row[pf.cols[2]], DEMO.truth.probe_length)
+        pf.memory[2] = ObjectMemory.gaussian(x, np.diag(np.full(x.size, 1e-6)))
+        pf.memory[2].seen = (np.full(3, -0.05), np.full(3, 0.05))
+    return pf
+
+
+def _on_the_drum(pf, along):
+    """A measurement whose tip is on the drum's surface ``along`` m along its axis."""
+    R_e, p_e = pf.R_e[0], pf.p_e[0]
+    X = p_e + R_e @ np.array([0.0, along, 0.05])  # the cylinder's axis is its frame's y
+    return Measurement(np.eye(3), X - DEMO.truth.probe_length * np.array([0.0, 0.0, 1.0]),
+                       np.array([0.0, 0.0, 5.0]), np.zeros(3))
+
+
+def test_a_touched_object_reaching_beyond_what_was_seen_pays_once():
+    """17 cm along the axis, 10 cm beyond the seen box and its 2 cm margin: 0.10 / 0.03
+    nats a particle, paid once; within the box, nothing."""
+    pf = _drum_filter(touched=True)
+    assert np.all(pf._extent(_on_the_drum(pf, 0.03)) == 0.0)
+    far = _on_the_drum(pf, 0.17)
+    assert np.allclose(pf._extent(far), -0.10 / 0.03)
+    assert np.all(pf._extent(far) == 0.0)  # the particle already reaches there
+
+
+def test_an_untouched_cylinder_is_unbounded_along_its_axis():
+    pf = _drum_filter(touched=False)
+    assert np.all(pf._extent(_on_the_drum(pf, 0.5)) == 0.0)

@@ -2,9 +2,14 @@
 
 P_init (eq. 24's redraw) is the prior of a fresh particle of object j: c from the latest
 probe-length posterior (or its prior box), then theta_j from j's memory conditioned on c
-(a touched object is where it was seen; with a 2% share uniform in its box, since a
-memory can be wrong: a local patch of an elliptic cylinder is also a circular one's) or
-uniform in j's prior box.
+(a touched object is where it was seen) or uniform in j's prior box. A memory can be
+wrong (a local patch of an elliptic cylinder is also a circular one's), so a touched
+object keeps a small ``relocation`` share uniform in its box: the prior probability
+that it is elsewhere. Small, because objects do not move: a table seen at z = 0 is not
+to be found 9 cm higher on a ball's flat top (the share's log, -9.2 nats at 1e-4, is
+what a relocation must win by). The share of fresh particles drawn there, SEARCH (and
+RESET_SEARCH after a reset, when no hypothesis explained the data), is the proposal's,
+not the prior's: the weights carry the ratio.
 
 A 10-parameter object drawn from its prior box almost never lies within a few s_d of the
 probe tip with the right normal, so fresh particles are drawn from a proposal built from
@@ -29,7 +34,9 @@ from .kinds import KINDS, shape_terms
 from .memory import gauss_logpdf
 
 ALPHA = 0.25  # P_init's share of the proposal (the defensive component)
-BOX_SHARE = 0.02  # a touched object's P_init: this share uniform in its box, the rest its memory
+RELOCATION = 1e-4  # a touched object's P_init: this share uniform in its box, the rest its memory
+SEARCH = 0.05  # the share of a touched object's fresh particles drawn anywhere in its box
+RESET_SEARCH = 0.5  # ... in a reset's redraw (no hypothesis explained the data: a memory may be wrong)
 POS = np.arange(3)  # px, py, pz in kinds.PARAMS
 MIN_FORCE = 0.5  # N: below this the force's direction says nothing; the probe axis is used
 
@@ -59,8 +66,8 @@ class Space:
 class Births:
     """Draws from P_init or from the measurement-driven proposal, with log P_init / q."""
 
-    def __init__(self, space, noise, rng):
-        self.space, self.rng = space, rng
+    def __init__(self, space, noise, rng, relocation=RELOCATION):
+        self.space, self.rng, self.relocation = space, rng, relocation
         self.s_d, self.mu = noise.distance, noise.friction
 
     # -- P_init ---------------------------------------------------------------------
@@ -71,26 +78,29 @@ class Births:
         mu, var = c_memory  # the probe is the tool's, not an object's: its posterior carries over
         return np.clip(mu + np.sqrt(var) * self.rng.standard_normal(n), box[0], box[1])
 
-    def _draw_theta(self, j, c, memory, cond):
+    def _draw_theta(self, j, c, memory, cond, share):
+        """Rows of class j's theta: from its memory given c, or (``share`` of them, and
+        all for an object not touched) uniform in its box."""
         sp = self.space
         theta = self.rng.uniform(sp.lo[j], sp.hi[j], (c.size, 9))
-        if memory is not None:  # a touched object is where it was seen (or, BOX_SHARE, anywhere)
-            seen = self.rng.random(c.size) >= BOX_SHARE
+        if memory is not None:  # a touched object is where it was seen (or, relocated, anywhere)
+            seen = self.rng.random(c.size) >= share
             theta[np.ix_(seen, sp.cols[j])] = memory.sample_given_c(c, self.rng, cond)[seen]
         return np.clip(theta, sp.lo[j], sp.hi[j])
 
-    def _theta_logpdf(self, j, x, c, memory, cond, dims=None):
+    def _theta_logpdf(self, j, x, c, memory, cond, dims=None, relocation=None):
         """log P_init(theta_active | c) of rows x (n, d) (the ``dims`` marginal): the
-        memory's mixture, and the box's uniform share BOX_SHARE (a memory can be wrong:
-        another object's contact taken for this one's)."""
+        memory's mixture, and the box's uniform ``relocation`` share (a memory can be
+        wrong: another object's contact taken for this one's)."""
         sp = self.space
         cols = sp.cols[j]
         dims = np.arange(cols.size) if dims is None else dims
         log_box = np.full(c.size, -np.sum(np.log(sp.hi[j, cols[dims]] - sp.lo[j, cols[dims]])))
         if memory is None:
             return log_box
+        eps = self.relocation if relocation is None else relocation
         log_mem = memory.logpdf_given_c(x, c, dims=dims, cond=cond)
-        return np.logaddexp(np.log1p(-BOX_SHARE) + log_mem, np.log(BOX_SHARE) + log_box)
+        return np.logaddexp(np.log1p(-eps) + log_mem, np.log(eps) + log_box)
 
     def init_logpdf(self, j, x, memory, c_memory):
         """log P_init of class j's rows x = (theta_active, c) (n, d+1); -inf outside the box."""
@@ -105,27 +115,14 @@ class Births:
         log_p = log_p + self._theta_logpdf(j, x[:, :-1], c, memory, cond)
         return np.where(inside, log_p, -np.inf)
 
-    def _pos_logpdf(self, j, theta, c, memory, cond):
-        """log P_init(pos | u, c) of class j's rows: the position block's conditional."""
-        sp = self.space
-        cols = sp.cols[j]
-        ipos = np.flatnonzero(np.isin(cols, POS))
-        x = theta[:, cols]
-        lo, hi = sp.lo[j, cols], sp.hi[j, cols]
-        inside = np.all((x >= lo) & (x <= hi), axis=1)
-        if memory is None:
-            log_p = np.full(c.size, -np.sum(np.log(hi[ipos] - lo[ipos])))
-        else:
-            rest = np.setdiff1d(np.arange(cols.size), ipos)
-            log_p = (self._theta_logpdf(j, x, c, memory, cond)
-                     - self._theta_logpdf(j, x, c, memory, cond, dims=rest))
-        return np.where(inside, log_p, -np.inf)
-
     # -- the proposal -----------------------------------------------------------------
-    def draw(self, obj, memory, c_memory, meas=None):
+    def draw(self, obj, memory, c_memory, meas=None, search=SEARCH):
         """Fresh particles of classes ``obj`` (n,): theta (n, 9), c (n,) and the log
-        importance weight log P_init / q (n,) (0 where drawn from P_init alone, that is
-        without a measurement and for no contact)."""
+        importance weight log P_init / q (n,) (0 where drawn from P_init alone: no
+        contact). ``search``: the share of a touched object's draws taken anywhere in
+        its box (its prior share there is ``relocation``, much smaller: the weights
+        carry the ratio, so a relocation is looked for often and believed only when
+        the data need it)."""
         sp, rng, n = self.space, self.rng, obj.size
         c = self._draw_c(n, c_memory)
         theta = np.zeros((n, 9))
@@ -134,20 +131,29 @@ class Births:
             sel = np.flatnonzero(obj == j)
             if not sel.size:
                 continue
-            cond = memory[j].conditional(c[sel]) if memory[j] is not None else None
-            th = self._draw_theta(j, c[sel], memory[j], cond)
-            ipos = np.intersect1d(sp.cols[j], POS)
+            mem = memory[j]
+            cond = mem.conditional(c[sel]) if mem is not None else None
+            share = max(search, self.relocation) if mem is not None else None
+            th = self._draw_theta(j, c[sel], mem, cond, share)
+            cols = sp.cols[j]
+            ipos = np.intersect1d(cols, POS)
+            rest = np.flatnonzero(~np.isin(cols, POS))
             if meas is not None and ipos.size:
                 star, chol = self._target(j, th, c[sel], meas, ipos)
                 from_meas = rng.random(sel.size) >= ALPHA
                 z = rng.standard_normal((sel.size, ipos.size))
                 moved = star + np.einsum("nij,nj->ni", chol, z)
                 th[from_meas[:, None] & np.isin(np.arange(9), ipos)[None]] = moved[from_meas].ravel()
-                log_p = self._pos_logpdf(j, th, c[sel], memory[j], cond)
-                log_q = _chol_logpdf_rows(th[:, ipos], star, chol)
-                with np.errstate(divide="ignore"):
-                    mix = np.logaddexp(np.log(ALPHA) + log_p, np.log1p(-ALPHA) + log_q)
-                    log_ratio[sel] = np.where(np.isfinite(log_p), log_p - mix, -np.inf)
+            x = th[:, cols]
+            inside = np.all((x >= sp.lo[j, cols]) & (x <= sp.hi[j, cols]), axis=1)
+            log_p = self._theta_logpdf(j, x, c[sel], mem, cond)  # P_init(theta | c)
+            log_q = self._theta_logpdf(j, x, c[sel], mem, cond, relocation=share)  # the draw's
+            if meas is not None and ipos.size:  # u as drawn, the position from the mixture
+                log_qu = self._theta_logpdf(j, x, c[sel], mem, cond, dims=rest, relocation=share)
+                log_n = _chol_logpdf_rows(th[:, ipos], star, chol)
+                log_q = log_qu + np.logaddexp(np.log(ALPHA) + log_q - log_qu, np.log1p(-ALPHA) + log_n)
+            with np.errstate(invalid="ignore"):
+                log_ratio[sel] = np.where(inside, log_p - log_q, -np.inf)
             theta[sel] = th
         return theta, c, log_ratio
 

@@ -47,17 +47,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .backend import FloatModel, Geometry, check_backend
-from .births import Births, Space
+from .births import RELOCATION, RESET_SEARCH, SEARCH, Births, Space
 from .estimate import ObjectEstimate, ProbeEstimate, RunResult
 from .kinds import KINDS, geometry
 from .likelihood import Batch, Constants, Measurement
 from .memory import KEPT, THINNED, Episode, ObjectMemory
 from .moves import LiuWest, RandomWalk
+from .noise import FREE_PROB, UNMEASURED, FreeSpaceNoise
 from .prior import NO_CONTACT, Prior
 from .refine import refine_environment
 from .resample import RESAMPLERS
 
 NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
+CHALLENGER = 0.02  # a class this probable, not the most probable, gets moves on its own episode too
+EXPLAIN_PARTICLES = 200  # draws of each side in the commit's test (_explains_episode)
 TOUCHED = 0.9  # an episode's class this probable updates its object's memory
 
 
@@ -77,6 +80,9 @@ class FilterConfig:
     mcmc_steps: int = 2  # Metropolis steps per resample-move (at least)
     history: int = 32  # at most this many episode measurements in the move's target
     births: bool = True  # fresh particles from the measurement-driven proposal (births.py)
+    relocation: float = RELOCATION  # a touched object's prior share anywhere in its box (births.py)
+    extent_margin: float = 0.02  # m: a touched object extends this far beyond the contacts seen ...
+    extent_scale: float = 0.03  # m: ... and then further with this exponential scale (``_extent``)
     jitter_floor: dict = field(default_factory=lambda: {"pos": 2e-5, "ang": 2e-4})
 
     def __post_init__(self):
@@ -88,6 +94,8 @@ class FilterConfig:
             raise ConfigError(f"discount must lie in (0.5, 1), got {self.discount}")
         if not 0.0 < self.eps < 0.5:
             raise ConfigError(f"eps must lie in (0, 0.5), got {self.eps}")
+        if not 0.0 < self.relocation < 1.0:
+            raise ConfigError(f"relocation must lie in (0, 1), got {self.relocation}")
 
 
 def _logsumexp(x):
@@ -107,17 +115,20 @@ class ParticleFilter:
         self.prior, self.config = prior, config
         self.backend = FloatModel() if backend is None else check_backend(backend)
         self.rng = np.random.default_rng(seed)
-        self.const = Constants.from_noise(prior.noise)
+        self.const = Constants.from_noise(prior.noise, UNMEASURED)
+        self.sensor = FreeSpaceNoise(prior.noise)  # the sensor's unloaded sigmas, measured in free space
         self.names = prior.names
         self.space = sp = Space(prior)
         self.n_obj, self.kind_of, self.cols = sp.n_obj, sp.kind_of, sp.cols
         self.lo, self.hi, self.c_box = sp.lo, sp.hi, sp.c_box
-        self.births = Births(sp, prior.noise, self.rng)
+        self.births = Births(sp, prior.noise, self.rng, config.relocation)
         self.walk = RandomWalk(steps=config.mcmc_steps, max_steps=config.mcmc_steps + 1)
         self.shrink = LiuWest(config.discount)
         self.memory = [None] * (self.n_obj + 1)
         self.c_memory = None  # (mean, var) of the latest probe-length posterior
         self.episode = None
+        self.challengers = {}  # class -> its episode, for the classes that compete with the current one
+        self.pending = []  # (episode, successor): snapshots waiting for their successor's (_commit)
         self.recent = deque(maxlen=64)  # the last measurements, for a starting episode
         # Per class: the last step before its particles were born (its probability
         # negligible, a reset, or a commit to memory).
@@ -125,7 +136,7 @@ class ParticleFilter:
         self.k = 0
         self.log_t2 = self.const.log_ideal_contact - 0.5 * config.reset_chi2
         self.stats = {"resets": 0, "resamples": 0, "moves": 0, "accepted": 0, "faults": 0,
-                      "flagged": 0}
+                      "flagged": 0, "kept_memories": 0}
         n = config.particles
         self.n_new = (self.n_obj + 1) * max(1, int(round(config.eps * n / (self.n_obj + 1))))
         if 2 * self.n_new > n:
@@ -143,20 +154,22 @@ class ParticleFilter:
         # kept up to date from the per-step values, and where it is valid.
         self.ep_ll = np.zeros(n)
         self.ep_ok = np.zeros(n, dtype=bool)
+        self.ext = np.zeros(n)  # how far beyond its object's seen contacts each particle reached (_extent)
         self._draw_init(np.arange(n))
         self.logw = np.full(n, -np.log(n))
 
     # -- births -----------------------------------------------------------------------
-    def _draw_init(self, rows, obj=None, meas=None):
+    def _draw_init(self, rows, obj=None, meas=None, search=SEARCH):
         """Redraw ``rows`` (an object class uniform unless given) from the births'
         proposal for ``meas`` (P_init without one); returns log P_init / proposal."""
         if obj is None:
             obj = self.rng.integers(0, self.n_obj + 1, rows.size)
         if meas is not None and not self.config.births:
             meas = None
-        theta, c, log_ratio = self.births.draw(obj, self.memory, self.c_memory, meas)
+        theta, c, log_ratio = self.births.draw(obj, self.memory, self.c_memory, meas, search)
         self.obj[rows], self.theta[rows], self.c[rows] = obj, theta, c
         self.ep_ok[rows] = False
+        self.ext[rows] = 0.0
         self._geometry(rows)
         return log_ratio
 
@@ -176,25 +189,29 @@ class ParticleFilter:
         p_prev = np.bincount(self.obj, weights=w, minlength=self.n_obj + 1)
         n_new = self.n_new
         rows = np.argpartition(self.logw, n_new)[:n_new]
-        obj_new = np.arange(n_new) % (self.n_obj + 1)
+        obj_new = self._birth_classes(n_new)
+        count = np.bincount(obj_new, minlength=self.n_obj + 1)
         log_ratio = self._draw_init(rows, obj_new, meas)
         mass = cfg.eps * np.maximum(1.0 - p_prev, 0.0) / self.n_obj
         self.logw += np.log1p(-cfg.eps) - _logsumexp(np.delete(self.logw, rows))
         with np.errstate(divide="ignore"):
-            self.logw[rows] = np.log(mass[obj_new] * (self.n_obj + 1) / n_new) + log_ratio
-        # 2. consistency (eq. 25)
+            self.logw[rows] = np.log(mass[obj_new] / count[obj_new]) + log_ratio
+        # 2. consistency (eq. 25), the touched objects' extent included
         ll, flags = self._log_lik(meas)
-        log_pred = _logsumexp(self.logw + ll)
+        lx = self._extent(meas)
+        log_pred = _logsumexp(self.logw + ll + lx)
         if not log_pred >= self.log_t2:
             self.stats["resets"] += 1
-            self.logw = self._draw_init(np.arange(n), None, meas) - np.log(n)
+            self.logw = self._draw_init(np.arange(n), None, meas, RESET_SEARCH) - np.log(n)
             self.last_low[:] = self.k - 1
             self.recent.clear()
             self.episode = None  # an episode the evidence contradicts is not committed
+            self.challengers = {}
             ll, flags = self._log_lik(meas)
+            lx = self._extent(meas)
         self.stats["flagged"] += int(np.count_nonzero(flags))
         # 3. correction (eq. 26)
-        lw = self.logw + ll
+        lw = self.logw + ll + lx
         total = _logsumexp(lw)
         if not np.isfinite(total):  # every weight underflowed: count it, keep the prediction
             self.stats["faults"] += 1
@@ -206,41 +223,133 @@ class ParticleFilter:
         prob /= prob.sum()
         self.recent.append(meas)
         self._track_episode(prob, ll)
+        if prob[0] >= FREE_PROB and self.sensor.add(meas):
+            self.const = Constants.from_noise(self.sensor.noise())
         # 4. resampling and the move step
         if 1.0 / np.sum(w * w) < cfg.resample_threshold * n:
             self._resample(w, prob)
         self.k += 1
         return prob, log_pred
 
+    def _birth_classes(self, n_new):
+        """The classes of this step's n_new fresh particles: a share for no contact and
+        for each touched object, two for each object not touched yet (its births are all
+        it has to be found with; each birth's weight carries its class's mass over its
+        count, so the share changes only how well a class is sampled)."""
+        share = np.array([1.0] + [1.0 if m is not None else 2.0 for m in self.memory[1:]])
+        count = np.maximum(1, np.floor(n_new * share / share.sum()).astype(np.int64))
+        count[0] += n_new - count.sum()
+        return np.repeat(np.arange(self.n_obj + 1), count)
+
+    def _extent(self, meas):
+        """The objects' extent (beyond the paper): a real object ends somewhere, where
+        its model's surface (a cylinder's, a plane's, a hyperboloid's) goes on. A touched
+        object extends ``extent_margin`` beyond the box of the contacts seen on it (its
+        memory's ``seen``, in its frame); one not touched yet, that far beyond its
+        particle's largest semi-axis about its frame's origin (along a cylinder's axis
+        and across a plane, anywhere); and further by an unknown length with an
+        exponential prior of scale ``extent_scale``. A contact d beyond the margin needs
+        the object to reach that far, which costs d / scale once: each particle pays what
+        its contacts reach beyond what it paid already (``ext``), so a second visit
+        further along a pipe costs once, and a neighbour on the pipe's axis line 10 cm
+        beyond its end is not the pipe's at 3.3 nats a particle, nor a ball 30 cm from a
+        hyperboloid's vertex on its far-flung sheet. Bounded kinds (sphere, ellipsoid)
+        need none. Returns the log factor (N,)."""
+        cfg = self.config
+        out = np.zeros(self.obj.size)
+        for j in range(1, self.n_obj + 1):
+            kind, mem = self.space.kinds[j], self.memory[j]
+            touched = mem is not None and mem.seen is not None
+            if not kind.unbounded or (kind.is_plane and not touched):
+                continue
+            sel = np.flatnonzero(self.obj == j)
+            if not sel.size:
+                continue
+            X = meas.p_m + self.c[sel, None] * meas.R_m[:, 2]
+            q = np.einsum("nji,nj->ni", self.R_e[sel], X - self.p_e[sel])
+            if touched:
+                lo, hi = mem.seen
+            else:
+                l = self.l[sel]
+                semi = np.where(l == 0, np.inf, 1.0 / np.sqrt(np.abs(np.where(l == 0, 1.0, l))))
+                s = np.max(np.where(l == 0, 0.0, semi), axis=1, keepdims=True)
+                hi = np.where(l == 0, np.inf, s)
+                lo = -hi
+            beyond = np.maximum(lo - cfg.extent_margin - q, q - hi - cfg.extent_margin)
+            d = np.linalg.norm(np.maximum(0.0, beyond), axis=1)
+            out[sel] = -np.maximum(0.0, d - self.ext[sel]) / cfg.extent_scale
+            self.ext[sel] = np.maximum(self.ext[sel], d)
+        return out
+
+    def _seen(self, j, ep, snapshot):
+        """The box (lo, hi) of episode ``ep``'s contacts in object j's frame at the
+        snapshot's mean, with the memory's earlier box."""
+        mean = snapshot.mean
+        th = self.lo[j].copy()
+        th[self.cols[j]] = mean[:-1]
+        _, R, p, _, _ = geometry(np.array([self.kind_of[j]]), th[None])
+        X = np.array([m.p_m + mean[-1] * m.R_m[:, 2] for m in ep.meas])
+        q = (X - p[0]) @ R[0]
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        old = self.memory[j].seen if self.memory[j] is not None else None
+        if old is not None:
+            lo, hi = np.minimum(lo, old[0]), np.maximum(hi, old[1])
+        return lo, hi
+
     def _log_lik(self, meas):
         return self.backend.log_lik(Geometry(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c),
                                     meas, self.const)
 
     def _track_episode(self, prob, ll):
-        """Start, extend or end the current object's episode; keep ep_ll current."""
+        """Start, extend or end the current object's episode and its challengers'
+        (the other classes that hold probability: each gets moves on its own episode, so
+        an object not touched yet is as well sampled as the one it competes with); keep
+        each class's ep_ll current."""
         self.last_low[prob < NEGLIGIBLE] = self.k
         top = int(np.argmax(prob))
         current = top if top > 0 and prob[top] > 0.5 else 0
+        for j in [j for j in self.challengers if j == current or prob[j] < NEGLIGIBLE]:
+            ep = self.challengers.pop(j)
+            if j == current and self.episode is None:
+                self.episode = ep  # the challenger takes over: its episode is the current one
+            else:
+                self.ep_ok[self.obj == j] = False
         ep = self.episode
-        if ep is not None and ep.cls == current:
-            kept = ep.add(self.recent[-1], self.config.history)
-            if kept == KEPT:
-                self.ep_ll += ep.stride * ll
-            elif kept == THINNED:
-                self.ep_ok[:] = False
-            if prob[current] >= TOUCHED and ep.count % self.config.touch_steps == 0:
-                # Between moves the weighted class is the posterior too: keep a visit
-                # without resampling from going unremembered.
-                self._remember(current, np.exp(self.logw), ep)
-            return
-        self._commit()
-        self.ep_ok[:] = False
-        if current:  # from the step its particles were born, at most len(recent) back
-            ep = Episode(current, [])
-            born = max(1, min(self.k - self.last_low[current], len(self.recent)))
-            for m in list(self.recent)[-born:]:
-                ep.add(m, self.config.history)
-            self.episode = ep
+        if ep is not None and ep.cls != current:
+            # the probe still in contact: the object most probable now takes over from it
+            self._commit(int(np.argmax(prob[1:])) + 1 if prob[0] < 0.5 else 0)
+            self.ep_ok[self.obj == ep.cls] = False
+            ep = self.episode = self._challenger(current) if current else None
+        elif ep is None and current:
+            ep = self.episode = self._challenger(current)
+        for e in ([ep] if ep is not None else []) + list(self.challengers.values()):
+            self._extend(e, ll)
+        if ep is not None and prob[current] >= TOUCHED and ep.count % self.config.touch_steps == 0:
+            # Between moves the weighted class is the posterior too: keep a visit
+            # without resampling from going unremembered.
+            self._remember(current, np.exp(self.logw), ep)
+        for j in np.flatnonzero(prob >= CHALLENGER):
+            if j and j != current and j not in self.challengers:
+                self.challengers[int(j)] = self._challenger(int(j))
+
+    def _challenger(self, j):
+        """A new episode of class j: the measurements since its particles were born (at
+        most the recent ones), the last one not yet (``_extend`` adds it)."""
+        ep = Episode(j, [])
+        born = max(1, min(self.k - self.last_low[j], len(self.recent)))
+        for m in list(self.recent)[-born:-1]:
+            ep.add(m, self.config.history)
+        self.ep_ok[self.obj == j] = False
+        return ep
+
+    def _extend(self, ep, ll):
+        """Add the step's measurement to episode ``ep``; its particles' ep_ll follow."""
+        sel = self.obj == ep.cls
+        kept = ep.add(self.recent[-1], self.config.history)
+        if kept == KEPT:
+            self.ep_ll[sel] += ep.stride * ll[sel]
+        elif kept == THINNED:
+            self.ep_ok[sel] = False
 
     # -- memory ---------------------------------------------------------------------
     def _class_x(self, sel, j):
@@ -268,15 +377,47 @@ class ParticleFilter:
         take = take[:: max(1, take.size // 2000)]  # the fit needs no more than a few thousand
         ep.snapshot = ObjectMemory.fit(self._class_x(take, j), self._floor(j))
 
-    def _commit(self):
-        """The probe left the episode's object: its snapshot becomes the object's memory
-        and the probe length's. Until then P_init uses what earlier episodes committed,
-        so a reset inside an episode can escape a wrong early estimate."""
+    def _commit(self, successor=0):
+        """The episode's object is no longer the most probable: its snapshot becomes the
+        object's memory and the probe length's. Until then P_init uses what earlier
+        episodes committed, so a reset inside an episode can escape a wrong early
+        estimate. When another object (``successor``) takes over while the probe is in
+        contact, the episode's contacts may have been that object's all along (a ball's
+        first contacts taken for the table's, a neighbour's for a cylinder's): the
+        snapshot waits (``pending``) until the successor's own episode ends, and is
+        committed only if the successor's snapshot does not explain its measurements as
+        well as it does itself (``_explains``); otherwise the memory stays as it was."""
         ep, self.episode = self.episode, None
-        if ep is not None and ep.snapshot is not None:
-            self.memory[ep.cls] = ep.snapshot
-            self.c_memory = ep.snapshot.c_moments()
-            self.last_low[ep.cls] = self.k  # the memory holds the measurements so far
+        if ep is None:
+            return
+        if ep.snapshot is not None:
+            if successor and successor != ep.cls:
+                self.pending.append((ep, successor))
+            else:
+                self._store(ep)
+        for waiting, by in [p for p in self.pending if p[1] == ep.cls]:
+            self.pending.remove((waiting, by))
+            if ep.snapshot is not None and self._explains(ep.cls, ep.snapshot, waiting):
+                self.stats["kept_memories"] += 1
+            else:
+                self._store(waiting)
+
+    def _store(self, ep):
+        """Episode ``ep``'s snapshot becomes its object's memory."""
+        ep.snapshot.seen = self._seen(ep.cls, ep, ep.snapshot)
+        self.memory[ep.cls] = ep.snapshot
+        self.c_memory = ep.snapshot.c_moments()
+        self.last_low[ep.cls] = self.k  # the memory holds the measurements so far
+        self.ext[self.obj == ep.cls] = 0.0  # what it reaches is now within what was seen
+
+    def _explains(self, k, snapshot, ep, n=EXPLAIN_PARTICLES):
+        """Whether object k's ``snapshot`` explains episode ``ep``'s measurements at
+        least as well as the episode's own snapshot does (the log mean likelihood of n
+        draws of each over them)."""
+        batch = Batch.stack(ep.meas, np.full(len(ep.meas), float(ep.stride)), self.const)
+        ll_k = self._batch_ll(k, np.clip(snapshot.sample(n, self.rng), *self.space.x_box(k)), batch)
+        ll_j = self._batch_ll(ep.cls, np.clip(ep.snapshot.sample(n, self.rng), *self.space.x_box(ep.cls)), batch)
+        return _logsumexp(ll_k) >= _logsumexp(ll_j)
 
     # -- resampling and moves ---------------------------------------------------------
     def _resample(self, w, prob):
@@ -285,7 +426,7 @@ class ParticleFilter:
                    if w[self.obj == j].sum() > 0}
         idx = RESAMPLERS[self.config.resampler](w, self.rng)
         self.obj, self.theta, self.c = self.obj[idx], self.theta[idx], self.c[idx]
-        self.ep_ll, self.ep_ok = self.ep_ll[idx], self.ep_ok[idx]
+        self.ep_ll, self.ep_ok, self.ext = self.ep_ll[idx], self.ep_ok[idx], self.ext[idx]
         self.logw = np.full(self.obj.size, -np.log(self.obj.size))
         ep = self.episode
         for j, (mean, cov) in moments.items():
@@ -297,6 +438,8 @@ class ParticleFilter:
                 self._move(j, sel, cov, ep)
                 if prob[j] >= TOUCHED and ep.count >= self.config.touch_steps:
                     self._remember(j, np.exp(self.logw), ep)
+            elif j in self.challengers and self.challengers[j].meas:
+                self._move(j, sel, cov, self.challengers[j])
             else:
                 self._set_class_x(sel, j, self.shrink.move(self._class_x(sel, j), mean, cov,
                                                            self.space.x_box(j), self.rng))
@@ -327,8 +470,8 @@ class ParticleFilter:
             ll = self._batch_ll(j, xs, batch) if ll is None else ll
             return self.births.init_logpdf(j, xs, self.memory[j], self.c_memory) + ll, ll
 
-        x, cur_ll = self.walk.move(x, target(x, cur_ll), target, cov, self.space.x_box(j), self.rng,
-                                   self.stats)
+        x, cur_ll, ep.scale = self.walk.move(x, target(x, cur_ll), target, cov, self.space.x_box(j), self.rng,
+                                             self.stats, ep.scale)
         self._set_class_x(sel, j, x)
         self._geometry(sel)
         self.ep_ll[sel], self.ep_ok[sel] = cur_ll, True
@@ -342,6 +485,9 @@ class ParticleFilter:
         if ep is not None and ep.snapshot is not None:  # the object touched at the end
             memory[ep.cls] = ep.snapshot
             c_memory = (ep.snapshot.mean[-1], ep.snapshot.cov[-1, -1])
+        for waiting, by in self.pending:  # snapshots whose successor's episode has not ended
+            if memory[by] is None or not self._explains(by, memory[by], waiting):
+                memory[waiting.cls] = waiting.snapshot
         objects = []
         for j, o in enumerate(self.prior.objects, start=1):
             mem = memory[j]
@@ -390,7 +536,7 @@ def run(prior, demo, config=FilterConfig(), seed=0, progress=None, backend=None,
         timings.update(filter_s=filter_s, refine_s=refine_s)
     return RunResult(names=tuple(pf.names), t=demo.t, prob=prob, objects=tuple(objects), probe_length=probe,
                      backend=pf.backend.name, particles=config.particles, seed=seed, stats=dict(pf.stats),
-                     refinement=summary)
+                     sensor_noise=pf.sensor.to_json(), refinement=summary)
 
 
 __all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "run", "NO_CONTACT"]

@@ -34,6 +34,12 @@ class Kind:
     def is_plane(self):
         return self.name == "plane"
 
+    @property
+    def unbounded(self):
+        """Whether the surface goes on for ever (a plane, any cylinder, hyperboloid or
+        cone): a real object of the kind ends where the model does not say."""
+        return self.name not in ("sphere", "ellipsoid")
+
 
 _XYZ = PARAMS[:6]  # the pose
 KINDS = {k.name: k for k in (

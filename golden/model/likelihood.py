@@ -84,6 +84,9 @@ class Constants:
     mu: float
     s_f: float
     k_c: float  # k_m s_n^2, s_n the force sensor's own sigma: the tip moment's correction
+    # no contact's sensor noise: (log weight, scale of the unloaded sigmas) of a mixture, for a
+    # sensor noisier than the prior says until its noise is measured (golden/model/noise.py)
+    none_mix: tuple = ((0.0, 1.0),)
 
     @property
     def log_ideal_contact(self):
@@ -92,7 +95,7 @@ class Constants:
         return self.log_norm_contact + self.log_p_phi - math.log(2 * math.pi * self.s_f**2)
 
     @classmethod
-    def from_noise(cls, noise: Noise):
+    def from_noise(cls, noise: Noise, none_mix=((0.0, 1.0),)):
         sf, sm, sd = noise.force, noise.torque, noise.distance
         s0f, s0m = noise.unloaded_force, noise.unloaded_torque
         # Normalisers: 3-D tip moment and 1-D distance Gaussians (contact; phi's and
@@ -104,7 +107,7 @@ class Constants:
         width = noise.max_force + noise.pull_force * math.sqrt(2.0 * math.pi)  # uniform + tails
         return cls(1 / sf**2, 1 / sm**2, 1 / sd**2, 1 / s0f**2, 1 / s0m**2, noise.pull_force,
                    noise.max_force, log_norm_contact, log_norm_none, -math.log(width),
-                   noise.friction, sf, s0f**2 / sm**2)
+                   noise.friction, sf, s0f**2 / sm**2, tuple(none_mix))
 
     def as_array(self):
         return np.array([self.k_f, self.k_m, self.k_d, self.s_phi, self.f_max,
@@ -112,9 +115,13 @@ class Constants:
 
 
 def log_lik_none(meas: Measurement, const: Constants):
-    """Eq. 21: the wrench is the unloaded sensor's noise (one value for every particle)."""
+    """Eq. 21: the wrench is the unloaded sensor's noise (one value for every particle);
+    its sigmas scaled by the mixture ``none_mix`` (a noisier sensor than the prior's
+    until its noise is measured)."""
     wk0w = const.k0_f * meas.force @ meas.force + const.k0_m * meas.torque @ meas.torque
-    return -0.5 * wk0w + const.log_norm_none
+    terms = [lw - 0.5 * wk0w / (g * g) - 6.0 * math.log(g) for lw, g in const.none_mix]
+    top = max(terms)
+    return top + math.log(sum(math.exp(x - top) for x in terms)) + const.log_norm_none
 
 
 @njit(cache=True)
@@ -247,14 +254,20 @@ def _log_lik_sum(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, weight, k, ll_none
 
 
 V_SAT = 1e-3  # m/s: the sliding direction's smooth saturation at tiny speeds
+MU_SPREAD = 0.5  # the friction's variation along a stroke, relative to the object's mu
+STATIC = 1.5  # a stuck tip's friction: up to about this many times the sliding one, any direction
 
 
 @njit(cache=True)
 def _sliding_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, vp, vz, k, mu):
-    """log L with sliding friction (the batch refinement's): f_t ~ N(-mu phi v_t /
-    sqrt(|v_t|^2 + V_SAT^2), s_F^2 I_2), v_t the tip velocity's tangential part, v =
-    dp_m/dt + c dz/dt; the other terms as ``_particle_log_lik``'s."""
-    k_f, k_m, k_d, s_phi, f_max, log_norm, log_p_phi = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
+    """log L with sliding friction (the batch refinement's): f_t ~ N(-mu phi w, S), w =
+    v_t / sqrt(|v_t|^2 + V_SAT^2), v_t the tip velocity's tangential part (v = dp_m/dt
+    + c dz/dt): Coulomb against the sliding, mu the object's. The friction of a real
+    surface varies along a stroke, and a tip that sticks holds any force of the static
+    cone, so S = s_F^2 I_2 + (MU_SPREAD mu phi)^2 |w|^2 along the sliding direction +
+    (STATIC mu phi)^2 (1 - |w|^2) I_2: a stroke's sliding samples say where the normal
+    is, a stuck one little. The other terms as ``_particle_log_lik``'s."""
+    k_m, k_d, s_phi, f_max, log_norm, log_p_phi = k[1], k[2], k[3], k[4], k[5], k[6]
     s_f, k_c = k[8], k[9]
     r, n0, n1, n2, nn = _contact_geometry(kind, R, pe, l, delta, c, R_m, p_m)
     if not (nn > 0.0 and math.isfinite(nn)):
@@ -264,10 +277,18 @@ def _sliding_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, vp, vz, k, mu):
     v0, v1, v2 = vp[0] + c * vz[0], vp[1] + c * vz[1], vp[2] + c * vz[2]
     vn = v0 * n0 + v1 * n1 + v2 * n2
     v0, v1, v2 = v0 - vn * n0, v1 - vn * n1, v2 - vn * n2
-    g = mu * max(phi, 0.0) / math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + V_SAT * V_SAT)
+    vv = v0 * v0 + v1 * v1 + v2 * v2
+    g = mu * max(phi, 0.0) / math.sqrt(vv + V_SAT * V_SAT)
     e0, e1, e2 = F[0] - phi * n0 + g * v0, F[1] - phi * n1 + g * v1, F[2] - phi * n2 + g * v2
+    ww = vv / (vv + V_SAT * V_SAT)  # |w|^2: 1 sliding, 0 stuck
+    mp = mu * max(phi, 0.0)
+    v_stuck = (STATIC * mp) ** 2 * (1.0 - ww)
+    v_perp = s_f * s_f + v_stuck
+    v_along = v_perp + (MU_SPREAD * mp) ** 2 * ww
+    ee = e0 * e0 + e1 * e1 + e2 * e2
+    ea2 = (e0 * v0 + e1 * v1 + e2 * v2) ** 2 / vv if vv > 0.0 else 0.0
     lp = _phi_log_prior(phi, s_phi, f_max, log_p_phi)
-    lp -= 0.5 * k_f * (e0 * e0 + e1 * e1 + e2 * e2) + math.log(2.0 * math.pi * s_f * s_f)
+    lp -= 0.5 * (ea2 / v_along + (ee - ea2) / v_perp) + 0.5 * math.log(v_along * v_perp) + math.log(2.0 * math.pi)
     ll = log_norm - 0.5 * (k_d * r * r + _tip_moment_score(c, R_m, F, M, k_m, k_c)) + lp
     return ll if math.isfinite(ll) else -math.inf
 

@@ -43,6 +43,7 @@ class ObjectMemory:
     weights: np.ndarray
     means: np.ndarray
     covs: np.ndarray
+    seen: tuple = None  # (lo, hi) (3,) each: the box of the contacts seen, in the object's frame
 
     @classmethod
     def gaussian(cls, mean, cov):
@@ -89,6 +90,13 @@ class ObjectMemory:
     def cov(self):
         dm = self.means - self.mean
         return np.einsum("k,kij->ij", self.weights, self.covs) + (dm * self.weights[:, None]).T @ dm
+
+    def sample(self, n, rng):
+        """n draws of (theta_active, c) from the mixture (n, d)."""
+        k = np.minimum(np.searchsorted(np.cumsum(self.weights), rng.random(n)), self.weights.size - 1)
+        z = rng.standard_normal((n, self.means.shape[1]))
+        chols = np.linalg.cholesky(self.covs)
+        return self.means[k] + np.einsum("nij,nj->ni", chols[k], z)
 
     def logpdf(self, x):
         """log density of rows x (n, d)."""
@@ -148,6 +156,7 @@ class Episode:
     stride: int = 1
     count: int = 0
     snapshot: ObjectMemory = None  # the latest posterior, committed when the episode ends
+    scale: float = None  # its moves' random-walk scale, carried from move to move (moves.RandomWalk)
 
     def add(self, meas, limit):
         """Append ``meas`` if the stride keeps it; returns KEPT, THINNED or None."""
