@@ -56,6 +56,9 @@ def _cmd_run(args):
                    f"{'' if ref['converged'] else ', not converged'})" if ref else "not refined")
         print(f"quadpf: {len(demo)} steps in {timings['filter_s']:.1f} s; objects touched: {touched}; "
               f"{refined}; resets {s['resets']}, resamples {s['resamples']}; wrote {args.out}", file=sys.stderr)
+        for o in result.objects:
+            if not o.reliable:
+                print(f"quadpf: warning: {o.name}'s estimate is unreliable: {'; '.join(o.notes)}", file=sys.stderr)
     return 0
 
 

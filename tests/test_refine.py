@@ -316,3 +316,22 @@ def test_an_online_estimate_that_is_off_is_refined_not_emptied():
     assert summary["samples"]["ball"] == np.count_nonzero(LABELS == "ball")
     assert all(abs(ball.params[p] - v) < 3 * ball.std[p] for p, v in truth.items()), ball
     assert abs(ball.params["pz"] - truth["pz"]) < 1e-3
+
+
+def test_an_estimate_held_by_the_box_edge_is_reported_unreliable():
+    """The table's pz box ends 0.5 mm below the truth: the refinement, restarted off the
+    edge, still ends on it; the result says so (reliable False, a note naming pz) and
+    keeps the best fit within the box."""
+    objects = list(DEMO.prior.objects)
+    objects[0] = ObjectPrior("table", "plane", {**objects[0].ranges, "pz": (-0.10, 0.0095)})
+    prior = replace(DEMO.prior, objects=tuple(objects))
+    labels = np.where(LABELS == "table", LABELS, "no_contact")
+    truth = DEMO.truth.objects[0]["params"]
+    online = [ObjectEstimate("table", "plane", {**truth, "pz": 0.009}, {p: 1e-3 for p in truth})]
+    out, _, summary, _ = refine_environment(prior, CONST, MEAS, _prob(labels), online,
+                                            ProbeEstimate(C_TRUE, 2e-3), DEMO.t)
+    table = out[0]
+    assert summary["at_edge"] == {"table": ["pz"]}
+    assert not table.reliable and "pz" in table.notes[0] and "edge" in table.notes[0]
+    assert table.params["pz"] == pytest.approx(0.0095)
+    assert table.to_json()["reliable"] is False and table.to_json()["notes"] == list(table.notes)

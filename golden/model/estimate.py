@@ -22,17 +22,24 @@ class Estimate:
 class ObjectEstimate:
     """One touched object: its estimate (the refined one where the batch refinement
     ran) and, then, the filter's own under ``online`` and the fitted ``friction``
-    (mean, std)."""
+    (mean, std). ``reliable`` is False where the estimate is not to be taken as one:
+    ``notes`` say why (the refinement ended at its prior box's edge, or could not
+    explain most of the object's samples) and which estimate is reported."""
     name: str
     kind: str
     params: dict
     std: dict
     online: Estimate | None = None
     friction: dict | None = None
+    reliable: bool = True
+    notes: tuple = ()
 
     def to_json(self):
         """The result file's entry (``docs/interfaces.md``, "Result: objects[i]")."""
-        d = {"name": self.name, "kind": self.kind, "params": dict(self.params), "std": dict(self.std)}
+        d = {"name": self.name, "kind": self.kind, "params": dict(self.params), "std": dict(self.std),
+             "reliable": self.reliable}
+        if self.notes:
+            d["notes"] = list(self.notes)
         if self.friction is not None:
             d["friction"] = dict(self.friction)
         if self.online is not None:
@@ -69,6 +76,7 @@ class RunResult:
     particles: int
     seed: int
     stats: dict = field(default_factory=dict)
+    sensor_noise: dict | None = None  # the wrench sensor's sigmas measured in free space
     refinement: dict | None = None
 
     @property

@@ -533,6 +533,44 @@ def _unimodal_std(laplace, mode, mean):
     return float(max(laplace, abs(mean - mode) / np.sqrt(3.0)))
 
 
+def _restarted_off_the_edge(prior, const, measurements, prob, start, ref, t):
+    """``ref``, or the refinement restarted with the parameters it fitted to their prior
+    box's edge started at the box's centre instead, whichever has the larger posterior:
+    an edge is where a fit ends that a ridge of the posterior led there, or the box
+    bounds the estimate (the result then says so)."""
+    edge = {j: e for j, e in ref["objects"].items() if e["refined"] and e["at_edge"]}
+    if not edge:
+        return ref
+    objects, c = start
+    moved = dict(objects)
+    for j, e in edge.items():
+        lo, hi = prior.objects[j - 1].box()
+        theta, std = moved.get(j, ((lo + hi) / 2, np.zeros(len(PARAMS))))
+        theta = np.array(theta, dtype=float)
+        for p in e["at_edge"]:
+            col = COL["a" if p == "r" else p]
+            theta[col] = 0.5 * (lo[col] + hi[col])
+        moved[j] = (theta, std)
+    again = refine(prior, const, measurements, prob, moved, c, t=t)
+    return again if again["log_posterior"] > ref["log_posterior"] else ref
+
+
+def _unreliable(e):
+    """Why a refined object's estimate is not to be taken as one (empty: it is): the
+    fit ended on its prior box's edge, where the box, not the data, holds it (the
+    estimate is then the refined one, the best within the box, restarted off the edge
+    once); or it could not explain most of the object's samples (more dropped than
+    kept: the estimate is then the filter's own, its std covering the refined one)."""
+    notes = []
+    if e["at_edge"]:
+        notes.append(f"the refinement ends at its prior box's edge in {', '.join(e['at_edge'])}: the box, not "
+                     f"the data, bounds it (the best fit within the box is reported)")
+    if e["n_dropped"] > e["n_samples"]:
+        notes.append(f"{e['n_dropped']} of its {e['n_dropped'] + e['n_samples']} samples unexplained by the "
+                     f"refined fit (the filter's own estimate is reported, its std covering the refined one)")
+    return tuple(notes)
+
+
 def _samples_excess(const, measurements, steps, obj, c):
     """-2 log L of each of ``steps`` for the object estimate ``obj`` with probe length
     c, beyond an ideal contact's (the reset's and the refinement's yardstick)."""
@@ -588,6 +626,7 @@ def refine_environment(prior, const, measurements, prob, objects, probe, t=None)
         ref = refine(prior, const, measurements, prob, *start, RefineConfig(outlier_rounds=0), t=t)
         if not _explains(prior, const, measurements, owned, objects, probe, ref):
             ref = {**ref, "objects": {}, "probe_length": {**ref["probe_length"], "refined": False}}
+    ref = _restarted_off_the_edge(prior, const, measurements, prob, start, ref, t)
     by_name = {e["name"]: e for e in ref["objects"].values()}
     out, widened = [], {}
     for o in objects:
@@ -596,11 +635,18 @@ def refine_environment(prior, const, measurements, prob, objects, probe, t=None)
         if e is None or not e["refined"]:
             out.append(ObjectEstimate(o.name, o.kind, o.params, o.std, online=online))
             continue
+        friction = {k: e["friction"][k] for k in ("mean", "std")}
+        notes = _unreliable(e)
+        if e["n_dropped"] > e["n_samples"]:  # the fit explains few of them: the filter's own estimate,
+            std = {p: _unimodal_std(s, o.params[p], e["params"][p]) for p, s in o.std.items()}  # widened
+            out.append(ObjectEstimate(o.name, o.kind, o.params, std, online=online, friction=friction,
+                                      reliable=False, notes=notes))
+            continue
         std = {p: _unimodal_std(s, e["params"][p], o.params[p]) for p, s in e["std"].items()}
         if any(std[p] > e["std"][p] for p in std):
             widened[o.name] = [p for p in std if std[p] > e["std"][p]]
-        out.append(ObjectEstimate(o.name, o.kind, e["params"], std, online=online,
-                                  friction={k: e["friction"][k] for k in ("mean", "std")}))
+        out.append(ObjectEstimate(o.name, o.kind, e["params"], std, online=online, friction=friction,
+                                  reliable=not notes, notes=notes))
     pl = ref["probe_length"]
     online_c = ProbeEstimate(probe.mean, probe.std)
     if pl["refined"]:

@@ -19,6 +19,8 @@ def result_document(r: RunResult):
     doc = {"names": list(r.names), "t": [float(x) for x in r.t], "prob": [[float(x) for x in row] for row in r.prob],
            "map": r.map, "objects": [o.to_json() for o in r.objects], "probe_length": r.probe_length.to_json(),
            "backend": r.backend, "particles": r.particles, "seed": r.seed, "stats": dict(r.stats)}
+    if r.sensor_noise is not None:
+        doc["sensor_noise"] = dict(r.sensor_noise)
     if r.refinement is not None:
         doc["refinement"] = r.refinement
     return doc
