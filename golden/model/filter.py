@@ -62,6 +62,7 @@ NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
 CHALLENGER = 0.02  # a class this probable, not the most probable, gets moves on its own episode too
 EXPLAIN_PARTICLES = 200  # draws of each side in the commit's test (_explains_episode)
 TOUCHED = 0.9  # an episode's class this probable updates its object's memory
+MIN_CHUNK = 16  # rows a budgeted move step moves at least (so a move always ends)
 
 
 class ConfigError(ValueError):
@@ -84,6 +85,10 @@ class FilterConfig:
     extent_margin: float = 0.02  # m: a touched object extends this far beyond the contacts seen ...
     extent_scale: float = 0.03  # m: ... and then further with this exponential scale (``_extent``)
     jitter_floor: dict = field(default_factory=lambda: {"pos": 2e-5, "ang": 2e-4})
+    # Live use: at most this many particle-measurement likelihood evaluations of
+    # resample-move per step, the rest of a move carried to the next steps (``_spend``);
+    # None moves every particle at its resampling.
+    move_budget: int | None = None
 
     def __post_init__(self):
         if self.particles < 10:
@@ -96,6 +101,8 @@ class FilterConfig:
             raise ConfigError(f"eps must lie in (0, 0.5), got {self.eps}")
         if not 0.0 < self.relocation < 1.0:
             raise ConfigError(f"relocation must lie in (0, 1), got {self.relocation}")
+        if self.move_budget is not None and self.move_budget < 1:
+            raise ConfigError(f"move_budget must be a positive number of evaluations, got {self.move_budget}")
 
 
 def _logsumexp(x):
@@ -129,6 +136,8 @@ class ParticleFilter:
         self.episode = None
         self.challengers = {}  # class -> its episode, for the classes that compete with the current one
         self.pending = []  # (episode, successor): snapshots waiting for their successor's (_commit)
+        self.queue = {}  # class -> [rows still to move, covariance] (a move spread over steps, _spend)
+        self.prob = None  # the last step's P(O_k = j)
         self.recent = deque(maxlen=64)  # the last measurements, for a starting episode
         # Per class: the last step before its particles were born (its probability
         # negligible, a reset, or a commit to memory).
@@ -207,6 +216,7 @@ class ParticleFilter:
             self.recent.clear()
             self.episode = None  # an episode the evidence contradicts is not committed
             self.challengers = {}
+            self.queue = {}
             ll, flags = self._log_lik(meas)
             lx = self._extent(meas)
         self.stats["flagged"] += int(np.count_nonzero(flags))
@@ -226,8 +236,11 @@ class ParticleFilter:
         if prob[0] >= FREE_PROB and self.sensor.add(meas):
             self.const = Constants.from_noise(self.sensor.noise())
         # 4. resampling and the move step
+        self.prob = prob
         if 1.0 / np.sum(w * w) < cfg.resample_threshold * n:
             self._resample(w, prob)
+        if self.queue:
+            self._spend(cfg.move_budget)
         self.k += 1
         return prob, log_pred
 
@@ -295,6 +308,16 @@ class ParticleFilter:
         if old is not None:
             lo, hi = np.minimum(lo, old[0]), np.maximum(hi, old[1])
         return lo, hi
+
+    def warm_up(self):
+        """Compile the likelihood's kernels now (the first call of each loads them,
+        hundreds of ms) on one particle, the state untouched: so a live run's first step
+        is as quick as the rest."""
+        meas = Measurement.from_sample(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(6))
+        one = slice(0, 1)
+        geo = Geometry(self.kind[one], self.R_e[one], self.p_e[one], self.l[one], self.delta[one], self.c[one])
+        self.backend.log_lik(geo, meas, self.const)
+        self.backend.log_lik_sum(geo, Batch.stack([meas], np.ones(1), self.const), self.const)
 
     def _log_lik(self, meas):
         return self.backend.log_lik(Geometry(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c),
@@ -422,6 +445,7 @@ class ParticleFilter:
     # -- resampling and moves ---------------------------------------------------------
     def _resample(self, w, prob):
         self.stats["resamples"] += 1
+        self.queue = {}  # rows of an unfinished move are renumbered by this resampling
         moments = {j: self._class_moments(j, w) for j in range(1, self.n_obj + 1)
                    if w[self.obj == j].sum() > 0}
         idx = RESAMPLERS[self.config.resampler](w, self.rng)
@@ -434,16 +458,49 @@ class ParticleFilter:
             if not sel.size:
                 continue
             cov = cov + np.diag(self._floor(j) ** 2)
-            if ep is not None and ep.cls == j:
+            moved = (ep is not None and ep.cls == j) or (j in self.challengers and self.challengers[j].meas)
+            if moved and self.config.move_budget is not None:
+                self.queue[j] = [sel, cov]  # moved over the next steps (_spend)
+            elif ep is not None and ep.cls == j:
                 self._move(j, sel, cov, ep)
                 if prob[j] >= TOUCHED and ep.count >= self.config.touch_steps:
                     self._remember(j, np.exp(self.logw), ep)
-            elif j in self.challengers and self.challengers[j].meas:
+            elif moved:
                 self._move(j, sel, cov, self.challengers[j])
             else:
                 self._set_class_x(sel, j, self.shrink.move(self._class_x(sel, j), mean, cov,
                                                            self.space.x_box(j), self.rng))
         self._geometry(np.arange(self.obj.size))
+
+    def _spend(self, budget):
+        """Carry out the queued resample-moves (``move_budget``), the current episode's
+        class first, in chunks of rows until ``budget`` likelihood evaluations (rows times
+        the episode's measurements times the walk's steps) are spent, the rest left for
+        the next steps. A Metropolis kernel that leaves the episode posterior
+        invariant keeps a weighted sample of it weighted right, so a row moved a few
+        steps after its resampling, on the episode as it stands then, is as valid as one
+        moved at once. A class's snapshot is taken when all its rows have moved."""
+        ep = self.episode
+        order = sorted(self.queue, key=lambda j: ep is None or j != ep.cls)
+        for j in order:
+            e = ep if ep is not None and ep.cls == j else self.challengers.get(j)
+            rows, cov = self.queue[j]
+            rows = rows[self.obj[rows] == j]  # births may have taken some since
+            if e is None or not e.meas or not rows.size:
+                del self.queue[j]
+                continue
+            per_row = len(e.meas) * (self.walk.max_steps + 1)
+            take = min(rows.size, max(MIN_CHUNK, budget // per_row))
+            budget -= take * per_row
+            self._move(j, rows[:take], cov, e)
+            if take < rows.size:
+                self.queue[j][0] = rows[take:]
+            else:
+                del self.queue[j]
+                if e is ep and self.prob[j] >= TOUCHED and ep.count >= self.config.touch_steps:
+                    self._remember(j, np.exp(self.logw), ep)
+            if budget <= 0:
+                break
 
     def _set_class_x(self, sel, j, x):
         self.theta[np.ix_(sel, self.cols[j])] = x[:, :-1]
@@ -507,36 +564,89 @@ class ParticleFilter:
         return tuple(objects), ProbeEstimate(float(c_mean), float(c_std))
 
 
+class Run:
+    """A run fed one sample at a time, a file's rows or a live stream's:
+    ``step(t, p, q, wrench)`` filters it (time strictly increasing) and returns
+    P(O_k = j) for ``names``; ``result()`` is the ``RunResult`` of the steps so far. ``run``
+    is this over a file, so a file and its stream give the same probabilities."""
+
+    def __init__(self, prior, config=FilterConfig(), seed=0, backend=None):
+        self.filter = ParticleFilter(prior, config, seed, backend)
+        self.prior, self.config, self.seed = prior, config, seed
+        self.names = tuple(self.filter.names)
+        self.t, self.measurements, self.prob = [], [], []
+        self.filter_s = 0.0
+
+    def __len__(self):
+        return len(self.t)
+
+    def step(self, t, p, q, wrench):
+        t = float(t)
+        if self.t and not t > self.t[-1]:
+            raise ValueError(f"time {t!r} is not after the previous sample's {self.t[-1]!r}")
+        t0 = time.perf_counter()
+        meas = Measurement.from_sample(p, q, wrench)
+        prob, _ = self.filter.step(meas)
+        self.filter_s += time.perf_counter() - t0
+        self.t.append(t)
+        self.measurements.append(meas)
+        self.prob.append(prob)
+        return prob
+
+    def estimate(self, j):
+        """Class j's current estimate (its weighted particles' mean and std, by the prior
+        file's parameter names, and the probe length's): cheap enough for every step."""
+        pf = self.filter
+        sel = np.flatnonzero(pf.obj == j)
+        w = np.exp(pf.logw[sel])
+        if not sel.size or not w.sum() > 0:
+            return None
+        w = w / w.sum()
+        c = float(w @ pf.c[sel])
+        out = {"probe_length": {"mean": c, "std": float(np.sqrt(max(w @ (pf.c[sel] - c) ** 2, 0.0)))}}
+        if j:
+            kind = KINDS[self.prior.objects[j - 1].kind]
+            th = pf.theta[sel][:, kind.columns]
+            mean = w @ th
+            std = np.sqrt(np.maximum(w @ (th - mean) ** 2, 0.0))
+            out["params"] = {p: float(v) for p, v in zip(kind.params, mean)}
+            out["std"] = {p: float(v) for p, v in zip(kind.params, std)}
+        return out
+
+    def result(self, refine=True, timings=None):
+        """The ``RunResult`` of the steps so far: with ``refine`` the environment model
+        is the batch refinement of the online one (``refine.refine_environment``, over the
+        float likelihood: a host computation). ``timings``, a dict, receives the wall
+        seconds of the filter and of the refinement."""
+        if not self.t:
+            raise ValueError("no sample has been filtered")
+        pf = self.filter
+        t, prob = np.array(self.t), np.array(self.prob)
+        objects, probe = pf.environment()
+        summary, refine_s = None, 0.0
+        if refine and objects:
+            objects, probe, summary, refine_s = refine_environment(self.prior, pf.const, self.measurements, prob,
+                                                                   objects, probe, t)
+        if timings is not None:
+            timings.update(filter_s=self.filter_s, refine_s=refine_s)
+        return RunResult(names=self.names, t=t, prob=prob, objects=tuple(objects), probe_length=probe,
+                         backend=pf.backend.name, particles=self.config.particles, seed=self.seed,
+                         stats=dict(pf.stats), sensor_noise=pf.sensor.to_json(), refinement=summary)
+
+
 def run(prior, demo, config=FilterConfig(), seed=0, progress=None, backend=None, refine=True,
         timings=None):
     """Filter a whole ``Demonstration`` (its labels unread) under ``prior``; returns the
     ``RunResult``. ``progress(k, T)`` is called now and then on long runs; ``backend`` as
-    for ``ParticleFilter``. With ``refine`` the environment model is the batch
-    refinement of the online one (``refine.refine_environment``, over the float
-    likelihood: a host computation). ``timings``, a dict, receives the wall seconds of
-    the filter and of the refinement (not in the result, which the same seed
-    reproduces exactly)."""
-    t0 = time.perf_counter()
-    pf = ParticleFilter(prior, config, seed, backend)
+    for ``ParticleFilter``; ``refine`` and ``timings`` as for ``Run.result`` (the timings
+    are not in the result, which the same seed reproduces exactly)."""
+    r = Run(prior, config, seed, backend)
     T = len(demo)
-    prob = np.empty((T, len(pf.names)))
-    measurements = []
     for k in range(T):
-        measurements.append(demo.measurement(k))
-        prob[k], _ = pf.step(measurements[-1])
+        r.step(demo.t[k], demo.p[k], demo.q[k], demo.wrench[k])
         if progress is not None and (k % 100 == 0 or k == T - 1):
             progress(k + 1, T)
-    objects, probe = pf.environment()
-    summary, refine_s = None, 0.0
-    filter_s = time.perf_counter() - t0
-    if refine and objects:
-        objects, probe, summary, refine_s = refine_environment(prior, pf.const, measurements, prob, objects,
-                                                               probe, demo.t)
-    if timings is not None:
-        timings.update(filter_s=filter_s, refine_s=refine_s)
-    return RunResult(names=tuple(pf.names), t=demo.t, prob=prob, objects=tuple(objects), probe_length=probe,
-                     backend=pf.backend.name, particles=config.particles, seed=seed, stats=dict(pf.stats),
-                     sensor_noise=pf.sensor.to_json(), refinement=summary)
+    return r.result(refine, timings)
 
 
-__all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "run", "NO_CONTACT"]
+__all__ = ["ConfigError", "FilterConfig", "ParticleFilter", "Run", "run", "NO_CONTACT"]
