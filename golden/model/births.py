@@ -88,19 +88,27 @@ class Births:
             theta[np.ix_(seen, sp.cols[j])] = memory.sample_given_c(c, self.rng, cond)[seen]
         return np.clip(theta, sp.lo[j], sp.hi[j])
 
-    def _theta_logpdf(self, j, x, c, memory, cond, dims=None, relocation=None):
+    def _theta_logpdf(self, j, x, c, memory, cond, dims=None, relocation=None, parts=None):
         """log P_init(theta_active | c) of rows x (n, d) (the ``dims`` marginal): the
         memory's mixture, and the box's uniform ``relocation`` share (a memory can be
-        wrong: another object's contact taken for this one's)."""
+        wrong: another object's contact taken for this one's). ``parts``: the
+        (box, memory) log densities of ``_theta_parts`` when known."""
+        log_box, log_mem = self._theta_parts(j, x, c, memory, cond, dims) if parts is None else parts
+        if log_mem is None:
+            return log_box
+        eps = self.relocation if relocation is None else relocation
+        return np.logaddexp(np.log1p(-eps) + log_mem, np.log(eps) + log_box)
+
+    def _theta_parts(self, j, x, c, memory, cond, dims=None):
+        """The box's and the memory's log densities of rows x (the memory's None
+        without one), which ``_theta_logpdf`` mixes."""
         sp = self.space
         cols = sp.cols[j]
         dims = np.arange(cols.size) if dims is None else dims
         log_box = np.full(c.size, -np.sum(np.log(sp.hi[j, cols[dims]] - sp.lo[j, cols[dims]])))
         if memory is None:
-            return log_box
-        eps = self.relocation if relocation is None else relocation
-        log_mem = memory.logpdf_given_c(x, c, dims=dims, cond=cond)
-        return np.logaddexp(np.log1p(-eps) + log_mem, np.log(eps) + log_box)
+            return log_box, None
+        return log_box, memory.logpdf_given_c(x, c, dims=dims, cond=cond)
 
     def init_logpdf(self, j, x, memory, c_memory):
         """log P_init of class j's rows x = (theta_active, c) (n, d+1); -inf outside the box."""
@@ -146,8 +154,9 @@ class Births:
                 th[from_meas[:, None] & np.isin(np.arange(9), ipos)[None]] = moved[from_meas].ravel()
             x = th[:, cols]
             inside = np.all((x >= sp.lo[j, cols]) & (x <= sp.hi[j, cols]), axis=1)
-            log_p = self._theta_logpdf(j, x, c[sel], mem, cond)  # P_init(theta | c)
-            log_q = self._theta_logpdf(j, x, c[sel], mem, cond, relocation=share)  # the draw's
+            parts = self._theta_parts(j, x, c[sel], mem, cond)
+            log_p = self._theta_logpdf(j, x, c[sel], mem, cond, parts=parts)  # P_init(theta | c)
+            log_q = self._theta_logpdf(j, x, c[sel], mem, cond, relocation=share, parts=parts)  # the draw's
             if meas is not None and ipos.size:  # u as drawn, the position from the mixture
                 log_qu = self._theta_logpdf(j, x, c[sel], mem, cond, dims=rest, relocation=share)
                 log_n = _chol_logpdf_rows(th[:, ipos], star, chol)

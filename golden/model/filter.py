@@ -50,7 +50,7 @@ from .backend import FloatModel, Geometry, check_backend
 from .births import RELOCATION, RESET_SEARCH, SEARCH, Births, Space
 from .estimate import ObjectEstimate, ProbeEstimate, RunResult
 from .kinds import KINDS, geometry
-from .likelihood import Batch, Constants, Measurement
+from .likelihood import Batch, Constants, Measurement, beyond_extent
 from .memory import KEPT, THINNED, Episode, ObjectMemory
 from .moves import LiuWest, RandomWalk
 from .noise import FREE_PROB, UNMEASURED, FreeSpaceNoise
@@ -138,6 +138,7 @@ class ParticleFilter:
         self.pending = []  # (episode, successor): snapshots waiting for their successor's (_commit)
         self.queue = {}  # class -> [rows still to move, covariance] (a move spread over steps, _spend)
         self.prob = None  # the last step's P(O_k = j)
+        self._unsettled = None  # (measurement, ll, weights) of the last update until settle() has run
         self.recent = deque(maxlen=64)  # the last measurements, for a starting episode
         # Per class: the last step before its particles were born (its probability
         # negligible, a reset, or a commit to memory).
@@ -190,6 +191,17 @@ class ParticleFilter:
 
     # -- one step -------------------------------------------------------------------
     def step(self, meas: Measurement):
+        """Filter one measurement: ``update``, then ``settle``. Returns (P(O_k = j), the
+        log predictive likelihood)."""
+        out = self.update(meas)
+        self.settle()
+        return out
+
+    def update(self, meas: Measurement):
+        """The step up to its answer, P(O_k = j): prediction, consistency, correction.
+        Its housekeeping (``settle``) may wait until the answer is out; the next
+        ``update`` settles first, so the filter is the same either way."""
+        self.settle()
         cfg, n = self.config, self.obj.size
         # 1. prediction: a particle jumps to another object with probability eps; the
         # fresh draws of class j carry the mass eps * (1 - p_j) / M that jumps into j,
@@ -231,18 +243,27 @@ class ParticleFilter:
         w = np.exp(self.logw)
         prob = np.bincount(self.obj, weights=w, minlength=self.n_obj + 1)
         prob /= prob.sum()
+        self.prob = prob
+        self._unsettled = (meas, ll, w)
+        return prob, log_pred
+
+    def settle(self):
+        """The last update's housekeeping, after its answer: the episode and the memory
+        (``_track_episode``), the free-space sensor noise, then 4. resampling and the
+        move step (or the move budget's share of it); nothing when settled."""
+        if self._unsettled is None:
+            return
+        (meas, ll, w), self._unsettled = self._unsettled, None
+        prob = self.prob
         self.recent.append(meas)
         self._track_episode(prob, ll)
         if prob[0] >= FREE_PROB and self.sensor.add(meas):
             self.const = Constants.from_noise(self.sensor.noise())
-        # 4. resampling and the move step
-        self.prob = prob
-        if 1.0 / np.sum(w * w) < cfg.resample_threshold * n:
-            self._resample(w, prob)
+        if 1.0 / np.sum(w * w) < self.config.resample_threshold * w.size:
+            self._resample(w, self.prob)
         if self.queue:
-            self._spend(cfg.move_budget)
+            self._spend(self.config.move_budget)
         self.k += 1
-        return prob, log_pred
 
     def _birth_classes(self, n_new):
         """The classes of this step's n_new fresh particles: a share for no contact and
@@ -278,8 +299,6 @@ class ParticleFilter:
             sel = np.flatnonzero(self.obj == j)
             if not sel.size:
                 continue
-            X = meas.p_m + self.c[sel, None] * meas.R_m[:, 2]
-            q = np.einsum("nji,nj->ni", self.R_e[sel], X - self.p_e[sel])
             if touched:
                 lo, hi = mem.seen
             else:
@@ -288,8 +307,7 @@ class ParticleFilter:
                 s = np.max(np.where(l == 0, 0.0, semi), axis=1, keepdims=True)
                 hi = np.where(l == 0, np.inf, s)
                 lo = -hi
-            beyond = np.maximum(lo - cfg.extent_margin - q, q - hi - cfg.extent_margin)
-            d = np.linalg.norm(np.maximum(0.0, beyond), axis=1)
+            d = beyond_extent(sel, self.R_e, self.p_e, self.c, meas, lo, hi, cfg.extent_margin)
             out[sel] = -np.maximum(0.0, d - self.ext[sel]) / cfg.extent_scale
             self.ext[sel] = np.maximum(self.ext[sel], d)
         return out
@@ -318,6 +336,7 @@ class ParticleFilter:
         geo = Geometry(self.kind[one], self.R_e[one], self.p_e[one], self.l[one], self.delta[one], self.c[one])
         self.backend.log_lik(geo, meas, self.const)
         self.backend.log_lik_sum(geo, Batch.stack([meas], np.ones(1), self.const), self.const)
+        beyond_extent(np.zeros(1, np.int64), self.R_e, self.p_e, self.c, meas, np.zeros(3), np.zeros(3), 0.0)
 
     def _log_lik(self, meas):
         return self.backend.log_lik(Geometry(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c),
@@ -580,18 +599,27 @@ class Run:
     def __len__(self):
         return len(self.t)
 
-    def step(self, t, p, q, wrench):
+    def step(self, t, p, q, wrench, settle=True):
+        """Filter one sample; with ``settle`` False its housekeeping waits for ``settle()``
+        (or the next step): a live caller gives the answer out first."""
         t = float(t)
         if self.t and not t > self.t[-1]:
             raise ValueError(f"time {t!r} is not after the previous sample's {self.t[-1]!r}")
         t0 = time.perf_counter()
         meas = Measurement.from_sample(p, q, wrench)
-        prob, _ = self.filter.step(meas)
+        prob, _ = self.filter.update(meas)
+        if settle:
+            self.filter.settle()
         self.filter_s += time.perf_counter() - t0
         self.t.append(t)
         self.measurements.append(meas)
         self.prob.append(prob)
         return prob
+
+    def settle(self):
+        t0 = time.perf_counter()
+        self.filter.settle()
+        self.filter_s += time.perf_counter() - t0
 
     def estimate(self, j):
         """Class j's current estimate (its weighted particles' mean and std, by the prior
@@ -606,7 +634,7 @@ class Run:
         out = {"probe_length": {"mean": c, "std": float(np.sqrt(max(w @ (pf.c[sel] - c) ** 2, 0.0)))}}
         if j:
             kind = KINDS[self.prior.objects[j - 1].kind]
-            th = pf.theta[sel][:, kind.columns]
+            th = pf.theta[np.ix_(sel, kind.columns)]
             mean = w @ th
             std = np.sqrt(np.maximum(w @ (th - mean) ** 2, 0.0))
             out["params"] = {p: float(v) for p, v in zip(kind.params, mean)}
@@ -620,6 +648,7 @@ class Run:
         seconds of the filter and of the refinement."""
         if not self.t:
             raise ValueError("no sample has been filtered")
+        self.settle()
         pf = self.filter
         t, prob = np.array(self.t), np.array(self.prob)
         objects, probe = pf.environment()

@@ -36,15 +36,21 @@ the 6-vector wrench), so a contact hypothesis and no contact compare on equal te
   uniform over ``free_distance``.
 """
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .contact import quadric_closest
 from .frames import quat_to_R
 from .kinds import KINDS, PLANE
 from .prior import Noise
+
+# The kernels run on every core (prange); their OpenMP threads sleep between calls
+# rather than spin, which would take the core the filter's Python needs next (read when
+# the first parallel kernel starts the threads).
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
 LOG_2PI = math.log(2.0 * math.pi)
 SQRT_2PI = math.sqrt(2.0 * math.pi)
@@ -221,10 +227,11 @@ def _particle_log_lik(kind, R, pe, l, delta, c, R_m, p_m, F, M, k):
     return ll, flag
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _log_lik(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, k, ll_none, out, flags):
-    """Every particle against one measurement; kind < 0 (no contact) gets ``ll_none``."""
-    for i in range(kind.shape[0]):
+    """Every particle against one measurement; kind < 0 (no contact) gets ``ll_none``.
+    The particles are independent: on every core (``prange``), bit for bit the same."""
+    for i in prange(kind.shape[0]):
         if kind[i] < 0:
             out[i] = ll_none
             flags[i] = 0
@@ -233,24 +240,30 @@ def _log_lik(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, k, ll_none, out, flags
                                                  R_m, p_m, F, M, k)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _log_lik_sum(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, weight, k, ll_none, mu, out):
     """Every particle against a batch of H measurements: sum_h weight_h log L_h; ``mu``
-    (N,) each particle's friction coefficient (k[7] replaced), or empty: k's."""
-    H = R_m.shape[0]
-    kk = k.copy()
-    for i in range(kind.shape[0]):
-        if mu.shape[0]:
-            kk[7] = mu[i]
-        s = 0.0
-        for h in range(H):
-            if kind[i] < 0:
-                s += weight[h] * ll_none[h]
-            else:
-                ll, _ = _particle_log_lik(kind[i], R_e[i], p_e[i], l[i], delta[i], c[i],
-                                          R_m[h], p_m[h], F[h], M[h], kk)
-                s += weight[h] * ll
-        out[i] = s
+    (N,) each particle's friction coefficient (k[7] replaced), or empty: k's. In chunks
+    of particles on every core, each with its own copy of k."""
+    H, n = R_m.shape[0], kind.shape[0]
+    chunks = (n + CHUNK - 1) // CHUNK
+    for b in prange(chunks):
+        kk = k.copy()
+        for i in range(b * CHUNK, min(n, (b + 1) * CHUNK)):
+            if mu.shape[0]:
+                kk[7] = mu[i]
+            s = 0.0
+            for h in range(H):
+                if kind[i] < 0:
+                    s += weight[h] * ll_none[h]
+                else:
+                    ll, _ = _particle_log_lik(kind[i], R_e[i], p_e[i], l[i], delta[i], c[i],
+                                              R_m[h], p_m[h], F[h], M[h], kk)
+                    s += weight[h] * ll
+            out[i] = s
+
+
+CHUNK = 256  # particles a thread takes at a time in _log_lik_sum
 
 
 V_SAT = 1e-3  # m/s: the sliding direction's smooth saturation at tiny speeds
@@ -372,4 +385,32 @@ def log_lik_sum(kind, R_e, p_e, l, delta, c, batch: Batch, const: Constants, mu=
     mu = np.zeros(0) if mu is None else np.ascontiguousarray(np.broadcast_to(mu, out.shape), dtype=float)
     _log_lik_sum(kind, R_e, p_e, l, delta, c, batch.R_m, batch.p_m, batch.force, batch.torque,
                  batch.weight, const.as_array(), batch.ll_none, mu, out)
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _beyond(sel, R_e, p_e, c, p_m, z_m, lo, hi, margin, out):
+    """How far the tip X = p_m + c z_m lies beyond each particle's extent box [lo -
+    margin, hi + margin] in its object's frame (rows ``sel``; lo/hi (1, 3) for all, or
+    a row each)."""
+    each = 0 if lo.shape[0] == 1 else 1
+    for t in prange(sel.size):
+        i = sel[t]
+        r = t * each
+        v0 = p_m[0] + c[i] * z_m[0] - p_e[i, 0]
+        v1 = p_m[1] + c[i] * z_m[1] - p_e[i, 1]
+        v2 = p_m[2] + c[i] * z_m[2] - p_e[i, 2]
+        s = 0.0
+        for a in range(3):
+            q = R_e[i, 0, a] * v0 + R_e[i, 1, a] * v1 + R_e[i, 2, a] * v2
+            b = max(max(lo[r, a] - margin - q, q - hi[r, a] - margin), 0.0)
+            s += b * b
+        out[t] = math.sqrt(s)
+
+
+def beyond_extent(sel, R_e, p_e, c, meas, lo, hi, margin):
+    """``_beyond`` for the particles ``sel`` against one measurement (m)."""
+    out = np.empty(sel.size)
+    lo, hi = np.ascontiguousarray(np.atleast_2d(lo), float), np.ascontiguousarray(np.atleast_2d(hi), float)
+    _beyond(sel, R_e, p_e, c, meas.p_m, np.ascontiguousarray(meas.R_m[:, 2]), lo, hi, margin, out)
     return out
