@@ -1,4 +1,5 @@
-"""The ``quadpf`` command line (``docs/interfaces.md``): ``run``, ``demo`` and ``synth``."""
+"""The ``quadpf`` command line (``docs/interfaces.md``): ``run``, ``demo``, ``synth``, and for
+live use ``stream``, ``replay`` and ``view``."""
 import argparse
 import sys
 import warnings
@@ -21,6 +22,7 @@ from .io import (
     write_prior,
     write_result,
 )
+from .live import LIVE_BUDGET
 
 
 def progress(total, quiet=False, desc="quadpf"):
@@ -34,7 +36,7 @@ def progress(total, quiet=False, desc="quadpf"):
 def _cmd_run(args):
     demo = read_demo(args.demo)
     prior = read_prior(args.prior)
-    config = FilterConfig(particles=args.particles, resampler=args.resampler)
+    config = FilterConfig(particles=args.particles, resampler=args.resampler, move_budget=_budget(args))
     timings = {}
     with make_backend(args.backend, prior, lanes=args.lanes, vcd=args.vcd, port=args.port, baud=args.baud,
                       simulator=args.simulator) as backend:
@@ -59,6 +61,45 @@ def _cmd_run(args):
         for o in result.objects:
             if not o.reliable:
                 print(f"quadpf: warning: {o.name}'s estimate is unreliable: {'; '.join(o.notes)}", file=sys.stderr)
+    return 0
+
+
+def _budget(args):
+    """--move-budget B (evaluations per step, as a multiple of --particles), 0 for none."""
+    b = args.move_budget
+    if b is not None and not b >= 0:
+        raise UsageError(f"--move-budget must be at least 0, got {b}")
+    return None if not b else max(1, int(round(b * args.particles)))
+
+
+def _cmd_stream(args):
+    from .stream import stream
+    out = sys.stdout if args.out == "-" else open(args.out, "w", encoding="utf-8")
+    try:
+        stream(args.prior, args.input, out, args.result, particles=args.particles, backend=args.backend,
+               seed=args.seed, move_budget=_budget(args), refine=not args.no_refine)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    finally:
+        if out is not sys.stdout:
+            out.close()
+    return 0
+
+
+def _cmd_replay(args):
+    from .stream import replay
+    try:
+        replay(args.demo, rate=args.rate, to=args.to)
+    except ValueError as e:
+        if isinstance(e, InputError):
+            raise
+        raise UsageError(str(e)) from None
+    return 0
+
+
+def _cmd_view(args):
+    from .view import view
+    view(args.input, seconds=args.seconds, png=args.png)
     return 0
 
 
@@ -104,6 +145,9 @@ def parser():
                         "60 MHz clock to it)")
     r.add_argument("--no-refine", action="store_true",
                    help="skip the batch refinement: the result is the filter's online estimate")
+    r.add_argument("--move-budget", type=float, default=None,
+                   help="resample-move work per step, in likelihood evaluations per particle (the rest "
+                        "carried to the next steps; default: every move at once)")
     r.add_argument("--plot", help="write the probability plot (Fig. 7) to this PNG")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
     r.set_defaults(func=_cmd_run)
@@ -119,6 +163,30 @@ def parser():
     s.add_argument("--prior-out", required=True, help="prior JSON to write")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=_cmd_synth)
+    st = sub.add_parser("stream", help="run the filter on samples as they come, a JSON line out per step")
+    st.add_argument("--prior", required=True, help="prior JSON")
+    st.add_argument("--in", dest="input", default="-",
+                    help="-, tcp://HOST:PORT (listen there), udp://HOST:PORT or a file (default -: stdin)")
+    st.add_argument("--out", default="-", help="the per-step JSON lines (default -: stdout)")
+    st.add_argument("--result", help="result JSON written at the end of the input or on SIGINT/SIGTERM")
+    st.add_argument("--particles", type=int, default=4096)
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--backend", choices=("float", "fixed"), default="float")
+    st.add_argument("--move-budget", type=float, default=LIVE_BUDGET,
+                    help=f"resample-move work per step, in likelihood evaluations per particle "
+                         f"(default {LIVE_BUDGET:g}; 0: every move at once, as quadpf run)")
+    st.add_argument("--no-refine", action="store_true", help="the result without the batch refinement")
+    st.set_defaults(func=_cmd_stream)
+    rp = sub.add_parser("replay", help="play a demonstration file as a live sensor would, at its time stamps")
+    rp.add_argument("demo", help="demonstration CSV")
+    rp.add_argument("--rate", type=float, default=1.0, help="times faster than recorded (default 1)")
+    rp.add_argument("--to", default="-", help="-, tcp://HOST:PORT or udp://HOST:PORT (default -: stdout)")
+    rp.set_defaults(func=_cmd_replay)
+    v = sub.add_parser("view", help="draw a stream's probabilities and estimates as they come")
+    v.add_argument("input", nargs="?", default="-", help="quadpf stream's JSON lines (default -: stdin)")
+    v.add_argument("--seconds", type=float, default=10.0, help="the window of P(O) drawn (default 10 s)")
+    v.add_argument("--png", help="also write the last picture to this PNG (no window: for a log or a test)")
+    v.set_defaults(func=_cmd_view)
     return ap
 
 

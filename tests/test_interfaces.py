@@ -88,3 +88,14 @@ def test_the_record_sizes_are_the_wire_formats():
     assert sorted(names) == sorted(sizes)
     for name, row in zip(names, rows):
         assert (int(row[1]), int(row[2])) == (sizes[name](closed), sizes[name](general)), name
+
+
+def test_every_option_of_every_command_is_documented():
+    import argparse
+
+    from quadpf.cli import parser
+    sub = next(a for a in parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name, p in sub.choices.items():
+        assert re.search(rf"^quadpf {name}\b", DOC, re.M), f"quadpf {name} has no usage line"
+        for opt in (o for a in p._actions for o in a.option_strings if o.startswith("--") and o != "--help"):
+            assert f"`{opt}" in DOC, f"quadpf {name} {opt} is not in docs/interfaces.md"
