@@ -22,7 +22,7 @@ LANE    ?= closed
 CHAIN   ?=
 II      ?=
 
-.PHONY: venv test test-fast lint sim demo bench accept scenes results clean bitstream lane-size
+.PHONY: venv test test-fast lint sim demo bench latency accept scenes results clean bitstream lane-size
 
 venv: $(STAMP)
 $(STAMP): pyproject.toml
@@ -59,6 +59,13 @@ bench: $(STAMP)
 	mkdir -p $(BUILD)
 	$(BIN)/python -m golden.bench --out $(BUILD)/bench.json
 	$(BIN)/python -m sim.bench --out $(BUILD)/bench_datapath.json
+
+# Live use: quadpf replay | quadpf stream at 100 Hz for float and fixed, the largest
+# particle count within the budget (99th percentile 10 ms, none over 50 ms) and its
+# results judged as make accept judges them; real time, minutes: a quiet machine.
+latency: $(STAMP)
+	mkdir -p $(BUILD)
+	$(BIN)/python -m quadpf.latency --out $(BUILD)/latency.json
 
 accept: $(STAMP)
 	mkdir -p $(BUILD)

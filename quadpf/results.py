@@ -1,5 +1,5 @@
 """``make results`` (``python -m quadpf.results``): ``docs/results.md`` rendered from the
-JSON files the other targets write (``make sim``, ``accept``, ``scenes``, ``bench``,
+JSON files the other targets write (``make sim``, ``accept``, ``scenes``, ``latency``, ``bench``,
 ``lane-size``, ``bitstream``), each table with the command that measured it, the
 commit and the machine (``golden.provenance``). A target not run yet is named with the
 command that fills its table; nothing is typed in by hand.
@@ -220,7 +220,50 @@ def _bitstreams(build):
     return "".join(parts)
 
 
-SECTIONS = (_sim, _accept, _scenes, _bench, _lane_sizes, _bitstreams)
+def _within(fig, doc):
+    """A stream's figures within ``make latency``'s budget."""
+    return fig["latency_p99_ms"] <= doc["p99_ms"] and fig["latency_max_ms"] <= doc["max_ms"] and not fig["late"]
+
+
+def _latency(build):
+    doc = _load(build / "latency.json")
+    head = "## Live use at 100 Hz (`make latency`)\n"
+    if doc is None:
+        return head + "\nNot measured yet: run `make latency`.\n"
+    parts = [head, _measured(doc, "make latency") + f" `quadpf replay` at {doc['rate']:g} times the recorded "
+             f"rate into `quadpf stream`; the budget: 99th percentile within {doc['p99_ms']:g} ms, none over "
+             f"{doc['max_ms']:g} ms, none late.\n"]
+    for backend, r in doc["backends"].items():
+        rows = [(f"{x['particles']:,}", f"{x['latency_median_ms']:.2f}", f"{x['latency_p99_ms']:.2f}",
+                 f"{x['latency_max_ms']:.2f}", f"{x['work_median_ms']:.2f}", f"{x['work_p99_ms']:.2f}",
+                 f"{x['lag_max_ms']:.1f}", x["late"], "within" if x["meets"] else "over") for x in r["ladder"]]
+        parts.append(f"**{backend}**: the largest particle count within the budget is "
+                     f"**{r['largest'] if r['largest'] is not None else 'none of the ladder'}**.\n\n"
+                     + _table(("particles", "latency median (ms)", "p99", "max", "work median (ms)", "work p99",
+                               "lag max (ms)", "late steps", "budget"), rows) + "\n")
+        for t in r.get("tried", []):
+            if not t["meets"]:
+                over = [j["scene"] for j in t["judged"] if not _within(j["stream"], doc)]
+                over += [] if _within(t["tcp"], doc) else ["the demonstration through TCP"]
+                parts.append(f"At {t['particles']:,} particles over the budget on: {', '.join(over)}.\n")
+        if r.get("judged"):
+            rows = [(j["scene"], _pct(j["map_accuracy"]), f"{1e3 * j['probe_length_error']:+.2f}",
+                     f"{j['worst_sigma']:.2f}", _pct(j["confidently_wrong"]),
+                     f"{j['stream']['latency_p99_ms']:.2f} / {j['stream']['latency_max_ms']:.2f}",
+                     "pass" if j["pass"] else "FAIL: " + ", ".join(k for k, v in j["ok"].items() if not v))
+                    for j in r["judged"]]
+            parts.append(f"At {r['largest']:,} particles, streamed and judged by `make accept`'s criteria:\n\n"
+                         + _table(("scene", "MAP = label", "probe length error (mm)", "worst error (std)",
+                                   "confidently wrong", "latency p99 / max (ms)", "criteria"), rows) + "\n")
+        if r.get("tcp"):
+            t = r["tcp"]
+            parts.append(f"Through `tcp://127.0.0.1`: latency median {t['latency_median_ms']:.2f} ms, 99th "
+                         f"percentile {t['latency_p99_ms']:.2f} ms, max {t['latency_max_ms']:.2f} ms, "
+                         f"{t['late']} late of {t['steps']:,} steps.\n")
+    return "\n".join(parts)
+
+
+SECTIONS = (_sim, _accept, _scenes, _latency, _bench, _lane_sizes, _bitstreams)
 
 
 def render(build):

@@ -55,3 +55,21 @@ def test_the_scene_family_table_has_calibration_and_fixed_agreement(tmp_path):
     assert ("| sensor | 4,096 | 0/1 | 98.00% | 0.40% | 0.050 | 0.30 | 0.20 | 1.50 | 0.40 | 99.80% | 12 |"
             in text)
     assert "| 99.00% / 98.00% |" in text and "99.80% (12)" in text and "FAIL: fixed_agrees" in text
+
+
+def test_the_latency_table_names_the_largest_count_and_judges_it(tmp_path):
+    fig = {"steps": 2560, "latency_median_ms": 2.5, "latency_p99_ms": 6.0, "latency_max_ms": 12.0,
+           "work_median_ms": 3.0, "work_p99_ms": 9.0, "work_max_ms": 20.0, "lag_max_ms": 14.0, "late": 0}
+    over = {**fig, "latency_p99_ms": 14.0, "late": 3}
+    judged = {"scene": "demo", "stream": fig, "map_accuracy": 0.985, "probe_length_error": 2e-4,
+              "worst_sigma": 1.1, "confidently_wrong": 0.001, "ok": {"map_accuracy>=0.97": True}, "pass": True}
+    doc = {"rate": 1.0, "p99_ms": 10.0, "max_ms": 50.0, "provenance": provenance("make latency"),
+           "backends": {"float": {"ladder": [{"particles": 4096, **fig, "meets": True},
+                                             {"particles": 8192, **over, "meets": False}],
+                                  "largest": 4096, "judged": [judged], "tcp": fig}}}
+    (tmp_path / "latency.json").write_text(json.dumps(doc))
+    text = render(tmp_path)
+    assert "the largest particle count within the budget is **4096**" in text
+    assert "| 8,192 | 2.50 | 14.00 | 12.00 | 3.00 | 9.00 | 14.0 | 3 | over |" in text
+    assert "| demo | 98.50% | +0.20 | 1.10 | 0.10% | 6.00 / 12.00 | pass |" in text
+    assert "Through `tcp://127.0.0.1`: latency median 2.50 ms" in text
