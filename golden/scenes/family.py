@@ -45,24 +45,6 @@ def _r(x):
     return round(float(x), 4)
 
 
-def _prior(rng, truth, kind):
-    """Table 8's widths (positions +-5-10 cm, angles +-0.1 rad, shape +-3-5 cm), the
-    truth off the centre by 10-35 % of the width; a shape box stays above 5 mm; a cone's
-    scale is held."""
-    out = {}
-    for p in KINDS[kind].params:
-        v = truth[p]
-        if kind == "cone" and p == "c":
-            out[p] = [v, v]
-            continue
-        w = 0.2 if p in ANGLES else rng.uniform(0.06, 0.10) if p in "rabc" else rng.uniform(0.10, 0.20)
-        off = rng.choice([-1, 1]) * rng.uniform(0.10, 0.35) * w
-        if p in "rabc":
-            off = min(max(off, 0.005 - v + 0.5 * w), 0.45 * w)
-        out[p] = {"width": _r(w), "offset": _r(off)}
-    return out
-
-
 def _shape(rng, kind):
     """(true shape parameters, extent axes, w1 path (centre, amplitude)) of a kind, the
     body a block round the reachable part of the sheet."""
@@ -147,7 +129,8 @@ def _object(rng, name, kind, cell, ground):
                 "cycles": [float(rng.choice([1.0, 1.5, 2.0])), float(rng.choice([1.0, 1.5]))],
                 "phase": [_r(rng.uniform(0, np.pi)), _r(np.pi / 2)]}
 
-    obj = {"name": name, "kind": kind, **truth, **({"extent": ext} if ext else {}), "prior": _prior(rng, truth, kind)}
+    obj = {"name": name, "kind": kind, **truth, **({"extent": ext} if ext else {}),
+           "prior": tabletop.prior_box(rng, truth, kind)}
     return obj, path
 
 
@@ -174,7 +157,7 @@ def _draw(rng, i):
                     "cycles": [float(c) for c in [(1.0, 1.5), (1.5, 1.0), (2.0, 3.0)][int(rng.integers(3))]],
                     "phase": [_r(np.pi / 2), _r(rng.uniform(0, np.pi))]}
 
-        objects.append({"name": "plane", "kind": "plane", **g, "prior": _prior(rng, g, "plane")})
+        objects.append({"name": "plane", "kind": "plane", **g, "prior": tabletop.prior_box(rng, g, "plane")})
         paths.append(plane_path)
     else:
         def ground(x, y):

@@ -34,9 +34,10 @@ def _r(x):
     return round(float(x), 4)
 
 
-def _prior(rng, truth, kind):
-    """Table 8's widths with the truth off the centre by 10-35% of the width (the first
-    generator's rule); a cone's scale held."""
+def prior_box(rng, truth, kind):
+    """Table 8's widths (positions +-5-10 cm, angles +-0.1 rad, shape +-3-5 cm), the
+    truth off the centre by 10-35 % of the width; a shape box stays above 5 mm; a cone's
+    scale is held. Both generators' rule (family.py's too)."""
     out = {}
     for p in KINDS[kind].params:
         v = truth[p]
@@ -127,7 +128,7 @@ def _on_table(g, R, x, y, height):
 
 def _object(rng, name, kind, truth, ext=None):
     truth = {p: _r(truth.get(p, 0.0)) for p in KINDS[kind].params}  # a pose parameter left out is 0
-    obj = {"name": name, "kind": kind, **truth, "prior": _prior(rng, truth, kind)}
+    obj = {"name": name, "kind": kind, **truth, "prior": prior_box(rng, truth, kind)}
     if ext:
         obj["extent"] = ext
     return obj
