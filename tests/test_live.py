@@ -2,6 +2,7 @@
 stream give the file's probabilities; bad lines are reported and skipped; a sender
 killed mid-stream or a SIGINT loses nothing already filtered; the move budget bounds
 each step's work."""
+import dataclasses
 import json
 import signal
 import socket
@@ -231,13 +232,17 @@ def test_the_documented_python_example_runs(short, tmp_path, monkeypatch, capsys
 
 
 def test_input_faster_than_the_filter_is_counted_late_and_said(short, tmp_path):
-    """All 300 samples at once (3 s of samples in no time): the lag grows past 50 ms,
-    the late steps are counted in the result and stderr says so while it lasts."""
+    """300 samples 0.1 ms apart, all at once: the filter takes longer than their 30 ms,
+    so the lag grows past 50 ms, the late steps are counted in the result and stderr
+    says so while it lasts."""
     csv, prior = short
+    demo = read_demo(csv)
+    fast = tmp_path / "fast.csv"
+    write_demo(fast, dataclasses.replace(demo, t=demo.t * 0.01))
     res = tmp_path / "r.json"
     st = _quadpf("stream", "--prior", prior, "--particles", 1000, "--result", res, stdin=subprocess.PIPE,
                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    out, err = st.communicate(csv.read_text(), timeout=120)
+    out, err = st.communicate(fast.read_text(), timeout=120)
     assert st.returncode == 0, err
     fig = json.loads(res.read_text())["stats"]["stream"]
     assert fig["steps"] == STEPS and fig["late"] > 0 and fig["lag_max_ms"] > 50
