@@ -1,7 +1,8 @@
 """``make bench``: throughput of the float contact model and of the filter step.
 
-Prints the figures and writes them to a JSON file. One core (Numba runs single-threaded
-here). The particles are draws from the built-in demonstration's prior, evaluated at
+Prints the figures and writes them to a JSON file. The likelihood's kernels run on every
+core (Numba's prange over particles); the rest of the filter step is one core's Python.
+The particles are draws from the built-in demonstration's prior, evaluated at
 real samples of it, so the mix of kinds, distances and hard cases is the filter's own.
 """
 import argparse

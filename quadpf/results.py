@@ -162,7 +162,8 @@ def _bench(build):
                  (f"steps with a resample-move ({st['resampling_steps']}), mean",
                   "-" if st["ms_mean_with_resample_move"] is None else f"{st['ms_mean_with_resample_move']:.0f} ms"),
                  ("batch refinement after the run", f"{st['refine_s']:.2f} s")]
-        parts.append("\n" + _measured(b, "make bench") + " One core.\n\n" + _table(("figure", "value"), rows) + "\n")
+        parts.append("\n" + _measured(b, "make bench") + " The likelihood's kernels on every core.\n\n"
+                     + _table(("figure", "value"), rows) + "\n")
     if d is not None:
         rows = [(f"fixed model, {k}", f"{v / 1e6:.3f} M evaluations/s")
                 for k, v in d["fixed_model_evals_per_s"].items()]
