@@ -219,8 +219,9 @@ def main(argv=None):
     wrong = max((x["confidently_wrong"] for r in rows for x in r["seeds"]), default=float("nan"))
     agree = [r["seed_agreement"] for r in rows if r["seed_agreement"] is not None]
     print(f"{'PASS' if passed == len(rows) else 'FAIL'}: {passed}/{len(rows)} scene runs; confidently wrong on "
-          f"{100 * wrong:.2f}% of the steps at worst; seeds agree within {max(agree, default=float('nan')):.2f} std "
-          f"at worst; wrote {args.out}")
+          f"{100 * wrong:.2f}% of the steps at worst; "
+          + (f"seeds agree within {max(agree):.2f} std at worst; " if agree else "one seed; ")
+          + f"wrote {args.out}")
     return 0 if passed == len(rows) else 1
 
 
