@@ -479,7 +479,9 @@ class ParticleFilter:
             cov = cov + np.diag(self._floor(j) ** 2)
             moved = (ep is not None and ep.cls == j) or (j in self.challengers and self.challengers[j].meas)
             if moved and self.config.move_budget is not None:
-                self.queue[j] = [sel, cov]  # moved over the next steps (_spend)
+                # moved over the next steps (_spend), in a random order: the next resampling
+                # drops what is left, which must not be always the same ancestors' copies
+                self.queue[j] = [self.rng.permutation(sel), cov]
             elif ep is not None and ep.cls == j:
                 self._move(j, sel, cov, ep)
                 if prob[j] >= TOUCHED and ep.count >= self.config.touch_steps:
@@ -556,6 +558,7 @@ class ParticleFilter:
     def environment(self):
         """Every touched object's estimate (``ObjectEstimate``, in the prior's order) and
         the probe length's (``ProbeEstimate``): the filter's online environment model."""
+        self.settle()
         memory, c_memory = list(self.memory), self.c_memory
         ep = self.episode
         if ep is not None and ep.snapshot is not None:  # the object touched at the end

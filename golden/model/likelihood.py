@@ -240,6 +240,9 @@ def _log_lik(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, k, ll_none, out, flags
                                                  R_m, p_m, F, M, k)
 
 
+CHUNK = 256  # particles a thread takes at a time in _log_lik_sum
+
+
 @njit(cache=True, parallel=True)
 def _log_lik_sum(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, weight, k, ll_none, mu, out):
     """Every particle against a batch of H measurements: sum_h weight_h log L_h; ``mu``
@@ -262,8 +265,6 @@ def _log_lik_sum(kind, R_e, p_e, l, delta, c, R_m, p_m, F, M, weight, k, ll_none
                     s += weight[h] * ll
             out[i] = s
 
-
-CHUNK = 256  # particles a thread takes at a time in _log_lik_sum
 
 
 V_SAT = 1e-3  # m/s: the sliding direction's smooth saturation at tiny speeds
