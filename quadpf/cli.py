@@ -73,11 +73,22 @@ def _budget(args):
 
 
 def _cmd_stream(args):
-    from .stream import stream
+    from pathlib import Path
+
+    from .stream import check_input, stream
+    prior = read_prior(args.prior)  # the input checked before any output is opened
+    try:
+        check_input(args.input)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    for what, path in (("--out", None if args.out == "-" else args.out), ("--result", args.result)):
+        if path is not None and not Path(path).resolve().parent.is_dir():
+            raise UsageError(f"{what} {path}: its directory does not exist")
+    budget = _budget(args)
     out = sys.stdout if args.out == "-" else open(args.out, "w", encoding="utf-8")
     try:
-        stream(args.prior, args.input, out, args.result, particles=args.particles, backend=args.backend,
-               seed=args.seed, move_budget=_budget(args), refine=not args.no_refine)
+        stream(prior, args.input, out, args.result, particles=args.particles, backend=args.backend,
+               seed=args.seed, move_budget=budget, refine=not args.no_refine)
     except ValueError as e:
         raise UsageError(str(e)) from None
     finally:

@@ -82,9 +82,11 @@ class Filter:
         ``settle()`` or the next step, so the answer comes first: the same filter."""
         t0 = time.perf_counter()
         s = sample_from(sample, len(self.run) + 1, after=self.run.t[-1] if len(self.run) else None)
-        prob = self.run.step(s.t, s.p, s.q, s.wrench, settle=settle)
+        prob = self.run.step(s.t, s.p, s.q, s.wrench, settle=False)
         j = int(prob.argmax())
-        est = self.run.estimate(j)
+        est = self.run.estimate(j)  # at the answer, as the stream's line has it
+        if settle:
+            self.run.settle()
         return Step(s.t, {n: float(p) for n, p in zip(self.names, prob)}, self.names[j], est,
                     1e3 * (time.perf_counter() - t0))
 

@@ -14,6 +14,7 @@ which happens when the input comes faster than the filter goes.
 """
 import json
 import math
+import os
 import signal
 import socket
 import sys
@@ -26,7 +27,7 @@ from .io import read_demo, write_result
 from .io.sample import SampleError, SampleReader
 from .live import Filter
 
-__all__ = ["LATE_MS", "open_input", "stream", "replay", "latency_summary"]
+__all__ = ["LATE_MS", "check_input", "open_input", "stream", "replay", "latency_summary"]
 
 LATE_MS = 50.0  # a step whose output is further behind its sample's clock than this is late
 WARN_S = 1.0  # at most one "late" warning a second on stderr
@@ -44,53 +45,80 @@ def _address(spec, scheme):
     return host, int(port)
 
 
-def _lines(spec, ready=None):
-    """The input's text lines: ``-`` stdin, ``tcp://HOST:PORT`` (listens there and
-    takes one connection), ``udp://HOST:PORT`` (binds there; each datagram one or more
-    lines; an empty datagram ends the input), or a file's path. ``ready(address)`` is
-    called once listening."""
+def _lines(spec, sock):
+    """The input's text lines (``open_input``): from stdin, the connection ``sock``
+    accepts (TCP), its datagrams (UDP; each one or more lines, an empty one ends the
+    input) or the file ``spec``."""
     if spec == "-":
         yield from sys.stdin
-        return
-    if spec.startswith("tcp://"):
-        with socket.create_server(_address(spec, "tcp")) as srv:
-            if ready:
-                ready(srv.getsockname())
-            conn, _ = srv.accept()
+    elif spec.startswith("tcp://"):
+        with sock:
+            conn, _ = sock.accept()
             with conn, conn.makefile("r", encoding="utf-8", newline="\n") as f:
                 yield from f
-        return
-    if spec.startswith("udp://"):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(_address(spec, "udp"))
-            if ready:
-                ready(s.getsockname())
+    elif spec.startswith("udp://"):
+        with sock:
             while True:
-                data = s.recv(65536)
+                data = sock.recv(65536)
                 if not data:
                     return
                 yield from data.decode("utf-8", "replace").splitlines()
-        return
-    with open(spec, encoding="utf-8") as f:
-        yield from f
+    else:
+        with open(spec, encoding="utf-8") as f:
+            yield from f
 
 
-def open_input(spec, ready=None):
-    """Check the input's spec now (a ValueError naming it), then its lines lazily."""
+def check_input(spec):
+    """A ValueError naming ``spec`` unless it is -, tcp://HOST:PORT, udp://HOST:PORT or
+    an existing file."""
     for scheme in ("tcp", "udp"):
         if spec.startswith(scheme + "://"):
             _address(spec, scheme)
-    return _lines(spec, ready)
+            return
+    if spec != "-" and not os.path.isfile(spec):
+        raise ValueError(f"--in {spec!r}: no such file (expected -, tcp://HOST:PORT, udp://HOST:PORT or a file)")
+
+
+def open_input(spec, ready=None):
+    """The input's lines, lazily: ``-`` stdin, ``tcp://HOST:PORT`` (listens there and
+    takes one connection), ``udp://HOST:PORT`` (binds there) or a file's path. The spec
+    is checked and a socket bound now (a ValueError or OSError naming it), before the
+    filter is built, so a sender may connect at once; ``ready(address)`` is called once
+    bound."""
+    check_input(spec)
+    sock = None
+    if spec.startswith("tcp://"):
+        sock = socket.create_server(_address(spec, "tcp"))
+    elif spec.startswith("udp://"):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind(_address(spec, "udp"))
+        except BaseException:
+            sock.close()
+            raise
+    if sock is not None and ready:
+        ready(sock.getsockname())
+    return _lines(spec, sock)
+
+
+def _quiet_stdout():
+    """After a closed pipe: stdout to /dev/null, so the exit's flush does not fail."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except OSError:
+        pass
 
 
 @contextmanager
 def _signals():
     """SIGINT and SIGTERM set ``state['stop']``; while ``state['waiting']`` (blocked on
-    input) they raise ``_Stop`` at once, otherwise the current step finishes first."""
+    input) they raise ``_Stop`` at once, otherwise the current step finishes first. A
+    second one is the default action: it ends the process without the result."""
     state = {"stop": False, "waiting": False}
 
     def handler(signum, frame):
         state["stop"] = True
+        signal.signal(signum, signal.SIG_DFL)  # a second one stops at once, without the result
         if state["waiting"]:
             raise _Stop()
 
@@ -173,14 +201,23 @@ def stream(prior, source, out, result_path=None, particles=20000, backend="float
         except _Stop:
             pass
         except BrokenPipeError:  # the reader of our output went away: keep what was filtered
-            pass
+            if out is sys.stdout:
+                _quiet_stdout()
+        except BaseException:  # anything else: the steps filtered are written, then the error
+            if len(f) and result_path is not None:
+                _write(f, refine, latency_summary(latency, work, lag, late, bad), result_path)
+            raise
         figures = latency_summary(latency, work, lag, late, bad)
         if len(f) and result_path is not None:
-            doc = f.result(refine)
-            doc["stats"]["stream"] = figures
-            write_result(result_path, doc)
+            _write(f, refine, figures, result_path)
     _report(figures, result_path if len(f) else None, err)
     return figures
+
+
+def _write(f, refine, figures, result_path):
+    doc = f.result(refine)
+    doc["stats"]["stream"] = figures
+    write_result(result_path, doc)
 
 
 def _report(fig, result_path, err):
@@ -224,7 +261,7 @@ def _sink(to):
         try:
             yield send
         except BrokenPipeError:
-            pass
+            _quiet_stdout()
         return
     if to.startswith("tcp://"):
         addr = _address(to, "tcp")

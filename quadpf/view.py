@@ -30,7 +30,9 @@ class View:
         try:
             d = json.loads(line)
             t, prob = float(d["t"]), d["prob"]
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, AttributeError):
+            return False
+        if not isinstance(prob, dict):
             return False
         if self.names is None:
             self.names = list(prob)

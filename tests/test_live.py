@@ -248,3 +248,13 @@ def test_input_faster_than_the_filter_is_counted_late_and_said(short, tmp_path):
     assert fig["steps"] == STEPS and fig["late"] > 0 and fig["lag_max_ms"] > 50
     assert "behind the input" in err and f"late (over 50 ms behind) {fig['late']}" in err
     assert max(s["lag_ms"] for s in _lines(out)) == pytest.approx(fig["lag_max_ms"], abs=1e-3)
+
+
+def test_a_bad_input_or_output_is_refused_before_any_output(short, tmp_path, capsys):
+    csv, prior = short
+    out = tmp_path / "lines.jsonl"
+    assert main(["stream", "--prior", str(prior), "--in", str(tmp_path / "none.csv"), "--out", str(out)]) == 2
+    assert "none.csv': no such file" in capsys.readouterr().err and not out.exists()
+    assert main(["stream", "--prior", str(prior), "--in", str(csv), "--result", str(tmp_path / "no" / "r.json"),
+                 "--out", str(out)]) == 2
+    assert "its directory does not exist" in capsys.readouterr().err and not out.exists()

@@ -113,6 +113,7 @@ class SampleReader:
 
     def read(self, text):
         self.line += 1
+        lead = len(text) - len(text.lstrip())
         text = text.strip()
         if not text:
             return None
@@ -120,9 +121,9 @@ class SampleReader:
             try:
                 doc = json.loads(text)
             except json.JSONDecodeError as e:
-                raise SampleError(self.line, e.colno, f"not JSON: {e.msg}") from None
+                raise SampleError(self.line, lead + e.colno, f"not JSON: {e.msg}") from None
             if not isinstance(doc, dict):
-                raise SampleError(self.line, 1, "a JSON line must hold an object of the columns")
+                raise SampleError(self.line, 0, "a JSON line must hold an object of the columns")
             s = sample_from(doc, self.line, {c: 0 for c in DEMO_COLUMNS}, self.last_t)
         else:
             fields = [f.strip() for f in text.split(",")]
