@@ -74,7 +74,7 @@ def test_attribute_takes_the_steps_at_or_above_min_prob():
 
 
 def test_refinement_recovers_every_parameter_and_the_probe_length(base):
-    assert base["converged"] and base["fits"] == 1
+    assert base["converged"] and base["fits"] <= 2  # the second with the measured contact sigmas
     for j, o in base["objects"].items():
         assert o["refined"] and o["n_dropped"] == 0 and not o["at_edge"]
         assert o["n_samples"] == np.count_nonzero(LABELS == NAMES[j])
@@ -84,6 +84,17 @@ def test_refinement_recovers_every_parameter_and_the_probe_length(base):
     # The environment() format: prior-file names, held parameters included.
     assert set(base["objects"][2]["params"]) == {"px", "pz", "thx", "thz", "r"}
     assert np.isfinite(base["log_posterior"])
+
+
+def test_the_tip_moments_sigma_is_measured_from_the_residues(base):
+    # The demonstration's sensor: 0.02 Nm and 0.3 N per axis; across the probe the tip
+    # moment's noise is sqrt(0.02^2 + c^2 0.3^2), whatever the prior's s_M (0.33 here).
+    want = np.hypot(0.02, C_TRUE * 0.3)
+    for o in base["objects"].values():
+        assert abs(o["contact_sigmas"]["torque"] / want - 1.0) < 0.1, (o["name"], o["contact_sigmas"])
+        assert o["contact_sigmas"]["force"] >= DEMO.prior.noise.force  # never below the prior's
+    held = refine(DEMO.prior, CONST, MEAS, _prob(), *_start(1), config=RefineConfig(measure_noise=False))
+    assert all(o["contact_sigmas"]["torque"] == DEMO.prior.noise.torque for o in held["objects"].values())
 
 
 def test_two_starts_reach_the_same_optimum(base):
@@ -172,11 +183,11 @@ def test_an_undetermined_direction_keeps_the_prior_std():
     # The samples see the line's segment inside the box: at least as wide, at most the box.
     assert lap["objects"][3]["x_std"][3] <= ball["x_std"][3] < w[3] / np.sqrt(3)
     assert ball["x_std"][3] > 0.8 * w[3] / np.sqrt(12)
-    # The contact point p + r n is what the data determine: sub-millimetre at the optimum
-    # (the samples also see the funnel: the larger r, the less a sideways shift tilts the
-    # normal at the contact).
+    # The contact point p + r n is what the data determine: about a millimetre where the
+    # fit stops on the line, twenty times less than the centre (the samples also see the
+    # funnel: the larger r, the less a sideways shift tilts the normal at the contact).
     J = np.column_stack([np.eye(3), n])
-    assert np.all(np.sqrt(np.diag(J @ lap["objects"][3]["cov"][:4, :4] @ J.T)) < 1e-3)
+    assert np.all(np.sqrt(np.diag(J @ lap["objects"][3]["cov"][:4, :4] @ J.T)) < 1.2e-3)
     assert np.all(np.abs(ball["x"][:3] + ball["x"][3] * n - (centre + r * n)) < 1e-3)
     assert abs(res["probe_length"]["mean"] - C_TRUE) < 3 * res["probe_length"]["std"]
 

@@ -37,7 +37,7 @@ the 6-vector wrench), so a contact hypothesis and no contact compare on equal te
 """
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit, prange
@@ -114,6 +114,19 @@ class Constants:
         return cls(1 / sf**2, 1 / sm**2, 1 / sd**2, 1 / s0f**2, 1 / s0m**2, noise.pull_force,
                    noise.max_force, log_norm_contact, log_norm_none, -math.log(width),
                    noise.friction, sf, s0f**2 / sm**2, tuple(none_mix))
+
+    @property
+    def contact_sigmas(self):
+        """(s_F, s_M): the contact's tangential-force and tip-moment sigmas."""
+        return self.s_f, 1.0 / math.sqrt(self.k_m)
+
+    def with_contact_sigmas(self, force, torque):
+        """These constants with the contact's s_F and s_M replaced (their normalisers
+        and the tip moment's correction with them): the refinement's noise measured
+        from its residues."""
+        s_m = 1.0 / math.sqrt(self.k_m)
+        return replace(self, k_f=1 / force**2, s_f=force, k_m=1 / torque**2, k_c=self.k_c * (s_m / torque) ** 2,
+                       log_norm_contact=self.log_norm_contact - 3.0 * math.log(torque / s_m))
 
     def as_array(self):
         return np.array([self.k_f, self.k_m, self.k_d, self.s_phi, self.f_max,

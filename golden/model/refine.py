@@ -28,7 +28,9 @@ The likelihood is not smooth everywhere (the friction cone's hinge, phi's bounds
 concave (inside the cone a normal tilted away from the force lowers phi and with it the
 cone's normaliser, so log L rises towards the cone's edge): the step uses the Hessian's
 eigenvalues clipped at a small positive floor. Samples that no contact of the fitted
-object explains (mislabelled, or a pull at touch-down) are dropped and the fit redone.
+object explains (mislabelled, or a pull at touch-down) are dropped and the fit redone;
+so is the fit whose residues show other contact sigmas than the prior's
+(``_measure_noise``).
 
 The spread: the Laplace curvature sees a curved ridge (a one-sheet hyperboloid near its
 throat, a patch that leaves a tilt and a semi-axis trading off) as a narrow ellipse. So
@@ -69,6 +71,8 @@ class RefineConfig:
     chains: int = 12  # random-walk Metropolis chains for the spread (0: the Laplace covariance alone)
     sample_steps: int = 300  # steps of each chain; the first half is burn-in
     seed: int = 0
+    measure_noise: bool = True  # the contact's s_F and s_M per object from the fit's residues (``_measure_noise``)
+    force_scales: tuple = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0, 8.0)  # s_F's candidates, times the model's
     friction_max: float = 1.0  # the friction coefficient's box is [0, friction_max]
     fit_friction: bool = True  # False: mu held at the noise model's (the filter's online model)
     friction_model: str = "sliding"  # "sliding": f_t against the tip's velocity; "cone": the filter's
@@ -147,6 +151,7 @@ class _Object:
     meas: list
     batch: Batch
     weight: float
+    const: Constants  # the likelihood's, its contact sigmas this object's (``_measure_noise``)
     vel: tuple = None  # (dp_m/dt, dz/dt) (H, 3) each: the sliding model's; None: the cone's
     at: np.ndarray = None  # indices of (theta_active, mu, c) in the joint vector
 
@@ -156,25 +161,32 @@ class _Object:
         theta[:, self.cols] = Y[:, :-2]
         return geometry(np.full(Y.shape[0], self.code, dtype=np.int64), theta) + (np.ascontiguousarray(Y[:, -1]),)
 
-    def nll(self, Y, const):
-        """-sum_h w_h log L(z_h | row) for every row of Y."""
+    def nll(self, Y, const=None):
+        """-sum_h w_h log L(z_h | row) for every row of Y (under ``const``, default the object's)."""
+        const = self.const if const is None else const
         if self.vel is not None:
             return -sliding_log_lik_sum(*self.geometry(Y), self.batch, *self.vel, const, Y[:, -2])
         return -log_lik_sum(*self.geometry(Y), self.batch, const, mu=Y[:, -2])
 
-    def sample_ll(self, y, const):
+    def sample_ll(self, y):
         """log L(z_h | y) of each sample (H,), unweighted."""
         args = self.geometry(y[None])
         if self.vel is not None:
-            return sliding_log_lik_each(*args, self.batch, *self.vel, const, float(y[-2]))
-        const = replace(const, mu=float(y[-2]))
+            return sliding_log_lik_each(*args, self.batch, *self.vel, self.const, float(y[-2]))
+        const = replace(self.const, mu=float(y[-2]))
         return np.array([log_lik(*args, m, const)[0][0] for m in self.meas])
 
-    def drop(self, bad, const):
+    def tip_moments(self, c):
+        """The tip moments m - c (z x f) of the samples (H, 3): the sensor's noise and
+        the force noise's share, or what a point contact does not explain."""
+        z = self.batch.R_m[:, :, 2]
+        return self.batch.torque - c * np.cross(z, self.batch.force)
+
+    def drop(self, bad):
         """Remove the samples ``bad`` (H,) bool."""
         keep = ~bad
         self.steps, self.meas = self.steps[keep], [m for m, k in zip(self.meas, keep) if k]
-        self.batch = Batch.stack(self.meas, np.full(self.steps.size, self.weight), const)
+        self.batch = Batch.stack(self.meas, np.full(self.steps.size, self.weight), self.const)
         if self.vel is not None:
             self.vel = (self.vel[0][keep], self.vel[1][keep])
 
@@ -188,13 +200,13 @@ def _stencil(m):
     return np.vstack([np.zeros((1, m)), eye, -eye, a + b, a - b, -a + b, -a - b]), iu, ku
 
 
-def _derivatives(obj, y, h, const):
+def _derivatives(obj, y, h):
     """f, gradient and Hessian of obj's -log L at y (m,) by central differences with
     steps h (m,), all points in one log_lik_sum call."""
     m = y.size
     S, iu, ku = _stencil(m)
     for _ in range(4):  # a non-finite point (degenerate normal): smaller steps
-        v = obj.nll(y + S * h, const)
+        v = obj.nll(y + S * h)
         if np.all(np.isfinite(v)):
             break
         h = h / 8.0
@@ -211,8 +223,8 @@ def _derivatives(obj, y, h, const):
 class _Problem:
     """The joint vector x = (theta_1_active, mu_1, ..., theta_J_active, mu_J, c) over ``objs``."""
 
-    def __init__(self, objs, c_box, const):
-        self.objs, self.const = objs, const
+    def __init__(self, objs, c_box):
+        self.objs = objs
         off = 0
         for o in objs:
             d = o.cols.size + 1
@@ -231,14 +243,14 @@ class _Problem:
 
     def f_rows(self, X):
         """-log L at each row of X (K, n), one log_lik_sum call per object."""
-        return sum(o.nll(X[:, o.at], self.const) for o in self.objs)
+        return sum(o.nll(X[:, o.at]) for o in self.objs)
 
     def derivatives(self, x, s, cfg):
         """Joint f, gradient and Hessian (the arrow: object blocks joined through c)."""
         f, g, H = 0.0, np.zeros(self.n), np.zeros((self.n, self.n))
         for o in self.objs:
             h = np.maximum(cfg.fd_step * s[o.at], 1e-7)
-            fj, gj, Hj = _derivatives(o, x[o.at], h, self.const)
+            fj, gj, Hj = _derivatives(o, x[o.at], h)
             f += fj
             g[o.at] += gj
             H[np.ix_(o.at, o.at)] += Hj
@@ -385,7 +397,8 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
       ``objects``: {j: {name, kind, refined, columns (active PARAMS names), x, x_std,
         cov ((d+2, d+2) over (x, mu, c)), params, std (prior-file names, as ``environment()``),
         at_edge (names fitted to the box edge), friction {mean, std, at_edge, fitted: the
-        object's fitted mu, or the noise model's when not refined}, n_samples, n_dropped,
+        object's fitted mu, or the noise model's when not refined}, contact_sigmas {force,
+        torque} (refined objects: the s_F and s_M its fit used), n_samples, n_dropped,
         dropped_steps}};
         an object with fewer than d + 1 samples keeps its online estimate (refined False);
       ``probe_length``: {mean, std, at_edge, refined};
@@ -426,7 +439,7 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
         mu_box = (0.0, config.friction_max) if config.fit_friction else (mu0, mu0 + 1e-12)  # held: a null width
         objs.append(_Object(j, cols, np.append(lo9[cols], mu_box[0]), np.append(hi9[cols], mu_box[1]),
                             theta, mu0, kind.code, steps, meas,
-                            Batch.stack(meas, np.full(steps.size, stride), const), stride,
+                            Batch.stack(meas, np.full(steps.size, stride), const), stride, const,
                             None if vel is None else (vel[0][steps], vel[1][steps])))
 
     iterations, fits, converged, problem = 0, 0, False, None
@@ -434,7 +447,7 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
     for rnd in range(config.outlier_rounds + 1):
         if not objs:
             break
-        problem = _Problem(objs, c_box, const)
+        problem = _Problem(objs, c_box)
         x0, s = np.empty(problem.n), np.empty(problem.n)
         for o in objs:  # the start, then the previous fit's optimum
             x0[o.at[:-2]], s[o.at[:-2]] = o.base[o.cols], info[o.j]["std"][o.cols]
@@ -446,7 +459,8 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
         for o in objs:
             o.base = o.base.copy()
             o.base[o.cols], o.mu = x[o.at[:-2]], float(x[o.at[-2]])
-        if rnd == config.outlier_rounds or not _drop_outliers(objs, x, info, const, config):
+        remeasured = config.measure_noise and _measure_noise(objs, x, const, config)
+        if rnd == config.outlier_rounds or not (_drop_outliers(objs, x, info, config) or remeasured):
             break
         for o in objs:
             info[o.j]["n_samples"] = int(o.steps.size)
@@ -480,7 +494,8 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
             std = np.sqrt(np.diag(cov))[:-2]
             entry.update(at_edge=tuple(n for n, e in zip(names, edge[o.at[:-2]]) if e), n_samples=int(o.steps.size),
                          friction=dict(mean=float(x[o.at[-2]]), std=float(np.sqrt(cov[-2, -2])),
-                                       at_edge=bool(edge[o.at[-2]]), fitted=config.fit_friction))
+                                       at_edge=bool(edge[o.at[-2]]), fitted=config.fit_friction),
+                         contact_sigmas=dict(zip(("force", "torque"), o.const.contact_sigmas)))
             labels += [(j, n) for n in names] + [(j, "mu")]
         else:  # too few samples: the online estimate
             xj, std = d["start"][cols], d["std"][cols]
@@ -499,12 +514,42 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
             "log_posterior": float(log_post), "seconds": time.perf_counter() - t0}
 
 
-def _drop_outliers(objs, x, info, const, cfg):
+def _measure_noise(objs, x, const, cfg):
+    """Give each object the contact sigmas its residues at x show; True if any changed
+    by more than 5%. The tip moment's s_M is the sensor's torque noise and the force
+    noise's lever c |z x n_f| together, which the prior's s_M need not match (twice
+    the force noise makes it 0.09 Nm for a prior's 0.05): weighting by a smaller one
+    than the residue's overstates what the moment says of c, and the probe length
+    follows the moment's noise. So s_M is measured, robustly (the median of |t_perp|^2
+    over 2 ln 2, a 2-D Gaussian's), from the moments across the probe (along it they
+    carry no c), floored at the sensor's own torque sigma. A friction law the model
+    does not hold (mu varying along a stroke, stick-slip) leaves a tangential residue
+    the prior's s_F understates, through which it tilts the normals and moves c: s_F is
+    the maximum-likelihood one among ``force_scales`` times the prior's (never less)."""
+    s_f0, _ = const.contact_sigmas
+    floor = 1.0 / np.sqrt(const.k0_m)
+    changed = False
+    for o in objs:
+        y = x[o.at]
+        z = o.batch.R_m[:, :, 2]
+        t = o.tip_moments(float(y[-1]))
+        tp = t - np.sum(t * z, axis=1)[:, None] * z
+        s_m = max(float(np.sqrt(np.median(np.sum(tp * tp, axis=1)) / (2.0 * np.log(2.0)))), floor)
+        cands = [const.with_contact_sigmas(a * s_f0, s_m) for a in cfg.force_scales]
+        nll = [float(o.nll(y[None], k)[0]) for k in cands]
+        new = cands[int(np.argmin(nll))]
+        old = np.array(o.const.contact_sigmas)
+        changed |= bool(np.any(np.abs(np.array(new.contact_sigmas) / old - 1.0) > 0.05))
+        o.const = new
+    return changed
+
+
+def _drop_outliers(objs, x, info, cfg):
     """Drop the samples whose -2 log L at x exceeds an ideal contact's by more than
     outlier_chi2; True if any went. A gross outlier drags the fit, so that good samples
     exceed the limit too: only the worst go first (above a tenth of the worst excess),
     the refit then shows which others remain."""
-    excess = [2.0 * (const.log_ideal_contact - o.sample_ll(x[o.at], const)) for o in objs]
+    excess = [2.0 * (o.const.log_ideal_contact - o.sample_ll(x[o.at])) for o in objs]
     worst = max(float(np.max(np.nan_to_num(e, nan=np.inf))) for e in excess)
     if not worst > cfg.outlier_chi2:
         return False
@@ -514,7 +559,7 @@ def _drop_outliers(objs, x, info, const, cfg):
         if bad.any():
             d = info[o.j]
             d["dropped"] = np.sort(np.append(d["dropped"], o.steps[bad]))
-            o.drop(bad, const)
+            o.drop(bad)
     return True
 
 
@@ -662,6 +707,7 @@ def refine_environment(prior, const, measurements, prob, objects, probe, t=None)
                "friction": {e["name"]: {k: e["friction"][k] for k in ("mean", "std", "at_edge")}
                             for e in ref["objects"].values() if e["friction"]["fitted"]},
                "friction_model": ref.get("friction_model", "cone"),
+               "contact_sigmas": {e["name"]: e["contact_sigmas"] for e in ref["objects"].values() if e["refined"]},
                "spread": {k: v for k, v in ref.get("spread", {"method": "none"}).items()
                           if k != "seconds"}}  # (the file stays reproducible)
     if pl["at_edge"]:
