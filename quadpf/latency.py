@@ -27,12 +27,12 @@ from golden.scenes.family import family
 from golden.scenes.score import score
 from golden.scenes.synth import synthesize
 
+from .budget import MAX_MS, P99_MS, meets
 from .io import read_scene, write_demo, write_prior
 
 LADDERS = {"float": (1024, 2048, 4096, 8192, 12288, 16384, 20000, 24576, 32768),
            "fixed": (128, 256, 512, 1024, 2048, 4096)}  # the bit-accurate model is NumPy integers: slow
 REPEAT = 2  # runs of each particle count: the machine's noise moves a 99th percentile by a ms
-P99_MS, MAX_MS = 10.0, 50.0  # the live budget: a 100 Hz sample period, and no step later than 50 ms
 FAMILY_SCENES = (24, 29)  # the second generator: a cylinder beside a sphere on its axis line; friction laws
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -76,10 +76,6 @@ def as_result(doc):
     return ns(names=doc["names"], prob=doc["prob"], map=doc["map"],
               objects=[ns(name=o["name"], params=o["params"], std=o["std"]) for o in doc["objects"]],
               probe_length=ns(mean=doc["probe_length"]["mean"], std=doc["probe_length"]["std"]))
-
-
-def meets(fig):
-    return fig["latency_p99_ms"] <= P99_MS and fig["latency_max_ms"] <= MAX_MS and fig["late"] == 0
 
 
 def scenes(workdir):

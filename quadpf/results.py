@@ -10,6 +10,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from .budget import meets
 from .io import atomic_write
 
 __all__ = ["render", "main"]
@@ -221,11 +222,6 @@ def _bitstreams(build):
     return "".join(parts)
 
 
-def _within(fig, doc):
-    """A stream's figures within ``make latency``'s budget."""
-    return fig["latency_p99_ms"] <= doc["p99_ms"] and fig["latency_max_ms"] <= doc["max_ms"] and not fig["late"]
-
-
 def _latency(build):
     doc = _load(build / "latency.json")
     head = "## Live use at 100 Hz (`make latency`)\n"
@@ -244,8 +240,8 @@ def _latency(build):
                                "lag max (ms)", "late steps", "budget"), rows) + "\n")
         for t in r.get("tried", []):
             if not t["meets"]:
-                over = [j["scene"] for j in t["judged"] if not _within(j["stream"], doc)]
-                over += [] if _within(t["tcp"], doc) else ["the demonstration through TCP"]
+                over = [j["scene"] for j in t["judged"] if not meets(j["stream"], doc["p99_ms"], doc["max_ms"])]
+                over += [] if meets(t["tcp"], doc["p99_ms"], doc["max_ms"]) else ["the demonstration through TCP"]
                 parts.append(f"At {t['particles']:,} particles over the budget on: {', '.join(over)}.\n")
         if r.get("judged"):
             rows = [(j["scene"], _pct(j["map_accuracy"]), f"{1e3 * j['probe_length_error']:+.2f}",
