@@ -14,8 +14,10 @@ from golden.scenes.score import score
 # the last session measured 99.6% or more.
 MAP_FLOOR = {"07": 0.93}
 # Open defects (issue 26), kept visible: strict, so the test fails once they pass.
-KNOWN = {36: "small tilts see the probe length weakly: 1.67 mm off with a reported std of 1.1 mm",
-         46: "twice the prior's sensor noise: the probe length 1.26 mm off, reported std 1.67 mm"}
+KNOWN = {36: "small tilts see the probe length weakly: only the tip moment does (a distance-only fit's std "
+             "12 mm), to 1.05 mm; 1.67 mm off, 1.5 std",
+         46: "twice the prior's sensor noise: the probe length 1.00 mm off (1.26 before the refinement measured "
+             "s_M); a distance-only fit gives +0.12 mm, the rest is the force channel's untold friction law"}
 
 
 def _scenes():

@@ -62,7 +62,7 @@ from .prior import Prior
 class RefineConfig:
     min_prob: float = 0.9  # a step belongs to object j when the filter's P(O=j) >= this
     max_samples: int = 1500  # per object, thinned evenly (weights = the stride) beyond this
-    max_iter: int = 50  # Hessian evaluations per fit
+    max_iter: int = 200  # Hessian evaluations per fit (a curved ridge takes a hundred or so)
     outlier_chi2: float = 25.0  # drop samples whose -2 log L exceeds an ideal contact's by more, refit
     outlier_rounds: int = 4  # at most this many drop-and-refit rounds (gross outliers first)
     fd_step: float = 0.2  # finite-difference step, in units of the current std
