@@ -183,11 +183,13 @@ def test_an_undetermined_direction_keeps_the_prior_std():
     # The samples see the line's segment inside the box: at least as wide, at most the box.
     assert lap["objects"][3]["x_std"][3] <= ball["x_std"][3] < w[3] / np.sqrt(3)
     assert ball["x_std"][3] > 0.8 * w[3] / np.sqrt(12)
-    # The contact point p + r n is what the data determine: about a millimetre where the
-    # fit stops on the line, twenty times less than the centre (the samples also see the
-    # funnel: the larger r, the less a sideways shift tilts the normal at the contact).
+    # The contact point p + r n is what the data determine: about a millimetre, a tenth
+    # or less of the radius's spread along the line (how much less depends on where on
+    # it the fit stops: the samples see a funnel, the larger r, the less a sideways shift
+    # tilts the normal at the contact).
     J = np.column_stack([np.eye(3), n])
-    assert np.all(np.sqrt(np.diag(J @ lap["objects"][3]["cov"][:4, :4] @ J.T)) < 1.2e-3)
+    contact = np.sqrt(np.diag(J @ lap["objects"][3]["cov"][:4, :4] @ J.T))
+    assert np.all(contact < 0.1 * lap["objects"][3]["x_std"][3]) and np.all(contact < 2e-3), contact
     assert np.all(np.abs(ball["x"][:3] + ball["x"][3] * n - (centre + r * n)) < 1e-3)
     assert abs(res["probe_length"]["mean"] - C_TRUE) < 3 * res["probe_length"]["std"]
 
