@@ -124,7 +124,7 @@ class Constants:
         """These constants with the contact's s_F and s_M replaced (their normalisers
         and the tip moment's correction with them): the refinement's noise measured
         from its residues."""
-        s_m = 1.0 / math.sqrt(self.k_m)
+        s_m = self.contact_sigmas[1]
         return replace(self, k_f=1 / force**2, s_f=force, k_m=1 / torque**2, k_c=self.k_c * (s_m / torque) ** 2,
                        log_norm_contact=self.log_norm_contact - 3.0 * math.log(torque / s_m))
 

@@ -176,11 +176,13 @@ class _Object:
         const = replace(self.const, mu=float(y[-2]))
         return np.array([log_lik(*args, m, const)[0][0] for m in self.meas])
 
-    def tip_moments(self, c):
-        """The tip moments m - c (z x f) of the samples (H, 3): the sensor's noise and
-        the force noise's share, or what a point contact does not explain."""
+    def tip_moments_across(self, c):
+        """The tip moments m - c (z x f) of the samples across the probe (H, 3): the
+        sensor's noise and the force noise's share, or what a point contact does not
+        explain (along the probe they carry nothing of c)."""
         z = self.batch.R_m[:, :, 2]
-        return self.batch.torque - c * np.cross(z, self.batch.force)
+        t = self.batch.torque - c * np.cross(z, self.batch.force)
+        return t - np.sum(t * z, axis=1)[:, None] * z
 
     def drop(self, bad):
         """Remove the samples ``bad`` (H,) bool."""
@@ -459,7 +461,8 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
         for o in objs:
             o.base = o.base.copy()
             o.base[o.cols], o.mu = x[o.at[:-2]], float(x[o.at[-2]])
-        remeasured = config.measure_noise and _measure_noise(objs, x, const, config)
+        # (re-measured only where a refit follows: the sigmas reported are the fit's)
+        remeasured = config.measure_noise and rnd < config.outlier_rounds and _measure_noise(objs, x, const, config)
         if rnd == config.outlier_rounds or not (_drop_outliers(objs, x, info, config) or remeasured):
             break
         for o in objs:
@@ -515,8 +518,8 @@ def refine(prior: Prior, const: Constants, measurements, prob, start_objects, st
 
 
 def _measure_noise(objs, x, const, cfg):
-    """Give each object the contact sigmas its residues at x show; True if any changed
-    by more than 5%. The tip moment's s_M is the sensor's torque noise and the force
+    """Give each object whose residues at x show contact sigmas more than 5% from its
+    own those sigmas; True if any did. The tip moment's s_M is the sensor's torque noise and the force
     noise's lever c |z x n_f| together, which the prior's s_M need not match (twice
     the force noise makes it 0.09 Nm for a prior's 0.05): weighting by a smaller one
     than the residue's overstates what the moment says of c, and the probe length
@@ -531,16 +534,13 @@ def _measure_noise(objs, x, const, cfg):
     changed = False
     for o in objs:
         y = x[o.at]
-        z = o.batch.R_m[:, :, 2]
-        t = o.tip_moments(float(y[-1]))
-        tp = t - np.sum(t * z, axis=1)[:, None] * z
+        tp = o.tip_moments_across(float(y[-1]))
         s_m = max(float(np.sqrt(np.median(np.sum(tp * tp, axis=1)) / (2.0 * np.log(2.0)))), floor)
         cands = [const.with_contact_sigmas(a * s_f0, s_m) for a in cfg.force_scales]
         nll = [float(o.nll(y[None], k)[0]) for k in cands]
         new = cands[int(np.argmin(nll))]
-        old = np.array(o.const.contact_sigmas)
-        changed |= bool(np.any(np.abs(np.array(new.contact_sigmas) / old - 1.0) > 0.05))
-        o.const = new
+        if np.any(np.abs(np.array(new.contact_sigmas) / np.array(o.const.contact_sigmas) - 1.0) > 0.05):
+            o.const, changed = new, True
     return changed
 
 
