@@ -1,11 +1,12 @@
 """The hybrid filter: recognition, memory, class switching, faults and determinism."""
+import copy
 import json
 
 import numpy as np
 import pytest
 
 from golden.model.estimate import RunResult
-from golden.model.filter import FilterConfig, ParticleFilter, run
+from golden.model.filter import FilterConfig, ParticleFilter, _logsumexp, run
 from golden.model.likelihood import Measurement
 from golden.scenes.demo import make_demo
 from golden.scenes.score import score, segments
@@ -52,6 +53,35 @@ def test_an_object_without_particles_comes_back():
     a, b = _segment("ball")
     prob = np.array(_steps(pf, range(a, a + 200)))
     assert np.all(np.argmax(prob[120:], axis=1) == 3)
+
+
+def test_a_class_whose_cloud_misfits_as_a_whole_is_tempered_into_the_measurement():
+    """The ball's cloud moved 6 mm off its surface, as births placed by a first contact's
+    junk force direction are: one reweighting by the next measurement costs the class
+    some 40 nats, the verdict of particles that have not seen the data; tempering moves
+    them to the episode and the measurement and gives back most of it."""
+    a, _ = _segment("ball")
+    pf = ParticleFilter(DEMO.prior, FilterConfig(particles=3000), seed=2)
+    _steps(pf, range(a + 60))
+    meas = Measurement.from_sample(DEMO.p[a + 60], DEMO.q[a + 60], DEMO.wrench[a + 60])
+
+    def class_mass(f, temper):
+        ll, lx = np.array(f._log_lik(meas)[0]), f._extent(meas)
+        lw = f.logw + ll + lx
+        if temper:
+            f._temper(3, meas, ll, lx, lw)
+        return _logsumexp(lw[f.obj == 3])
+
+    right = class_mass(copy.deepcopy(pf), False)
+    sel = np.flatnonzero(pf.obj == 3)
+    pf.theta[sel, 2] += 0.006  # pz: the ball probed from above
+    pf._geometry(sel)
+    pf.ep_ok[sel] = False
+    one_shot = class_mass(copy.deepcopy(pf), False)
+    tempered = class_mass(pf, True)
+    assert one_shot < right - 30
+    assert tempered - one_shot > 0.6 * (right - one_shot), (right, one_shot, tempered)
+    assert pf.stats["tempered"] > 0
 
 
 def test_numerical_faults_are_counted_and_the_run_goes_on():

@@ -51,3 +51,25 @@ def test_the_family_covers_every_kind_both_tilt_ends_and_the_settings():
     assert (paper.distance, paper.force, paper.torque) == (0.0025, 3.0, 0.33)
     mixed = family_demos("mixed")[0].prior.noise
     assert (mixed.distance, mixed.force, mixed.torque) == (0.0005, 3.0, 0.33)
+
+
+@pytest.mark.slow
+def test_a_class_is_not_tempered_into_the_probe_leaving_it():
+    """Scene 26 (a roll beside an elliptic bar), seed 1: at 4.35 s the probe leaves the
+    table, whose cloud then misfits as a whole; carried into that lift-off by tempering
+    (as the filter did before it asked whether the step is a contact), the run lost the
+    roll to the bar at its first contact 1.4 s later."""
+    from golden.model.filter import CHALLENGER, Run
+
+    demo = family_demos("sensor")[26]
+    end = int(np.searchsorted(demo.t, 4.45))
+    tempered = []
+    for guarded in (True, False):
+        r = Run(demo.prior, FilterConfig(particles=4096), seed=1)
+        pf = r.filter
+        if not guarded:
+            pf._temper_classes = lambda lw: np.flatnonzero(pf.prob[1:] >= CHALLENGER) + 1
+        for k in range(end):
+            r.step(demo.t[k], demo.p[k], demo.q[k], demo.wrench[k])
+        tempered.append(pf.stats["tempered"])
+    assert tempered[0] == 0 < tempered[1]

@@ -17,7 +17,9 @@ parameters (kinds.PARAMS; only the kind's own ones move) and the probe length c.
    measurement (r_t = 0, e = 0) times exp(-reset_chi2 / 2): a chi-square excess of
    ``reset_chi2`` (default 40) over a perfect fit of the 7 measured dimensions means no
    hypothesis explains z_k.
-3. Correction (eq. 26) in log weights; P(O_k = j) = the weight of class j.
+3. Correction (eq. 26) in log weights; P(O_k = j) = the weight of class j. On a contact
+   step a class whose cloud misfits the measurement is tempered into it first
+   (``_temper``, moves.Tempering).
 4. Resampling when ESS < N / 2, then a move step against impoverishment: the current
    object (the episode's class, see below) gets resample-move on its exact posterior,
    P_init(theta, c) times the likelihood of the episode's measurements (thinned to at
@@ -52,7 +54,7 @@ from .estimate import ObjectEstimate, ProbeEstimate, RunResult
 from .kinds import KINDS, geometry
 from .likelihood import Batch, Constants, Measurement, beyond_extent
 from .memory import KEPT, THINNED, Episode, ObjectMemory
-from .moves import LiuWest, RandomWalk
+from .moves import LiuWest, RandomWalk, Tempering
 from .noise import FREE_PROB, UNMEASURED, FreeSpaceNoise
 from .prior import NO_CONTACT, Prior
 from .refine import refine_environment
@@ -62,6 +64,7 @@ NEGLIGIBLE = 0.01  # a class below this probability holds no episode's particles
 CHALLENGER = 0.02  # a class this probable, not the most probable, gets moves on its own episode too
 EXPLAIN_PARTICLES = 200  # draws of each side in the commit's test (_explains_episode)
 TOUCHED = 0.9  # an episode's class this probable updates its object's memory
+TEMPER_CHI2 = 16.0  # a class whose mean fit of a measurement is this chi-square excess below ideal is tempered
 MIN_CHUNK = 16  # rows a budgeted move step moves at least (so a move always ends)
 
 
@@ -80,6 +83,7 @@ class FilterConfig:
     touch_steps: int = 10  # episode steps before an object counts as touched
     mcmc_steps: int = 2  # Metropolis steps per resample-move (at least)
     history: int = 32  # at most this many episode measurements in the move's target
+    temper: bool = True  # carry a class the measurement finds badly placed into it (moves.Tempering)
     births: bool = True  # fresh particles from the measurement-driven proposal (births.py)
     relocation: float = RELOCATION  # a touched object's prior share anywhere in its box (births.py)
     extent_margin: float = 0.02  # m: a touched object extends this far beyond the contacts seen ...
@@ -131,6 +135,7 @@ class ParticleFilter:
         self.births = Births(sp, prior.noise, self.rng, config.relocation)
         self.walk = RandomWalk(steps=config.mcmc_steps, max_steps=config.mcmc_steps + 1)
         self.shrink = LiuWest(config.discount)
+        self.temper = Tempering()
         self.memory = [None] * (self.n_obj + 1)
         self.c_memory = None  # (mean, var) of the latest probe-length posterior
         self.episode = None
@@ -146,7 +151,8 @@ class ParticleFilter:
         self.k = 0
         self.log_t2 = self.const.log_ideal_contact - 0.5 * config.reset_chi2
         self.stats = {"resets": 0, "resamples": 0, "moves": 0, "accepted": 0, "faults": 0,
-                      "flagged": 0, "kept_memories": 0}
+                      "flagged": 0, "kept_memories": 0,
+                      "tempered": 0, "temper_stages": 0}
         n = config.particles
         self.n_new = (self.n_obj + 1) * max(1, int(round(config.eps * n / (self.n_obj + 1))))
         if 2 * self.n_new > n:
@@ -234,6 +240,10 @@ class ParticleFilter:
         self.stats["flagged"] += int(np.count_nonzero(flags))
         # 3. correction (eq. 26)
         lw = self.logw + ll + lx
+        if cfg.temper and self.prob is not None:
+            ll = np.array(ll, dtype=float)
+            for j in self._temper_classes(lw):
+                self._temper(int(j), meas, ll, lx, lw)
         total = _logsumexp(lw)
         if not np.isfinite(total):  # every weight underflowed: count it, keep the prediction
             self.stats["faults"] += 1
@@ -274,6 +284,62 @@ class ParticleFilter:
         count = np.maximum(1, np.floor(n_new * share / share.sum()).astype(np.int64))
         count[0] += n_new - count.sum()
         return np.repeat(np.arange(self.n_obj + 1), count)
+
+    def _temper_classes(self, lw):
+        """The object classes to temper this step: those holding at least
+        ``CHALLENGER``, on a step the weights say is a contact (a class is not
+        carried into a measurement of the probe leaving it)."""
+        free = lw[self.obj == 0]
+        if free.size and _logsumexp(free) >= _logsumexp(lw) + np.log(0.5):
+            return []
+        return np.flatnonzero(self.prob[1:] >= CHALLENGER) + 1
+
+    def _temper(self, j, meas, ll, lx, lw):
+        """Class j's weights after ``meas`` (``lw``, its rows' ``ll`` and ``lx``, in place),
+        tempered into it (``moves.Tempering``) when its cloud misfits the measurement as a
+        whole (a chi-square excess of ``TEMPER_CHI2`` over an ideal contact) or leaves it
+        a tenth of its effective size. An object's first particles are births placed by
+        its first contacts (at 1 N the force's direction says little of the normal); one
+        reweighting at the next firm contact would take the class's mass away on the
+        evidence of those particles, not of the object. Live (``move_budget``), only the
+        stages the step's budget pays for; none when that is one."""
+        sel = np.flatnonzero(self.obj == j)
+        b, inc = self.logw[sel], ll[sel] + lx[sel]
+        if not self.temper.needed(b, inc, self.const.log_ideal_contact - 0.5 * TEMPER_CHI2):
+            return
+        ep = self.episode if self.episode is not None and self.episode.cls == j else self.challengers.get(j)
+        hist = list(ep.meas) if ep is not None else []
+        stride = float(ep.stride) if ep is not None else 1.0
+        stages = None
+        if self.config.move_budget is not None:  # live: the stages the step's budget pays for
+            stages = int(self.config.move_budget // (sel.size * (len(hist) + 1) * (self.walk.max_steps + 1)))
+            if stages < 2:  # one stage is the plain reweighting
+                return
+        box, floor, lx_j = self.space.x_box(j), np.diag(self._floor(j) ** 2), lx[sel]
+        scale = [ep.scale if ep is not None else None]
+
+        def at(phi, x, idx):
+            batch = Batch.stack(hist + [meas], [stride] * len(hist) + [phi], self.const)
+
+            def target(xs, ll=None):
+                ll = self._batch_ll(j, xs, batch) if ll is None else ll
+                return self.births.init_logpdf(j, xs, self.memory[j], self.c_memory) + ll, ll
+
+            dx = x - x.mean(axis=0)
+            cov = dx.T @ dx / x.shape[0] + floor
+            x, _, scale[0] = self.walk.move(x, target(x), target, cov, box, self.rng, self.stats, scale[0])
+            return x, self._batch_ll(j, x, Batch.stack([meas], [1.0], self.const)) + lx_j[idx]
+
+        log_mass = _logsumexp(b)
+        x, b, log_z, idx = self.temper.move(self._class_x(sel, j), b, inc, at, self.rng, self.stats,
+                                            self.const.log_ideal_contact, stages)
+        self.stats["tempered"] += 1
+        self._set_class_x(sel, j, x)
+        self._geometry(sel)
+        self.ext[sel], lx[sel] = self.ext[sel][idx], lx_j[idx]
+        self.ep_ok[sel] = False
+        ll[sel] = self._batch_ll(j, x, Batch.stack([meas], [1.0], self.const))
+        lw[sel] = log_mass + log_z + b
 
     def _extent(self, meas):
         """The objects' extent (beyond the paper): a real object ends somewhere, where

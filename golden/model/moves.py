@@ -10,12 +10,21 @@ values at every one), as small classes in the manner of Chopin's ``particles``.
   the target invariant). A cloud that collapsed onto few ancestors has a covariance far
   narrower than its posterior; its high acceptance then grows the scale move after
   move until the cloud spreads over the posterior again.
+- ``Tempering``: a class whose cloud fits a new measurement badly (its weights'
+  effective size collapses) is carried into it by adaptive tempering (Del Moral,
+  Doucet, Jasra 2006): L(z_k)^phi with phi raised from 0 to 1 in steps that halve the
+  effective size, each followed by resampling within the class and ``RandomWalk`` on
+  the episode posterior times L(z_k)^phi. The product of the steps' mean incremental
+  weights estimates the class's predictive likelihood from a cloud that fits z_k, where
+  one reweighting estimates it from the few particles that happened to fit.
 - ``LiuWest``: kernel shrinkage (Liu-West 2001, a = (3d - 1) / (2d), h^2 = 1 - a^2) for
   the classes that only wait to be needed: cheap, keeps the mean and the covariance.
 """
 from dataclasses import dataclass
 
 import numpy as np
+
+from .resample import systematic
 
 
 @dataclass
@@ -60,6 +69,72 @@ class RandomWalk:
             scale *= 0.6 if rate < self.low else 1.4 if rate > self.high else 1.0
             scale = float(np.clip(scale, self.min_scale * base, self.max_scale * base))
         return x, cur_ll, scale
+
+
+def _log_ess(b):
+    """log of the effective sample size of log weights b (normalised or not)."""
+    m = np.max(b)
+    w = np.exp(b - m)
+    return 2 * np.log(w.sum()) - np.log(np.sum(w * w))
+
+
+@dataclass
+class Tempering:
+    drop: float = 0.1  # temper when a measurement leaves less than this share of the class's ESS
+    gap: float = 2.0  # nats: a stage brings the class's mean fit at most this far below a perfect fit
+    max_stages: int = 16  # at most this many resample-move stages (the last takes what is left)
+
+    def needed(self, b, inc, floor):
+        """Whether log weights b (n,) and the measurement's log likelihoods inc (n,) call
+        for tempering: the reweighted ESS under ``drop`` times the present one, or the
+        class's predictive log likelihood (its mean incremental weight) under ``floor``
+        (a cloud that misfits as a whole keeps its ESS)."""
+        if b.size < 2 or not np.isfinite(np.max(b)):
+            return False
+        b = b - np.logaddexp.reduce(b)
+        return (np.logaddexp.reduce(b + inc) < floor
+                or _log_ess(b + inc) < np.log(self.drop) + _log_ess(b))
+
+    def move(self, x, b, inc, at, rng, stats, ideal, max_stages=None):
+        """Temper rows x (n, d), log weights b, with the measurement's log likelihoods
+        inc, into the measurement; ``ideal`` the log likelihood of a perfect fit, against
+        which a stage's share of the misfit is bounded (``gap``), so a cloud that misfits
+        as a whole moves toward the fit in stages. ``at(phi, x, idx) -> (x, inc)``: resample-move the
+        rows ``x[idx]`` on the episode posterior times L^phi and return them with their
+        inc. Returns (x, log weights after the measurement (normalised), log of the
+        class's predictive likelihood (its mean incremental weight), the ancestors of
+        the rows: ``idx`` into the rows given). ``max_stages`` in place of the
+        class's own."""
+        n = b.size
+        last = (self.max_stages if max_stages is None else max_stages) - 1
+        b = b - np.logaddexp.reduce(b)
+        idx = np.arange(n)
+        phi, log_z = 0.0, 0.0
+        for stage in range(last + 1):
+            rest = 1.0 - phi
+            goal = np.log(0.5) + _log_ess(b)
+            most = min(rest, self.gap / max(ideal - np.logaddexp.reduce(b + inc), self.gap))
+            if stage == last:
+                d = rest
+            elif _log_ess(b + most * inc) >= goal:
+                d = most
+            else:
+                lo, hi = 0.0, most
+                for _ in range(30):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if _log_ess(b + mid * inc) >= goal else (lo, mid)
+                d = max(lo, 1e-6 * rest)
+            lb = b + d * inc
+            s = np.logaddexp.reduce(lb)
+            log_z += s
+            b, phi = lb - s, phi + d
+            stats["temper_stages"] = stats.get("temper_stages", 0) + 1
+            if d >= rest:
+                break
+            pick = systematic(np.exp(b), rng)
+            idx, b = idx[pick], np.full(n, -np.log(n))
+            x, inc = at(phi, x[pick], idx)
+        return x, b, log_z, idx
 
 
 @dataclass
