@@ -289,8 +289,8 @@ class ParticleFilter:
         """The object classes to temper this step: those holding at least
         ``CHALLENGER``, on a step the weights say is a contact (a class is not
         carried into a measurement of the probe leaving it)."""
-        free = lw[self.obj == 0]
-        if free.size and _logsumexp(free) >= _logsumexp(lw) + np.log(0.5):
+        mass = np.bincount(self.obj, weights=np.exp(lw - np.max(lw)), minlength=self.n_obj + 1)
+        if not mass[0] < 0.5 * mass.sum():
             return []
         return np.flatnonzero(self.prob[1:] >= CHALLENGER) + 1
 

@@ -71,6 +71,12 @@ class RandomWalk:
         return x, cur_ll, scale
 
 
+def _lse(b):
+    """log sum exp(b), shifted by its maximum (np.logaddexp.reduce is one element at a time)."""
+    top = np.max(b)
+    return top + np.log(np.sum(np.exp(b - top))) if np.isfinite(top) else top
+
+
 def _log_ess(b):
     """log of the effective sample size of log weights b (normalised or not)."""
     m = np.max(b)
@@ -88,12 +94,20 @@ class Tempering:
         """Whether log weights b (n,) and the measurement's log likelihoods inc (n,) call
         for tempering: the reweighted ESS under ``drop`` times the present one, or the
         class's predictive log likelihood (its mean incremental weight) under ``floor``
-        (a cloud that misfits as a whole keeps its ESS)."""
-        if b.size < 2 or not np.isfinite(np.max(b)):
+        (a cloud that misfits as a whole keeps its ESS). Two passes over the rows: it
+        runs for every class on every contact step."""
+        top = np.max(b) if b.size > 1 else -np.inf
+        if not np.isfinite(top):
             return False
-        b = b - np.logaddexp.reduce(b)
-        return (np.logaddexp.reduce(b + inc) < floor
-                or _log_ess(b + inc) < np.log(self.drop) + _log_ess(b))
+        w = np.exp(b - top)
+        v = b + inc
+        v_top = np.max(v)
+        if not np.isfinite(v_top):
+            return True
+        u = np.exp(v - v_top)
+        sw, su = w.sum(), u.sum()
+        log_pred = v_top + np.log(su) - top - np.log(sw)
+        return log_pred < floor or su * su / np.sum(u * u) < self.drop * sw * sw / np.sum(w * w)
 
     def move(self, x, b, inc, at, rng, stats, ideal, max_stages=None):
         """Temper rows x (n, d), log weights b, with the measurement's log likelihoods
@@ -107,13 +121,13 @@ class Tempering:
         class's own."""
         n = b.size
         last = (self.max_stages if max_stages is None else max_stages) - 1
-        b = b - np.logaddexp.reduce(b)
+        b = b - _lse(b)
         idx = np.arange(n)
         phi, log_z = 0.0, 0.0
         for stage in range(last + 1):
             rest = 1.0 - phi
             goal = np.log(0.5) + _log_ess(b)
-            most = min(rest, self.gap / max(ideal - np.logaddexp.reduce(b + inc), self.gap))
+            most = min(rest, self.gap / max(ideal - _lse(b + inc), self.gap))
             if stage == last:
                 d = rest
             elif _log_ess(b + most * inc) >= goal:
@@ -125,7 +139,7 @@ class Tempering:
                     lo, hi = (mid, hi) if _log_ess(b + mid * inc) >= goal else (lo, mid)
                 d = max(lo, 1e-6 * rest)
             lb = b + d * inc
-            s = np.logaddexp.reduce(lb)
+            s = _lse(lb)
             log_z += s
             b, phi = lb - s, phi + d
             stats["temper_stages"] = stats.get("temper_stages", 0) + 1
