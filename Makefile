@@ -16,7 +16,8 @@ TOP     ?= hdl.top:make_top
 PRIOR   ?=
 # LANES=n: datapath lanes of the board top (default hdl.top.DEFAULT_LANES)
 LANES   ?=
-# LANE=closed|general: the datapath (make lane-size; make bitstream has closed only so far)
+# LANE=closed|general: the datapath (make lane-size; make bitstream has closed only so far);
+# make lane-size also takes LANE=halley (one pass of the general quadrics' iterating root finder)
 LANE    ?= closed
 # CHAIN=c, II=k: make lane-size's lane timing (hdl.lane.Lanes: chain, ii; default 0 and 1)
 CHAIN   ?=
@@ -96,12 +97,13 @@ bitstream: $(STAMP)
 
 # The board's datapath alone through yosys, no place and route (minutes, where a
 # bitstream takes most of an hour): $(BUILD)/lane_size/lane_size.json; LANE=general for
-# the bisection lane ($(BUILD)/lane_size-general/); CHAIN=c: hdl.lane's operation chaining
+# the bisection lane ($(BUILD)/lane_size-general/), LANE=halley for one pass of design D's
+# root finder (golden/fixed/halley.py: $(BUILD)/lane_size-halley/); CHAIN=c: hdl.lane's operation chaining
 # (additions, casts and muxes in series between registers), II=k: a particle every k cycles,
 # k products a multiplier (-chainC, -iiK appended to the directory).
 lane-size: $(STAMP)
-	$(if $(filter-out closed general,$(LANE)),$(error LANE must be closed or general, not '$(LANE)'))
-	$(BIN)/python -m hdl.size $(if $(filter general,$(LANE)),--general) $(if $(CHAIN),--chain $(CHAIN)) $(if $(II),--ii $(II)) --out $(BUILD)/lane_size$(if $(filter general,$(LANE)),-general)$(if $(CHAIN),-chain$(CHAIN))$(if $(II),-ii$(II))
+	$(if $(filter-out closed general halley,$(LANE)),$(error LANE must be closed, general or halley, not '$(LANE)'))
+	$(BIN)/python -m hdl.size --lane $(LANE) $(if $(CHAIN),--chain $(CHAIN)) $(if $(II),--ii $(II)) --out $(BUILD)/lane_size$(if $(filter-out closed,$(LANE)),-$(LANE))$(if $(CHAIN),-chain$(CHAIN))$(if $(II),-ii$(II))
 
 clean:
 	rm -rf $(VENV) $(BUILD) .pytest_cache

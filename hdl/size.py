@@ -3,8 +3,11 @@ datapath alone (``Lanes(build_lane(general), lanes, digits=1, deep=True, chain=.
 counted.  A few minutes where a bitstream takes most of an hour: the check to run
 before a build when the formats or the lane change.
 
-``python -m hdl.size [--general] [--lanes N] [--chain C] [--ii K] [--out DIR]`` prints the figures and writes
-``DIR/lane_size.json`` (default ``build/lane_size``, ``build/lane_size-general``).
+``python -m hdl.size [--general | --lane NAME] [--lanes N] [--chain C] [--ii K] [--out DIR]`` prints the
+figures and writes ``DIR/lane_size.json`` (default ``build/lane_size``, ``build/lane_size-NAME``).
+``--lane`` names a graph of ``GRAPHS``: ``closed``, ``general`` (the two lanes) or ``halley``
+(one pass of the general quadrics' iterating root finder, ``golden.fixed.halley``; a unit,
+not a lane: its loop and reorder buffer are not in it).
 """
 import argparse
 import json
@@ -13,6 +16,7 @@ from pathlib import Path
 
 from amaranth.back import rtlil
 
+from golden.fixed import halley
 from golden.fixed.lane import build_lane
 from golden.provenance import provenance
 
@@ -20,21 +24,29 @@ from .board import BuildError
 from .lane import Lanes
 from .tools import run_tool, tool_versions
 
-__all__ = ["lane_size", "main"]
+__all__ = ["GRAPHS", "lane_size", "main"]
+
+GRAPHS = {"closed": lambda: build_lane(general=False), "general": lambda: build_lane(general=True),
+          "halley": halley.build_pass}
 
 CELLS = {"lut4": "LUT4", "ccu2c": "CCU2C", "dsp": "MULT18X18D", "dpram": "TRELLIS_DPR16X4",
          "bram": "DP16KD"}
 
 
-def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1):
+def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1, lane=None):
     """Synthesise the board's lane(s) and return their cell counts: LUT4, CCU2C (two
     LUT4 each in nextpnr's count, ``lut4_equivalent``), MULT18X18D, distributed-RAM
     and block-RAM cells, flip-flops; also written to ``build_dir/lane_size.json``.
     ``chain``, ``ii``: ``hdl.lane.Lanes``' operation chaining and initiation interval
-    (0 and 1: the board's today)."""
-    build_dir = Path(build_dir or ("build/lane_size" + ("-general" if general else "")))
+    (0 and 1: the board's today). ``lane``: a name of ``GRAPHS`` (default: ``general``
+    or ``closed``, by ``general``)."""
+    lane = lane or ("general" if general else "closed")
+    if lane not in GRAPHS:
+        raise ValueError(f"lane must be one of {', '.join(GRAPHS)}, not {lane!r}")
+    general = lane == "general"
+    build_dir = Path(build_dir or ("build/lane_size" + ("" if lane == "closed" else f"-{lane}")))
     build_dir.mkdir(parents=True, exist_ok=True)
-    graph = build_lane(general=general)
+    graph = GRAPHS[lane]()
     dp = Lanes(graph, lanes, digits=1, deep=True, chain=chain, ii=ii)
     (build_dir / "lane.il").write_text(rtlil.convert(dp, name="lane"))
     script = "read_rtlil lane.il; synth_ecp5 -top lane; tee -q -o stat.json stat -json"
@@ -47,7 +59,7 @@ def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1):
     out = {name: int(cells.get(cell, 0)) for name, cell in CELLS.items()}
     out["ff"] = sum(int(v) for k, v in cells.items() if k.startswith("TRELLIS_FF"))
     out["lut4_equivalent"] = out["lut4"] + 2 * out["ccu2c"]
-    out.update(general=bool(general), lanes=lanes, chain=chain, ii=ii, nodes=len(graph.nodes),
+    out.update(lane=lane, general=bool(general), lanes=lanes, chain=chain, ii=ii, nodes=len(graph.nodes),
                latency_cycles=dp.latency, yosys_seconds=round(seconds, 1),
                tool_versions=tool_versions(["yosys"]), provenance=provenance())
     (build_dir / "lane_size.json").write_text(json.dumps(out, indent=1) + "\n")
@@ -56,7 +68,8 @@ def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m hdl.size", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--general", action="store_true", help="the bisection lane (all nine kinds)")
+    ap.add_argument("--general", action="store_true", help="the bisection lane (all nine kinds): --lane general")
+    ap.add_argument("--lane", choices=sorted(GRAPHS), help="the graph (default closed, or general with --general)")
     ap.add_argument("--lanes", type=int, default=1, help="lanes side by side (default 1)")
     ap.add_argument("--chain", type=int, default=0,
                     help="additions, casts and muxes in series between registers (default 0: one each)")
@@ -65,11 +78,13 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, help="build directory (default build/lane_size[-general])")
     args = ap.parse_args(argv)
     try:
-        r = lane_size(args.general, args.lanes, args.out, args.chain, args.ii)
+        if args.general and args.lane not in (None, "general"):
+            raise ValueError(f"--general and --lane {args.lane} contradict each other")
+        r = lane_size(args.general, args.lanes, args.out, args.chain, args.ii, args.lane)
     except (BuildError, ValueError) as e:  # a missing tool, a yosys failure, bad --lanes
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
-    print(f"{'general' if r['general'] else 'closed-form'} lane x{r['lanes']} (chain {r['chain']}, ii {r['ii']}): "
+    print(f"{r['lane']} x{r['lanes']} (chain {r['chain']}, ii {r['ii']}): "
           f"{r['lut4_equivalent']:,} LUT4 in all ({r['lut4']:,} LUT4 + {r['ccu2c']:,} CCU2C), "
           f"{r['dsp']} MULT18X18D, {r['ff']:,} FF, {r['dpram']} TRELLIS_DPR16X4, "
           f"{r['bram']} DP16KD; {r['nodes']} nodes, latency {r['latency_cycles']}")

@@ -163,6 +163,17 @@ def test_rtl_pass_equals_model(band):
     assert ovf.sum() > 10 and want["done"].sum() > 50 and regs["lam"].size >= 300
 
 
+def test_lane_size_builds_the_pass():
+    """``make lane-size LANE=halley`` synthesises this graph; a name it does not know,
+    or --general with another lane, is refused (before any synthesis)."""
+    from hdl.size import GRAPHS, lane_size
+    from hdl.size import main as size_main
+    assert len(GRAPHS["halley"]().nodes) == len(GRAPH.nodes)
+    with pytest.raises(ValueError, match="lane must be one of"):
+        lane_size(lane="newton")
+    assert size_main(["--general", "--lane", "halley"]) == 2
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=20000)
