@@ -15,15 +15,19 @@ lam' = lam / S^2; g is the same function of them). One pass, with p_i = q_i / d_
 - A = sum_i n_i v_i and B = sum_i l_i v_i^2 with v_i = n_i / d_i (g' = -4 A,
   g'' = 24 B), used only for the step, so at lower precision: an error of e in them
   makes the step's error e times the step, which the next pass removes;
-- the Newton step N = g / (4 A), the Halley step N / h with h = 1 - 3 N (B / A);
+- the Newton step N = g / (4 A), the Halley step N / h with h = 1 - 3 N (B / A)
+  (1 / h from a table);
 - the bracket end of g's sign moves to lam; lam + N / h if it is inside the new
-  bracket (its ends included: a step that rounds to zero keeps lam), else the
-  bracket's midpoint.
+  bracket (its ends included: a step that rounds to zero keeps lam), the end it
+  passed if the pass has converged (a root within a rounding of that end), else the
+  bracket's midpoint;
+- ``done``: converged (|N| and |g| small: the step just taken is within the target),
+  the bracket narrow, or g = 0.
 
-A value the step needs that does not fit its word (|v_i| >= 8192, |N| >= 64, |B / A|
->= 4096) is not a saturation: its range is tested first (comparisons against exact
-shifts, no products) and the pass bisects instead (Newton's step where only the
-Halley correction is out of range). Every other cast that can clip is the graph's
+A value the step needs that does not fit its word (|v_i| >= 4096, |N| >= 64,
+|B / A| >= 4096, h outside [1/4, 4)) is not a saturation: its range is tested first
+(comparisons against exact shifts, no products) and the pass bisects instead
+(Newton's step where only the Halley correction is out of range). Every other cast that can clip is the graph's
 flagged saturation (``evaluate``'s overflow), so no pass gives a wrong value silently.
 """
 import numpy as np
@@ -36,32 +40,33 @@ FORMATS = {
     "l_step": Fmt(18, 16),  # l' for B (the step's: one 18 x 18 chunk)
     "delta": Fmt(2, 0),    # -1, 0 (a cone) or 1
     "lam": Fmt(31, 24),    # lam' and the bracket, in (-64, 64): two 18 x 18 chunks
-    "lam_l": Fmt(33, 26),  # lam' l'_i
-    "d": Fmt(33, 25),      # d_i = 1 + 2 lam' l'_i (a divisor only)
-    "p": Fmt(31, 25),      # p_i = q_i / d_i (|p| < 32, else flagged)
-    "n": Fmt(31, 25),      # n_i = l_i p_i
-    "t": Fmt(37, 26),      # n_i p_i = l_i p_i^2
-    "g": Fmt(39, 26),      # g
-    "v": Fmt(31, 17),      # v_i = n_i / d_i (|v| < 8192, else bisect)
-    "nv": Fmt(40, 20),     # n_i v_i >= 0
-    "A": Fmt(42, 20),      # A = -g' / 4 (a divisor only)
-    "A_c": Fmt(38, 16),    # ... as B / A's
-    "lv": Fmt(31, 17),     # l_i v_i
-    "lvv": Fmt(46, 18),    # l_i v_i^2
-    "B": Fmt(48, 18),      # B = g'' / 24 (a dividend only)
-    "c": Fmt(25, 12),      # B / A (|B / A| < 4096, else Newton)
+    "lam_l": Fmt(29, 22),  # lam' l'_i
+    "d": Fmt(29, 21),      # d_i = 1 + 2 lam' l'_i (a divisor only)
+    "p": Fmt(27, 21),      # p_i = q_i / d_i (|p| < 32, else flagged)
+    "n": Fmt(27, 21),      # n_i = l_i p_i
+    "t": Fmt(33, 22),      # n_i p_i = l_i p_i^2
+    "g": Fmt(35, 22),      # g
+    "v": Fmt(27, 14),      # v_i = n_i / d_i (|v| < 4096, else bisect)
+    "nv": Fmt(39, 20),     # n_i v_i >= 0
+    "A": Fmt(41, 20),      # A = -g' / 4 (a divisor only)
+    "lv": Fmt(27, 14),     # l_i v_i
+    "lvv": Fmt(44, 16),    # l_i v_i^2
+    "B": Fmt(46, 16),      # B = g'' / 24 (a dividend only)
+    "c": Fmt(22, 9),       # B / A (|B / A| < 4096, else Newton)
     "Nc": Fmt(44, 24),     # N B / A
     "h": Fmt(47, 24),      # h = 1 - 3 N B / A, Halley's divisor of Newton's step
-    "h_step": Fmt(35, 24),  # ... in [1/4, 1024) (else Newton)
+    "inv_h": Fmt(18, 14),  # 1 / h from a table, h in [1/4, 4) (else Newton)
     "x": Fmt(33, 24),      # the step (|x| <= 4 |N| < 256)
     "cand": Fmt(34, 24),   # lam + x, compared with the bracket before its cast
 }
 N_TOL = 2.0**-12   # done: the Newton step |g / g'| at most this (lam' units)
 G_TOL = 2.0**-10   # ... and |g| at most this (near a pole g' is large where lam is far off)
 W_TOL = 2.0**-20   # done: the bracket at most this wide
-V_MAX, N_MAX, C_MAX = 13, 6, 12  # log2 of the step words' ranges (above)
-H_MIN, H_MAX = 0.25, 1024.0
+V_MAX, N_MAX, C_MAX = 12, 6, 12  # log2 of the step words' ranges (above)
+H_MIN, H_MAX = 0.25, 4.0
+INV_H_STEP_LOG2 = -9  # the 1 / h table's step (1,920 entries: two DP16KD)
 PASSES_MAX = 14    # passes before an unconverged particle is flagged
+INV_H_TABLE = 1.0 / (H_MIN + np.arange(int((H_MAX - H_MIN) * 2**-INV_H_STEP_LOG2)) * 2.0**INV_H_STEP_LOG2)
 INPUTS = ["q0", "q1", "q2", "l0", "l1", "l2", "delta", "lam", "lo", "hi"]
 
 
@@ -82,7 +87,7 @@ def halley_pass(g, q, l, delta, lam, lo, hi):
     {"lam", "lo", "hi", "done", "raise_lo", "lower_hi", "halley", "bisect"}."""
     F = FORMATS
     one = g.const(1.0, F["d"])
-    d = [g.add(one, g.wire(g.mul(lam, l[i], F["lam_l"], f"lam_l{i}"), Fmt(34, 25), 1), F["d"], f"d{i}")
+    d = [g.add(one, g.wire(g.mul(lam, l[i], F["lam_l"], f"lam_l{i}"), Fmt(30, 21), 1), F["d"], f"d{i}")
          for i in range(3)]
     p = [g.div(q[i], d[i], F["p"], f"p{i}") for i in range(3)]
     n = [g.mul(l[i], p[i], F["n"], f"n{i}") for i in range(3)]
@@ -101,30 +106,34 @@ def halley_pass(g, q, l, delta, lam, lo, hi):
         B = g.sum([g.mul(lv[i], v[i], F["lvv"]) for i in range(3)], F["B"], "B")
         n_ok = g.and_(v_ok, _below(g, gv, A, N_MAX + 2), "newton_ok")
         with g.guard(n_ok):
-            N = g.div(gv, g.wire(A, Fmt(44, 20), 2), F["lam"], "newton")
-            A_c = g.cast(A, F["A_c"])
-            c_ok = g.and_(n_ok, _below(g, B, A_c, C_MAX))
+            N = g.div(gv, g.wire(A, Fmt(43, 20), 2), F["lam"], "newton")
+            c_ok = g.and_(n_ok, _below(g, B, A, C_MAX))
             with g.guard(c_ok):
-                c = g.div(B, A_c, F["c"], "b_over_a")
+                c = g.div(B, A, F["c"], "b_over_a")
                 Nc = g.mul(N, c, F["Nc"], "n_c")
                 h = g.sub(g.const(1.0, F["h"]), g.add(g.wire(Nc, Fmt(45, 24), 1), Nc, F["h"]), F["h"], "h")
                 h_ok = g.and_(c_ok, g.and_(g.not_(g.lt(h, g.const(H_MIN, F["h"]))),
                                            g.lt(h, g.const(H_MAX, F["h"]))), "halley")
                 with g.guard(h_ok):
-                    xh = g.div(N, g.cast(h, F["h_step"]), F["x"], "x_halley")
+                    inv_h = g.lut(h, INV_H_TABLE, F["inv_h"], H_MIN, INV_H_STEP_LOG2, "inv_h")
+                    xh = g.mul(N, inv_h, F["x"], "x_halley")
             x = g.mux(h_ok, xh, g.wire(N, F["x"]), "x")
             cand = g.add(lam, x, F["cand"], "cand")
-    inside = g.all_([n_ok, g.not_(g.lt(cand, lo_n)), g.not_(g.lt(hi_n, cand))])
+    below = g.lt(cand, lo_n)
+    inside = g.all_([n_ok, g.not_(below), g.not_(g.lt(hi_n, cand))])
+    with g.guard(n_ok):
+        near = g.and_(_below(g, N, g.const(N_TOL, F["lam"]), 0), _below(g, gv, g.const(G_TOL, F["g"]), 0))
+    near = g.and_(n_ok, near, "near")
     mid = g.cast(g.wire(g.add(lo_n, hi_n, Fmt(32, 24)), Fmt(32, 25), -1), F["lam"], "mid")
     with g.guard(inside):
         stepped = g.cast(cand, F["lam"], "stepped")
-    lam_n = g.mux(inside, stepped, mid, "lam_next")
-    with g.guard(n_ok):
-        small = g.and_(_below(g, N, g.const(N_TOL, F["lam"]), 0), _below(g, gv, g.const(G_TOL, F["g"]), 0))
+    # a converging step that rounds past an end (a root within a bit or two of it) stops there
+    end = g.mux(below, lo_n, hi_n)
+    lam_n = g.mux(inside, stepped, g.mux(near, end, mid), "lam_next")
     narrow = g.not_(g.lt(g.const(W_TOL, F["lam"]), g.sub(hi_n, lo_n, Fmt(32, 24))))
-    done = g.any_([g.and_(n_ok, small), narrow, g.eq(gv, 0)])
+    done = g.any_([near, narrow, g.eq(gv, 0)])
     return {"lam": lam_n, "lo": lo_n, "hi": hi_n, "done": done, "raise_lo": raise_lo,
-            "lower_hi": lower_hi, "halley": g.and_(inside, h_ok), "bisect": g.not_(inside)}
+            "lower_hi": lower_hi, "halley": g.and_(inside, h_ok), "bisect": g.not_(g.or_(inside, near))}
 
 
 def build_pass():
