@@ -18,6 +18,7 @@ PRIOR   ?=
 LANES   ?=
 # LANE=closed|general: the datapath (make lane-size; make bitstream has closed only so far);
 # make lane-size also takes LANE=halley (one pass of the general quadrics' iterating root finder)
+# and LANE=sign-step (one step of the sign bisection: docs/design/general-root-finder.md)
 LANE    ?= closed
 # CHAIN=c, II=k: make lane-size's lane timing (hdl.lane.Lanes: chain, ii; default 0 and 1)
 CHAIN   ?=
@@ -98,11 +99,12 @@ bitstream: $(STAMP)
 # The board's datapath alone through yosys, no place and route (minutes, where a
 # bitstream takes most of an hour): $(BUILD)/lane_size/lane_size.json; LANE=general for
 # the bisection lane ($(BUILD)/lane_size-general/), LANE=halley for one pass of design D's
-# root finder (golden/fixed/halley.py: $(BUILD)/lane_size-halley/); CHAIN=c: hdl.lane's operation chaining
+# root finder (golden/fixed/halley.py: $(BUILD)/lane_size-halley/), LANE=sign-step for one step
+# of design B (golden/fixed/sign_bisection.py); CHAIN=c: hdl.lane's operation chaining
 # (additions, casts and muxes in series between registers), II=k: a particle every k cycles,
 # k products a multiplier (-chainC, -iiK appended to the directory).
 lane-size: $(STAMP)
-	$(if $(filter-out closed general halley,$(LANE)),$(error LANE must be closed, general or halley, not '$(LANE)'))
+	$(if $(filter-out closed general halley sign-step,$(LANE)),$(error LANE must be closed, general, halley or sign-step, not '$(LANE)'))
 	$(BIN)/python -m hdl.size --lane $(LANE) $(if $(CHAIN),--chain $(CHAIN)) $(if $(II),--ii $(II)) --out $(BUILD)/lane_size$(if $(filter-out closed,$(LANE)),-$(LANE))$(if $(CHAIN),-chain$(CHAIN))$(if $(II),-ii$(II))
 
 clean:

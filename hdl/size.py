@@ -5,9 +5,10 @@ before a build when the formats or the lane change.
 
 ``python -m hdl.size [--general | --lane NAME] [--lanes N] [--chain C] [--ii K] [--out DIR]`` prints the
 figures and writes ``DIR/lane_size.json`` (default ``build/lane_size``, ``build/lane_size-NAME``).
-``--lane`` names a graph of ``GRAPHS``: ``closed``, ``general`` (the two lanes) or ``halley``
+``--lane`` names a graph of ``GRAPHS``: ``closed``, ``general`` (the two lanes), ``halley``
 (one pass of the general quadrics' iterating root finder, ``golden.fixed.halley``; a unit,
-not a lane: its loop and reorder buffer are not in it).
+not a lane: its loop and reorder buffer are not in it) or ``sign-step`` (one step of the
+sign bisection, ``golden.fixed.sign_bisection``: design B's, for its size).
 """
 import argparse
 import json
@@ -16,7 +17,7 @@ from pathlib import Path
 
 from amaranth.back import rtlil
 
-from golden.fixed import halley
+from golden.fixed import halley, sign_bisection
 from golden.fixed.lane import build_lane
 from golden.provenance import provenance
 
@@ -27,7 +28,7 @@ from .tools import run_tool, tool_versions
 __all__ = ["GRAPHS", "lane_size", "main"]
 
 GRAPHS = {"closed": lambda: build_lane(general=False), "general": lambda: build_lane(general=True),
-          "halley": halley.build_pass}
+          "halley": halley.build_pass, "sign-step": sign_bisection.build_step}
 
 CELLS = {"lut4": "LUT4", "ccu2c": "CCU2C", "dsp": "MULT18X18D", "dpram": "TRELLIS_DPR16X4",
          "bram": "DP16KD"}
