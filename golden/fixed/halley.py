@@ -37,7 +37,7 @@ from .dataflow import BOOL, Fmt, Graph, evaluate
 FORMATS = {
     "q": Fmt(31, 25),      # q' (|q'| < 32)
     "l": Fmt(30, 28),      # l' (|l'| <= 1), the lane's shape
-    "l_step": Fmt(18, 16),  # l' for B (the step's: one 18 x 18 chunk)
+    "l_step": Fmt(18, 16),  # l' in B = sum l'_i v_i^2 (one 18 x 18 chunk)
     "delta": Fmt(2, 0),    # -1, 0 (a cone) or 1
     "lam": Fmt(31, 24),    # lam' and the bracket, in (-64, 64): two 18 x 18 chunks
     "lam_l": Fmt(29, 22),  # lam' l'_i
