@@ -146,7 +146,7 @@ def test_compiled_pass_equals_numpy(band):
 
 
 def test_rtl_pass_equals_model(band):
-    """The pass as ``make lane-size LANE=halley II=2`` builds it (deep, radix 2, chain 2,
+    """The pass as ``make lane-size LANE=halley CHAIN=2 II=2`` builds it (deep, radix 2, chain 2,
     a pass every 2 cycles), Amaranth's simulator, random stalls: next lam (``ll``), next
     lo (``r``), the overflow, done and bracket bits (flags) equal the model's."""
     from sim.harness import RtlDatapath
