@@ -176,12 +176,18 @@ def _bench(build):
     return "".join(parts)
 
 
+# What each of hdl.size's graphs is, for the table (files before the ``lane`` field: by ``general``).
+LANE_NAMES = {"closed": "closed-form", "general": "general", "halley": "Halley pass (design D)",
+              "sign-step": "sign-bisection step (design B)"}
+
+
 def _lane_sizes(build):
     head = "## Lane sizes on the ECP5 before place and route (`make lane-size`)\n"
     docs = [(p.parent.name, _load(p)) for p in sorted(build.glob("lane_size*/lane_size.json"))]
     if not docs:
         return head + "\nNot measured yet: run `make lane-size` (and `make lane-size LANE=general CHAIN=2 II=4`).\n"
-    rows = [(name, "general" if s["general"] else "closed-form", s["lanes"], s["chain"], s["ii"], s["dsp"],
+    rows = [(name, LANE_NAMES.get(s.get("lane"), "general" if s["general"] else "closed-form"), s["lanes"],
+             s["chain"], s["ii"], s["dsp"],
              f"{s['lut4_equivalent']:,}", f"{s['ff']:,}", s["bram"], s["dpram"], s["latency_cycles"], s["nodes"],
              (s.get("provenance") or {}).get("commit", "-"))
             for name, s in docs]

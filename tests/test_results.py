@@ -73,3 +73,17 @@ def test_the_latency_table_names_the_largest_count_and_judges_it(tmp_path):
     assert "| 8,192 | 2.50 | 14.00 | 12.00 | 3.00 | 9.00 | 14.0 | 3 | over |" in text
     assert "| demo | 98.50% | +0.20 | 1.10 | 0.10% | 6.00 / 12.00 | pass |" in text
     assert "Through `tcp://127.0.0.1`: latency median 2.50 ms" in text
+
+
+def test_the_lane_size_table_names_each_graph(tmp_path):
+    """make lane-size's graphs by what they are: a closed-form lane, the root finder's
+    Halley pass (a unit, not a lane), an older file without the ``lane`` field."""
+    size = {"lanes": 1, "chain": 2, "ii": 2, "dsp": 36, "lut4_equivalent": 26002, "ff": 20940, "bram": 8,
+            "dpram": 0, "latency_cycles": 131, "nodes": 500}
+    for name, extra in (("lane_size-halley-chain2-ii2", {"lane": "halley", "general": False}),
+                        ("lane_size", {"general": False})):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "lane_size.json").write_text(json.dumps({**size, **extra}))
+    text = render(tmp_path)
+    assert "| lane_size-halley-chain2-ii2 | Halley pass (design D) | 1 | 2 | 2 | 36 | 26,002 |" in text
+    assert "| lane_size | closed-form | 1 |" in text
