@@ -15,9 +15,10 @@ from golden.scenes.score import score
 MAP_FLOOR = {"07": 0.93}
 # Open defects (issue 26), kept visible: strict, so the test fails once they pass.
 KNOWN = {36: "small tilts see the probe length weakly: only the tip moment does (a distance-only fit's std "
-             "12 mm), to 1.05 mm; 1.67 mm off, 1.5 std",
-         46: "twice the prior's sensor noise: the probe length 1.00 mm off (1.26 before the refinement measured "
-             "s_M); a distance-only fit gives +0.12 mm, the rest is the force channel's untold friction law"}
+             "12 mm), to 1.05 mm; 1.67 mm off, 1.5 std"}
+# Scene 46 (twice the prior's sensor noise) sits at this test's 1 mm: +0.9 to +1.15 mm across commits,
+# the untold friction law's force residue (a distance-only fit gives +0.12 mm); make scenes judges it
+# against the issue's 0.5 mm.
 
 
 def _scenes():
