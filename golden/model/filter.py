@@ -55,6 +55,7 @@ from .kinds import KINDS, geometry
 from .likelihood import Batch, Constants, Measurement, beyond_extent
 from .memory import KEPT, THINNED, Episode, ObjectMemory
 from .moves import LiuWest, RandomWalk, Tempering
+from .moves import logsumexp as _logsumexp
 from .noise import FREE_PROB, UNMEASURED, FreeSpaceNoise
 from .prior import NO_CONTACT, Prior
 from .refine import refine_environment
@@ -107,13 +108,6 @@ class FilterConfig:
             raise ConfigError(f"relocation must lie in (0, 1), got {self.relocation}")
         if self.move_budget is not None and self.move_budget < 1:
             raise ConfigError(f"move_budget must be a positive number of evaluations, got {self.move_budget}")
-
-
-def _logsumexp(x):
-    m = np.max(x)
-    if not np.isfinite(m):
-        return m
-    return m + np.log(np.sum(np.exp(x - m)))
 
 
 class ParticleFilter:

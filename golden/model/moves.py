@@ -71,10 +71,12 @@ class RandomWalk:
         return x, cur_ll, scale
 
 
-def _lse(b):
-    """log sum exp(b), shifted by its maximum (np.logaddexp.reduce is one element at a time)."""
-    top = np.max(b)
-    return top + np.log(np.sum(np.exp(b - top))) if np.isfinite(top) else top
+def logsumexp(x):
+    """log sum exp(x), shifted by its maximum (np.logaddexp.reduce is one element at a time)."""
+    m = np.max(x)
+    if not np.isfinite(m):
+        return m
+    return m + np.log(np.sum(np.exp(x - m)))
 
 
 def _log_ess(b):
@@ -113,21 +115,21 @@ class Tempering:
         """Temper rows x (n, d), log weights b, with the measurement's log likelihoods
         inc, into the measurement; ``ideal`` the log likelihood of a perfect fit, against
         which a stage's share of the misfit is bounded (``gap``), so a cloud that misfits
-        as a whole moves toward the fit in stages. ``at(phi, x, idx) -> (x, inc)``: resample-move the
-        rows ``x[idx]`` on the episode posterior times L^phi and return them with their
-        inc. Returns (x, log weights after the measurement (normalised), log of the
-        class's predictive likelihood (its mean incremental weight), the ancestors of
-        the rows: ``idx`` into the rows given). ``max_stages`` in place of the
-        class's own."""
+        as a whole moves toward the fit in stages. ``at(phi, x, idx) -> (x, inc)``:
+        resample-move the resampled rows x (their ancestors ``idx`` among the rows given)
+        on the episode posterior times L^phi and return them with their inc. Returns (x,
+        log weights after the measurement (normalised), log of the class's predictive
+        likelihood (its mean incremental weight), the ancestors ``idx``). ``max_stages``
+        in place of the class's own."""
         n = b.size
         last = (self.max_stages if max_stages is None else max_stages) - 1
-        b = b - _lse(b)
+        b = b - logsumexp(b)
         idx = np.arange(n)
         phi, log_z = 0.0, 0.0
         for stage in range(last + 1):
             rest = 1.0 - phi
             goal = np.log(0.5) + _log_ess(b)
-            most = min(rest, self.gap / max(ideal - _lse(b + inc), self.gap))
+            most = min(rest, self.gap / max(ideal - logsumexp(b + inc), self.gap))
             if stage == last:
                 d = rest
             elif _log_ess(b + most * inc) >= goal:
@@ -139,7 +141,7 @@ class Tempering:
                     lo, hi = (mid, hi) if _log_ess(b + mid * inc) >= goal else (lo, mid)
                 d = max(lo, 1e-6 * rest)
             lb = b + d * inc
-            s = _lse(lb)
+            s = logsumexp(lb)
             log_z += s
             b, phi = lb - s, phi + d
             stats["temper_stages"] = stats.get("temper_stages", 0) + 1
