@@ -56,8 +56,10 @@ from .ops import Op
 
 INT64_BITS = 62  # intermediate results up to this many bits are computed in int64
 # batches of at least this many rows run the graph compiled by Numba (``compiled``),
-# when it fits int64; None: always NumPy
-COMPILED_MIN_ROWS = 4096
+# when it fits int64; None: always NumPy. The kernel is the faster at every size
+# (the closed-form lane, this 2-core machine: 1.3 against 4.0 ms at 64 rows, 1.8
+# against 7.3 ms at 4,096, prepare() included)
+COMPILED_MIN_ROWS = 1
 
 
 @dataclass(frozen=True)

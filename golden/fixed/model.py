@@ -12,6 +12,8 @@ from .formats import FORMATS as F
 from .host import anchor_point, cone_table, flags_of, pe_registers, prepare, prepare_measurement, prepare_particles
 from .lane import CONE_TABLE, build_lane
 
+MEASURED_CACHE = 4096  # measurements whose registers a FixedModel keeps
+
 
 @dataclass
 class FixedModel(BackendBase):
@@ -25,6 +27,21 @@ class FixedModel(BackendBase):
     def __post_init__(self):
         self.graph = build_lane(self.steps, self.general)
         self.tables = {CONE_TABLE: cone_table(self.noise)}  # (checks the noise model)
+        self._measured = {}  # a batch's measurement registers, by the measurement and the noise model
+
+    def _measurement(self, batch, h, const):
+        """``prepare_measurement`` of the batch's h-th measurement, once per measurement
+        and noise model: a resample-move's episode is the same few dozen every step, and
+        quantising them in Python was most of a live step (30 of 60 ms at 4,096 particles)."""
+        key = (batch.R_m[h].tobytes(), batch.p_m[h].tobytes(), batch.force[h].tobytes(),
+               batch.torque[h].tobytes(), const)
+        regs = self._measured.get(key)
+        if regs is None:
+            if len(self._measured) >= MEASURED_CACHE:
+                self._measured.clear()
+            regs = self._measured[key] = prepare_measurement(
+                Measurement(batch.R_m[h], batch.p_m[h], batch.force[h], batch.torque[h]), const)
+        return regs
 
     def evaluate_regs(self, particle, meas_regs):
         """Integer registers in, integer outputs (ll, r) and flags out."""
@@ -44,8 +61,7 @@ class FixedModel(BackendBase):
         kind, R_e, p_e, l, delta, c = geometry
         n, H = kind.shape[0], batch.weight.shape[0]
         regs = prepare_particles(kind, R_e, p_e, l, delta, c, self.general)
-        metas = [prepare_measurement(Measurement(batch.R_m[h], batch.p_m[h], batch.force[h],
-                                                 batch.torque[h]), const) for h in range(H)]
+        metas = [self._measurement(batch, h, const) for h in range(H)]
         # one evaluation over the n x H (particle, measurement) pairs; only p_e depends
         # on the measurement (its anchor), once per anchor cell
         pes = {}
