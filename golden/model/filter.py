@@ -311,6 +311,8 @@ class ParticleFilter:
                 return
         box, floor, lx_j = self.space.x_box(j), np.diag(self._floor(j) ** 2), lx[sel]
         scale = [ep.scale if ep is not None else None]
+        now = Batch.stack([meas], [1.0], self.const)
+        moved_ll = [ll[sel]]  # the measurement's log-likelihood of the rows as the last stage left them
 
         def at(phi, x, idx):
             batch = Batch.stack(hist + [meas], [stride] * len(hist) + [phi], self.const)
@@ -322,7 +324,8 @@ class ParticleFilter:
             dx = x - x.mean(axis=0)
             cov = dx.T @ dx / x.shape[0] + floor
             x, _, scale[0] = self.walk.move(x, target(x), target, cov, box, self.rng, self.stats, scale[0])
-            return x, self._batch_ll(j, x, Batch.stack([meas], [1.0], self.const)) + lx_j[idx]
+            moved_ll[0] = self._batch_ll(j, x, now)
+            return x, moved_ll[0] + lx_j[idx]
 
         log_mass = _logsumexp(b)
         x, b, log_z, idx = self.temper.move(self._class_x(sel, j), b, inc, at, self.rng, self.stats,
@@ -332,7 +335,7 @@ class ParticleFilter:
         self._geometry(sel)
         self.ext[sel], lx[sel] = self.ext[sel][idx], lx_j[idx]
         self.ep_ok[sel] = False
-        ll[sel] = self._batch_ll(j, x, Batch.stack([meas], [1.0], self.const))
+        ll[sel] = moved_ll[0]
         lw[sel] = log_mass + log_z + b
 
     def _extent(self, meas):
