@@ -34,17 +34,14 @@ CELLS = {"lut4": "LUT4", "ccu2c": "CCU2C", "dsp": "MULT18X18D", "dpram": "TRELLI
          "bram": "DP16KD"}
 
 
-def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1, lane=None):
+def lane_size(lane="closed", lanes=1, build_dir=None, chain=0, ii=1):
     """Synthesise the board's lane(s) and return their cell counts: LUT4, CCU2C (two
     LUT4 each in nextpnr's count, ``lut4_equivalent``), MULT18X18D, distributed-RAM
     and block-RAM cells, flip-flops; also written to ``build_dir/lane_size.json``.
     ``chain``, ``ii``: ``hdl.lane.Lanes``' operation chaining and initiation interval
-    (0 and 1: the board's today). ``lane``: a name of ``GRAPHS`` (default: ``general``
-    or ``closed``, by ``general``)."""
-    lane = lane or ("general" if general else "closed")
+    (0 and 1: the board's today). ``lane``: a name of ``GRAPHS``."""
     if lane not in GRAPHS:
         raise ValueError(f"lane must be one of {', '.join(GRAPHS)}, not {lane!r}")
-    general = lane == "general"
     build_dir = Path(build_dir or ("build/lane_size" + ("" if lane == "closed" else f"-{lane}")))
     build_dir.mkdir(parents=True, exist_ok=True)
     graph = GRAPHS[lane]()
@@ -60,7 +57,7 @@ def lane_size(general=False, lanes=1, build_dir=None, chain=0, ii=1, lane=None):
     out = {name: int(cells.get(cell, 0)) for name, cell in CELLS.items()}
     out["ff"] = sum(int(v) for k, v in cells.items() if k.startswith("TRELLIS_FF"))
     out["lut4_equivalent"] = out["lut4"] + 2 * out["ccu2c"]
-    out.update(lane=lane, general=bool(general), lanes=lanes, chain=chain, ii=ii, nodes=len(graph.nodes),
+    out.update(lane=lane, general=lane == "general", lanes=lanes, chain=chain, ii=ii, nodes=len(graph.nodes),
                latency_cycles=dp.latency, yosys_seconds=round(seconds, 1),
                tool_versions=tool_versions(["yosys"]), provenance=provenance())
     (build_dir / "lane_size.json").write_text(json.dumps(out, indent=1) + "\n")
@@ -76,12 +73,12 @@ def main(argv=None):
                     help="additions, casts and muxes in series between registers (default 0: one each)")
     ap.add_argument("--ii", type=int, default=1,
                     help="initiation interval: a particle every II cycles, II products a multiplier (default 1)")
-    ap.add_argument("--out", type=Path, help="build directory (default build/lane_size[-general])")
+    ap.add_argument("--out", type=Path, help="build directory (default build/lane_size[-LANE])")
     args = ap.parse_args(argv)
     try:
         if args.general and args.lane not in (None, "general"):
             raise ValueError(f"--general and --lane {args.lane} contradict each other")
-        r = lane_size(args.general, args.lanes, args.out, args.chain, args.ii, args.lane)
+        r = lane_size(args.lane or ("general" if args.general else "closed"), args.lanes, args.out, args.chain, args.ii)
     except (BuildError, ValueError) as e:  # a missing tool, a yosys failure, bad --lanes
         print(f"{ap.prog}: error: {e}", file=sys.stderr)
         return 2
