@@ -102,6 +102,33 @@ def test_the_memory_keeps_a_curved_posterior():
     assert np.allclose(draws.mean(axis=0), cond.mean(axis=0), atol=0.1)
 
 
+def test_the_memorys_stacked_densities_are_the_components_bit_for_bit():
+    """The mixture's densities evaluate every component in one stacked solve, with its
+    factors computed once per memory: the values are those of one Gaussian at a time,
+    bit for bit (the filter's results do not depend on how they are batched)."""
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(3000, 6)) * np.linspace(0.5, 2.0, 6)
+    x[:, 0] += 3.0 * (rng.random(3000) < 0.4)
+    mix = ObjectMemory.fit(x, np.full(6, 1e-3))
+    assert mix.weights.size > 1
+    pts, c = rng.normal(size=(40, 6)), rng.normal(size=40)
+
+    def one_at_a_time(theta, dims):
+        logw, means, chols = mix.conditional(c)
+        comp = []
+        for k in range(mix.weights.size):
+            L = np.linalg.cholesky((chols[k] @ chols[k].T)[np.ix_(dims, dims)])
+            z = np.linalg.solve(L, (theta[:, dims] - means[:, k][:, dims]).T)
+            comp.append(logw[:, k] + (-0.5 * np.sum(z * z, axis=0) - np.sum(np.log(np.diag(L)))
+                                      - 0.5 * len(dims) * np.log(2 * np.pi)))
+        comp = np.stack(comp, axis=1)
+        m = comp.max(axis=1, keepdims=True)
+        return (m + np.log(np.sum(np.exp(comp - m), axis=1, keepdims=True)))[:, 0]
+
+    for dims in ([0, 1, 2, 3, 4], [1, 3]):
+        assert np.array_equal(mix.logpdf_given_c(pts[:, :-1], c, dims=np.array(dims)), one_at_a_time(pts[:, :-1], dims))
+
+
 def test_the_random_walk_leaves_its_target_invariant():
     """Started from the target (a narrow, correlated Gaussian), many steps keep its mean
     and covariance."""

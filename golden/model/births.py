@@ -56,6 +56,11 @@ class Space:
         self.cols = [None] + [np.array([c for c in k.columns if self.hi[j, c] > self.lo[j, c]], dtype=np.int64)
                               for j, k in enumerate(kinds, start=1)]
         self.c_box = np.array(prior.probe_length, dtype=float)
+        # per class: the active position columns, the rest's indices into cols, and the
+        # position columns as a mask over theta's nine (the births' proposal moves these)
+        self.ipos = [None] + [np.intersect1d(c, POS) for c in self.cols[1:]]
+        self.rest = [None] + [np.flatnonzero(~np.isin(c, POS)) for c in self.cols[1:]]
+        self.pos_mask = [None] + [np.isin(np.arange(9), ip) for ip in self.ipos[1:]]
 
     def x_box(self, j):
         """(low, high) of class j's x = (theta_active, c)."""
@@ -143,15 +148,13 @@ class Births:
             cond = mem.conditional(c[sel]) if mem is not None else None
             share = max(search, self.relocation) if mem is not None else None
             th = self._draw_theta(j, c[sel], mem, cond, share)
-            cols = sp.cols[j]
-            ipos = np.intersect1d(cols, POS)
-            rest = np.flatnonzero(~np.isin(cols, POS))
+            cols, ipos, rest = sp.cols[j], sp.ipos[j], sp.rest[j]
             if meas is not None and ipos.size:
                 star, chol = self._target(j, th, c[sel], meas, ipos)
                 from_meas = rng.random(sel.size) >= ALPHA
                 z = rng.standard_normal((sel.size, ipos.size))
                 moved = star + np.einsum("nij,nj->ni", chol, z)
-                th[from_meas[:, None] & np.isin(np.arange(9), ipos)[None]] = moved[from_meas].ravel()
+                th[from_meas[:, None] & sp.pos_mask[j][None]] = moved[from_meas].ravel()
             x = th[:, cols]
             inside = np.all((x >= sp.lo[j, cols]) & (x <= sp.hi[j, cols]), axis=1)
             parts = self._theta_parts(j, x, c[sel], mem, cond)

@@ -54,6 +54,7 @@ KINDS = {k.name: k for k in (
     Kind("hyperbolic_cylinder", 8, ("px", "pz", "thx", "thy", "thz", "a", "c"), (1, 0, -1), -1.0),
 )}
 PLANE = KINDS["plane"].code
+_BY_CODE = {k.code: k for k in KINDS.values()}
 
 
 def geometry(code, theta):
@@ -82,9 +83,11 @@ def shape_terms(kind_code, params):
     n = params.shape[0]
     lam = np.zeros((n, 3))
     delta = np.zeros(n)
-    for kind in KINDS.values():
-        rows = kind_code == kind.code
-        if kind.is_plane or not rows.any():
+    one = bool(n) and kind_code.ndim == 1 and bool((kind_code == kind_code[0]).all())  # one kind: no masks
+    kinds = [_BY_CODE[int(kind_code[0])]] if one and int(kind_code[0]) in _BY_CODE else [] if one else KINDS.values()
+    for kind in kinds:
+        rows = slice(None) if one else kind_code == kind.code
+        if kind.is_plane or not (one or rows.any()):
             continue
         for i, (sign, col) in enumerate(zip(kind.signs, kind.semi)):
             if sign:

@@ -9,7 +9,7 @@ and the resample-move's target evaluates it (``logpdf``).
 
 ``Episode`` holds the measurements of the current object since its particles were born.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,6 +23,16 @@ def _chol_logpdf(x, mean, L):
     """log N(x_i; mean_i, L L^T) for rows x (n, d), mean (n, d) or (d,)."""
     z = np.linalg.solve(L, (x - mean).T)
     return -0.5 * np.sum(z * z, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * x.shape[1] * np.log(2 * np.pi)
+
+
+def _chol_logpdf_stack(x, means, L):
+    """``_chol_logpdf`` for K components at once: rows x (n, d), means (n, K, d) or
+    (K, d), factors L (K, d, d); returns (n, K). One stacked solve, the same values."""
+    diff = x[:, None, :] - means  # (n, K, d)
+    z = np.linalg.solve(L, diff.transpose(1, 2, 0))  # (K, d, n)
+    logdet = np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+    out = -0.5 * np.sum(z * z, axis=1) - logdet[:, None] - 0.5 * x.shape[1] * np.log(2 * np.pi)
+    return np.ascontiguousarray(out.T)  # C order: the reductions over rows that follow sum in that order
 
 
 def gauss_logpdf(x, mean, cov):
@@ -44,6 +54,24 @@ class ObjectMemory:
     means: np.ndarray
     covs: np.ndarray
     seen: tuple = None  # (lo, hi) (3,) each: the box of the contacts seen, in the object's frame
+    _chols: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # (conditional's, marginals')
+
+    def _cond_chols(self, dims=None):
+        """The Cholesky factors (K, d-1, d-1) of theta_active | c's covariances (which do
+        not depend on c), or of their ``dims`` marginals: computed once per memory."""
+        key = None if dims is None else tuple(int(i) for i in dims)
+        if key not in self._chols:
+            if key is None:
+                chols = []
+                for S in self.covs:
+                    s_tc, s_cc = S[:-1, -1], S[-1, -1]
+                    cond = S[:-1, :-1] - np.outer(s_tc, s_tc) / s_cc
+                    chols.append(np.linalg.cholesky(cond + 1e-18 * np.eye(cond.shape[0])))
+                self._chols[key] = np.stack(chols)
+            else:
+                self._chols[key] = np.stack([np.linalg.cholesky((L @ L.T)[np.ix_(dims, dims)])
+                                             for L in self._cond_chols()])
+        return self._chols[key]
 
     @classmethod
     def gaussian(cls, mean, cov):
@@ -78,7 +106,7 @@ class ObjectMemory:
                 dx = x - means[k]
                 covs[k] = (dx * resp[:, k:k + 1]).T @ dx / w[k] + floor2
             weights = w / n
-            logp = np.stack([np.log(weights[k]) + gauss_logpdf(x, means[k], covs[k]) for k in range(w.size)], 1)
+            logp = np.log(weights) + _chol_logpdf_stack(x, means, np.linalg.cholesky(covs))
             resp = np.exp(logp - _logsumexp_rows(logp)[:, None])
         return cls(weights, means, covs)
 
@@ -100,24 +128,22 @@ class ObjectMemory:
 
     def logpdf(self, x):
         """log density of rows x (n, d)."""
-        comp = np.stack([np.log(w) + gauss_logpdf(x, m, S) for w, m, S in
-                         zip(self.weights, self.means, self.covs)], axis=1)
-        return _logsumexp_rows(comp)
+        if "full" not in self._chols:
+            self._chols["full"] = np.linalg.cholesky(self.covs)
+        return _logsumexp_rows(np.log(self.weights) + _chol_logpdf_stack(x, self.means, self._chols["full"]))
 
     def conditional(self, c):
         """theta_active | c as a mixture per row: (log weights (n, K), means (n, K, d-1),
         Cholesky factors (K, d-1, d-1))."""
         c = np.asarray(c, float)
-        logw, means, chols = [], [], []
+        logw, means = [], []
         for w, mu, S in zip(self.weights, self.means, self.covs):
             s_tc, s_cc = S[:-1, -1], S[-1, -1]
             logw.append(np.log(w) - 0.5 * (c - mu[-1]) ** 2 / s_cc - 0.5 * np.log(2 * np.pi * s_cc))
             means.append(mu[:-1] + np.outer(c - mu[-1], s_tc / s_cc))
-            cond = S[:-1, :-1] - np.outer(s_tc, s_tc) / s_cc
-            chols.append(np.linalg.cholesky(cond + 1e-18 * np.eye(cond.shape[0])))
         logw = np.stack(logw, axis=1)
         logw -= _logsumexp_rows(logw)[:, None]
-        return logw, np.stack(means, axis=1), np.stack(chols)
+        return logw, np.stack(means, axis=1), self._cond_chols()
 
     def sample_given_c(self, c, rng, cond=None):
         """A draw of theta_active for each c (``cond``: ``conditional(c)``, if known)."""
@@ -136,10 +162,9 @@ class ObjectMemory:
             if len(dims) == 0:
                 return np.zeros(theta.shape[0])
             theta, means = theta[:, dims], means[:, :, dims]
-            chols = np.stack([np.linalg.cholesky((L @ L.T)[np.ix_(dims, dims)]) for L in chols])
-        comp = np.stack([logw[:, k] + _chol_logpdf(theta, means[:, k], chols[k])
-                         for k in range(chols.shape[0])], axis=1)
-        return _logsumexp_rows(comp)
+            chols = self._cond_chols(dims) if chols is self._cond_chols() else \
+                np.stack([np.linalg.cholesky((L @ L.T)[np.ix_(dims, dims)]) for L in chols])
+        return _logsumexp_rows(logw + _chol_logpdf_stack(theta, means, chols))
 
     def c_moments(self):
         """(mean, variance) of the probe length."""
