@@ -47,12 +47,13 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from .backend import FloatModel, Geometry, check_backend
 from .births import RELOCATION, RESET_SEARCH, SEARCH, Births, Space
 from .estimate import ObjectEstimate, ProbeEstimate, RunResult
 from .kinds import KINDS, geometry
-from .likelihood import Batch, Constants, Measurement, beyond_extent
+from .likelihood import EXTENT_NONE, EXTENT_SEEN, EXTENT_SHAPE, Batch, Constants, Measurement, extent_factor
 from .memory import KEPT, THINNED, Episode, ObjectMemory
 from .moves import LiuWest, RandomWalk, Tempering
 from .moves import logsumexp as _logsumexp
@@ -353,27 +354,18 @@ class ParticleFilter:
         hyperboloid's vertex on its far-flung sheet. Bounded kinds (sphere, ellipsoid)
         need none. Returns the log factor (N,)."""
         cfg = self.config
-        out = np.zeros(self.obj.size)
+        mode = np.full(self.n_obj + 1, EXTENT_NONE)
+        lo, hi = np.zeros((self.n_obj + 1, 3)), np.zeros((self.n_obj + 1, 3))
         for j in range(1, self.n_obj + 1):
             kind, mem = self.space.kinds[j], self.memory[j]
             touched = mem is not None and mem.seen is not None
             if not kind.unbounded or (kind.is_plane and not touched):
                 continue
-            sel = np.flatnonzero(self.obj == j)
-            if not sel.size:
-                continue
+            mode[j] = EXTENT_SEEN if touched else EXTENT_SHAPE
             if touched:
-                lo, hi = mem.seen
-            else:
-                l = self.l[sel]
-                semi = np.where(l == 0, np.inf, 1.0 / np.sqrt(np.abs(np.where(l == 0, 1.0, l))))
-                s = np.max(np.where(l == 0, 0.0, semi), axis=1, keepdims=True)
-                hi = np.where(l == 0, np.inf, s)
-                lo = -hi
-            d = beyond_extent(sel, self.R_e, self.p_e, self.c, meas, lo, hi, cfg.extent_margin)
-            out[sel] = -np.maximum(0.0, d - self.ext[sel]) / cfg.extent_scale
-            self.ext[sel] = np.maximum(self.ext[sel], d)
-        return out
+                lo[j], hi[j] = mem.seen
+        return extent_factor(self.obj, mode, lo, hi, self.R_e, self.p_e, self.l, self.c, meas,
+                             cfg.extent_margin, cfg.extent_scale, self.ext)
 
     def _seen(self, j, ep, snapshot):
         """The box (lo, hi) of episode ``ep``'s contacts in object j's frame at the
@@ -399,7 +391,9 @@ class ParticleFilter:
         geo = Geometry(self.kind[one], self.R_e[one], self.p_e[one], self.l[one], self.delta[one], self.c[one])
         self.backend.log_lik(geo, meas, self.const)
         self.backend.log_lik_sum(geo, Batch.stack([meas], np.ones(1), self.const), self.const)
-        beyond_extent(np.zeros(1, np.int64), self.R_e, self.p_e, self.c, meas, np.zeros(3), np.zeros(3), 0.0)
+        extent_factor(self.obj[one], np.zeros(self.n_obj + 1), np.zeros((self.n_obj + 1, 3)),
+                      np.zeros((self.n_obj + 1, 3)), self.R_e[one], self.p_e[one], self.l[one], self.c[one], meas,
+                      0.0, 1.0, self.ext[one].copy())
 
     def _log_lik(self, meas):
         return self.backend.log_lik(Geometry(self.kind, self.R_e, self.p_e, self.l, self.delta, self.c),
@@ -458,7 +452,11 @@ class ParticleFilter:
 
     # -- memory ---------------------------------------------------------------------
     def _class_x(self, sel, j):
-        return np.column_stack([self.theta[np.ix_(sel, self.cols[j])], self.c[sel]])
+        cols = self.cols[j]
+        x = np.empty((sel.size, cols.size + 1))  # C order, as the moves' products expect (np.ix_: 4 times slower)
+        x[:, :-1] = self.theta[sel][:, cols]
+        x[:, -1] = self.c[sel]
+        return x
 
     def _class_moments(self, j, w):
         sel = np.flatnonzero(self.obj == j)
@@ -533,6 +531,10 @@ class ParticleFilter:
         idx = RESAMPLERS[self.config.resampler](w, self.rng)
         self.obj, self.theta, self.c = self.obj[idx], self.theta[idx], self.c[idx]
         self.ep_ll, self.ep_ok, self.ext = self.ep_ll[idx], self.ep_ok[idx], self.ext[idx]
+        # a copy's geometry is its ancestor's (a function of theta): gathered, and
+        # computed again only where a move below changes theta
+        self.kind, self.R_e, self.p_e = self.kind[idx], self.R_e[idx], self.p_e[idx]
+        self.l, self.delta = self.l[idx], self.delta[idx]
         self.logw = np.full(self.obj.size, -np.log(self.obj.size))
         ep = self.episode
         for j, (mean, cov) in moments.items():
@@ -554,7 +556,7 @@ class ParticleFilter:
             else:
                 self._set_class_x(sel, j, self.shrink.move(self._class_x(sel, j), mean, cov,
                                                            self.space.x_box(j), self.rng))
-        self._geometry(np.arange(self.obj.size))
+                self._geometry(sel)
 
     def _spend(self, budget):
         """Carry out the queued resample-moves (``move_budget``), the current episode's
@@ -587,7 +589,8 @@ class ParticleFilter:
                 break
 
     def _set_class_x(self, sel, j, x):
-        self.theta[np.ix_(sel, self.cols[j])] = x[:, :-1]
+        for k, col in enumerate(self.cols[j]):  # (a column at a time: np.ix_ is 3 times slower)
+            self.theta[sel, col] = x[:, k]
         self.c[sel] = x[:, -1]
 
     def _batch_ll(self, j, x, batch):
@@ -691,20 +694,15 @@ class Run:
         """Class j's current estimate (its weighted particles' mean and std, by the prior
         file's parameter names, and the probe length's): cheap enough for every step."""
         pf = self.filter
-        sel = np.flatnonzero(pf.obj == j)
-        w = np.exp(pf.logw[sel])
-        if not sel.size or not w.sum() > 0:
+        m = _class_moments(pf.obj, pf.logw, pf.theta, pf.c, j)
+        if m is None:
             return None
-        w = w / w.sum()
-        c = float(w @ pf.c[sel])
-        out = {"probe_length": {"mean": c, "std": float(np.sqrt(max(w @ (pf.c[sel] - c) ** 2, 0.0)))}}
+        mean, std = m
+        out = {"probe_length": {"mean": float(mean[-1]), "std": float(std[-1])}}
         if j:
             kind = KINDS[self.prior.objects[j - 1].kind]
-            th = pf.theta[np.ix_(sel, kind.columns)]
-            mean = w @ th
-            std = np.sqrt(np.maximum(w @ (th - mean) ** 2, 0.0))
-            out["params"] = {p: float(v) for p, v in zip(kind.params, mean)}
-            out["std"] = {p: float(v) for p, v in zip(kind.params, std)}
+            out["params"] = {p: float(mean[col]) for p, col in zip(kind.params, kind.columns)}
+            out["std"] = {p: float(std[col]) for p, col in zip(kind.params, kind.columns)}
         return out
 
     def result(self, refine=True, timings=None):
@@ -727,6 +725,43 @@ class Run:
         return RunResult(names=self.names, t=t, prob=prob, objects=tuple(objects), probe_length=probe,
                          backend=pf.backend.name, particles=self.config.particles, seed=self.seed,
                          stats=dict(pf.stats), sensor_noise=pf.sensor.to_json(), refinement=summary)
+
+
+@njit(cache=True)
+def _moments(obj, w, theta, c, j, out):
+    """Class j's weighted sums: out[0] = sum w, out[1:11] the mean of (theta, c), out[11:]
+    their variances (two passes)."""
+    out[:] = 0.0
+    total = 0.0
+    for i in range(obj.shape[0]):
+        if obj[i] == j:
+            total += w[i]
+            for k in range(9):
+                out[1 + k] += w[i] * theta[i, k]
+            out[10] += w[i] * c[i]
+    out[0] = total
+    if not total > 0.0:
+        return
+    for k in range(10):
+        out[1 + k] /= total
+    for i in range(obj.shape[0]):
+        if obj[i] == j:
+            wi = w[i] / total
+            for k in range(9):
+                d = theta[i, k] - out[1 + k]
+                out[11 + k] += wi * d * d
+            d = c[i] - out[10]
+            out[20] += wi * d * d
+
+
+def _class_moments(obj, logw, theta, c, j):
+    """(mean, std) (10,) of class j's (theta, c) under the weights, or None if it has no
+    mass: one pass over the particles, nothing gathered (a live step's estimate)."""
+    out = np.empty(21)
+    _moments(obj, np.exp(logw), theta, c, int(j), out)
+    if not out[0] > 0.0:
+        return None
+    return out[1:11], np.sqrt(out[11:])
 
 
 def run(prior, demo, config=FilterConfig(), seed=0, progress=None, backend=None, refine=True,

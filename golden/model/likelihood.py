@@ -402,29 +402,51 @@ def log_lik_sum(kind, R_e, p_e, l, delta, c, batch: Batch, const: Constants, mu=
     return out
 
 
+EXTENT_NONE, EXTENT_SEEN, EXTENT_SHAPE = 0, 1, 2  # a class's extent: none, its seen box, its shape's
+
+
 @njit(cache=True, parallel=True)
-def _beyond(sel, R_e, p_e, c, p_m, z_m, lo, hi, margin, out):
-    """How far the tip X = p_m + c z_m lies beyond each particle's extent box [lo -
-    margin, hi + margin] in its object's frame (rows ``sel``; lo/hi (1, 3) for all, or
-    a row each)."""
-    each = 0 if lo.shape[0] == 1 else 1
-    for t in prange(sel.size):
-        i = sel[t]
-        r = t * each
+def _extent(obj, mode, lo, hi, R_e, p_e, l, c, p_m, z_m, margin, scale, ext, out):
+    """Each particle's extent factor against one measurement: how far d the tip X = p_m
+    + c z_m lies beyond its extent box [lo - margin, hi + margin] in its object's frame,
+    out = -max(0, d - ext) / scale, and ext = max(ext, d). The box by its class's
+    ``mode``: the class's seen box (lo, hi rows of the class), or the particle's
+    largest semi-axis +-s on its shape's axes (none along an axis without a term);
+    classes with ``EXTENT_NONE`` get 0 and keep their ext."""
+    for i in prange(obj.shape[0]):
+        j = obj[i]
+        m = mode[j]
+        if m == EXTENT_NONE:
+            out[i] = 0.0
+            continue
         v0 = p_m[0] + c[i] * z_m[0] - p_e[i, 0]
         v1 = p_m[1] + c[i] * z_m[1] - p_e[i, 1]
         v2 = p_m[2] + c[i] * z_m[2] - p_e[i, 2]
+        semi = 0.0
+        if m == EXTENT_SHAPE:
+            for a in range(3):
+                if l[i, a] != 0.0:
+                    semi = max(semi, 1.0 / math.sqrt(abs(l[i, a])))
         s = 0.0
         for a in range(3):
             q = R_e[i, 0, a] * v0 + R_e[i, 1, a] * v1 + R_e[i, 2, a] * v2
-            b = max(max(lo[r, a] - margin - q, q - hi[r, a] - margin), 0.0)
+            if m == EXTENT_SEEN:
+                lo_a, hi_a = lo[j, a], hi[j, a]
+            elif l[i, a] == 0.0:
+                lo_a, hi_a = -math.inf, math.inf
+            else:
+                lo_a, hi_a = -semi, semi
+            b = max(max(lo_a - margin - q, q - hi_a - margin), 0.0)
             s += b * b
-        out[t] = math.sqrt(s)
+        d = math.sqrt(s)
+        out[i] = -max(0.0, d - ext[i]) / scale
+        ext[i] = max(ext[i], d)
 
 
-def beyond_extent(sel, R_e, p_e, c, meas, lo, hi, margin):
-    """``_beyond`` for the particles ``sel`` against one measurement (m)."""
-    out = np.empty(sel.size)
-    lo, hi = np.ascontiguousarray(np.atleast_2d(lo), float), np.ascontiguousarray(np.atleast_2d(hi), float)
-    _beyond(sel, R_e, p_e, c, meas.p_m, np.ascontiguousarray(meas.R_m[:, 2]), lo, hi, margin, out)
+def extent_factor(obj, mode, lo, hi, R_e, p_e, l, c, meas, margin, scale, ext):
+    """``_extent`` for every particle against ``meas``: the log factor (N,); ``ext``
+    updated in place. ``mode`` (classes,) int, ``lo``/``hi`` (classes, 3)."""
+    out = np.empty(obj.shape[0])
+    _extent(obj, np.asarray(mode, np.int64), np.ascontiguousarray(lo, float), np.ascontiguousarray(hi, float),
+            R_e, p_e, l, c, meas.p_m, np.ascontiguousarray(meas.R_m[:, 2]), margin, scale, ext, out)
     return out
