@@ -68,6 +68,7 @@ EXPLAIN_PARTICLES = 200  # draws of each side in the commit's test (_explains_ep
 TOUCHED = 0.9  # an episode's class this probable updates its object's memory
 TEMPER_CHI2 = 16.0  # a class whose mean fit of a measurement is this chi-square excess below ideal is tempered
 MIN_CHUNK = 16  # rows a budgeted move step moves at least (so a move always ends)
+ROW_EVALS = 8  # a moved row's host work per walk step (its P_init, proposal, geometry), in likelihood evaluations
 
 
 class ConfigError(ValueError):
@@ -307,7 +308,8 @@ class ParticleFilter:
         stride = float(ep.stride) if ep is not None else 1.0
         stages = None
         if self.config.move_budget is not None:  # live: the stages the step's budget pays for
-            stages = int(self.config.move_budget // (sel.size * (len(hist) + 1) * (self.walk.max_steps + 1)))
+            per_row = (len(hist) + 1 + ROW_EVALS) * (self.walk.max_steps + 1)
+            stages = int(self.config.move_budget // (sel.size * per_row))
             if stages < 2:  # one stage is the plain reweighting
                 return
         box, floor, lx_j = self.space.x_box(j), np.diag(self._floor(j) ** 2), lx[sel]
@@ -391,6 +393,7 @@ class ParticleFilter:
         geo = Geometry(self.kind[one], self.R_e[one], self.p_e[one], self.l[one], self.delta[one], self.c[one])
         self.backend.log_lik(geo, meas, self.const)
         self.backend.log_lik_sum(geo, Batch.stack([meas], np.ones(1), self.const), self.const)
+        _class_moments(self.obj[one], self.logw[one], self.theta[one], self.c[one], 0)
         extent_factor(self.obj[one], np.zeros(self.n_obj + 1), np.zeros((self.n_obj + 1, 3)),
                       np.zeros((self.n_obj + 1, 3)), self.R_e[one], self.p_e[one], self.l[one], self.c[one], meas,
                       0.0, 1.0, self.ext[one].copy())
@@ -561,7 +564,7 @@ class ParticleFilter:
     def _spend(self, budget):
         """Carry out the queued resample-moves (``move_budget``), the current episode's
         class first, in chunks of rows until ``budget`` likelihood evaluations (rows times
-        the episode's measurements times the walk's steps) are spent, the rest left for
+        the episode's measurements and ``ROW_EVALS`` times the walk's steps) are spent, the rest left for
         the next steps. A Metropolis kernel that leaves the episode posterior
         invariant keeps a weighted sample of it weighted right, so a row moved a few
         steps after its resampling, on the episode as it stands then, is as valid as one
@@ -575,7 +578,7 @@ class ParticleFilter:
             if e is None or not e.meas or not rows.size:
                 del self.queue[j]
                 continue
-            per_row = len(e.meas) * (self.walk.max_steps + 1)
+            per_row = (len(e.meas) + ROW_EVALS) * (self.walk.max_steps + 1)
             take = min(rows.size, max(MIN_CHUNK, budget // per_row))
             budget -= take * per_row
             self._move(j, rows[:take], cov, e)
