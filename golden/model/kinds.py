@@ -84,7 +84,10 @@ def shape_terms(kind_code, params):
     lam = np.zeros((n, 3))
     delta = np.zeros(n)
     one = bool(n) and kind_code.ndim == 1 and bool((kind_code == kind_code[0]).all())  # one kind: no masks
-    kinds = [_BY_CODE[int(kind_code[0])]] if one and int(kind_code[0]) in _BY_CODE else [] if one else KINDS.values()
+    if one:
+        kinds = [_BY_CODE[int(kind_code[0])]] if int(kind_code[0]) in _BY_CODE else []  # (-1: no contact)
+    else:
+        kinds = KINDS.values()
     for kind in kinds:
         rows = slice(None) if one else kind_code == kind.code
         if kind.is_plane or not (one or rows.any()):
