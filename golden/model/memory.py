@@ -19,15 +19,9 @@ MIN_SHARE = 0.05  # a component with less weight than this is dropped
 EM_ITER = 8
 
 
-def _chol_logpdf(x, mean, L):
-    """log N(x_i; mean_i, L L^T) for rows x (n, d), mean (n, d) or (d,)."""
-    z = np.linalg.solve(L, (x - mean).T)
-    return -0.5 * np.sum(z * z, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * x.shape[1] * np.log(2 * np.pi)
-
-
 def _chol_logpdf_stack(x, means, L):
-    """``_chol_logpdf`` for K components at once: rows x (n, d), means (n, K, d) or
-    (K, d), factors L (K, d, d); returns (n, K). One stacked solve, the same values."""
+    """log N(x_i; mean_ik, L_k L_k^T) of rows x (n, d) for K components at once: means
+    (n, K, d) or (K, d), factors L (K, d, d); returns (n, K). One stacked solve."""
     diff = x[:, None, :] - means  # (n, K, d)
     z = np.linalg.solve(L, diff.transpose(1, 2, 0))  # (K, d, n)
     logdet = np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
@@ -37,7 +31,8 @@ def _chol_logpdf_stack(x, means, L):
 
 def gauss_logpdf(x, mean, cov):
     """log N(x_i; mean_i, cov) for rows x (n, d), mean (n, d) or (d,)."""
-    return _chol_logpdf(x, mean, np.linalg.cholesky(cov))
+    mean = np.asarray(mean, float)
+    return _chol_logpdf_stack(x, mean[..., None, :], np.linalg.cholesky(cov)[None])[:, 0]
 
 
 def _logsumexp_rows(a):
@@ -162,8 +157,7 @@ class ObjectMemory:
             if len(dims) == 0:
                 return np.zeros(theta.shape[0])
             theta, means = theta[:, dims], means[:, :, dims]
-            chols = self._cond_chols(dims) if chols is self._cond_chols() else \
-                np.stack([np.linalg.cholesky((L @ L.T)[np.ix_(dims, dims)]) for L in chols])
+            chols = self._cond_chols(dims)  # (cond is this memory's conditional: its factors are kept)
         return _logsumexp_rows(logw + _chol_logpdf_stack(theta, means, chols))
 
     def c_moments(self):
